@@ -1,0 +1,338 @@
+"""compile_scene: SceneSpec -> sources -> geometry -> materials -> an atomic scene directory."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import logging
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+import owrt
+from owrt.errors import SourceUnavailableError
+from owrt.frame import SceneFrame
+from owrt.geometry import buildings as bld
+from owrt.geometry.footprints import repair, square, to_local
+from owrt.geometry.mesh import Mesh
+from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify
+from owrt.geometry.terrain import TerrainGrid
+from owrt.materials import material_for
+from owrt.sources import SourceResult, read_layer
+from owrt.sources.dem import Dem, read_dem
+from owrt.spec import SceneSpec
+from owrt.writer import publish, scene_xml, staging_directory, write_json, write_ply
+
+log = logging.getLogger(__name__)
+Progress = Callable[[str, str], None]
+DEFAULT_CACHE_ROOT = ".cache/scenes"
+
+
+@dataclasses.dataclass
+class CompiledScene:
+    """Where a compiled scene lives, whether it came from the cache, and stage timings."""
+
+    path: Path
+    cached: bool
+    timings_s: dict[str, float]
+    triangle_counts: dict[str, int]
+
+
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
+    """``cache_dir``, else ``$OWRT_SCENE_CACHE_ROOT``, else ``.cache/scenes``."""
+    return Path(cache_dir or os.environ.get("OWRT_SCENE_CACHE_ROOT") or DEFAULT_CACHE_ROOT)
+
+
+def compile_scene(spec: SceneSpec, cache_dir=None, progress: Progress | None = None) -> CompiledScene:
+    """Compile ``spec`` into ``<cache root>/<spec.directory_name>``, or return the cached one."""
+    root = cache_root(cache_dir)
+    final = root / spec.directory_name
+    if (final / "scene_info.json").exists():
+        return CompiledScene(final, True, {}, _triangle_counts(final))
+    timings: dict[str, float] = {}
+
+    def stage(name: str, message: str) -> None:
+        log.info("%s: %s", name, message)
+        if progress:
+            progress(name, message)
+
+    with staging_directory(root, spec.key) as staging:
+        _build(spec, staging, stage, timings)
+        published = publish(staging, final)
+    stage("done", f"{final}" + ("" if published else " (compiled concurrently by another process)"))
+    return CompiledScene(final, not published, timings, _triangle_counts(final))
+
+
+def _triangle_counts(path: Path) -> dict[str, int]:
+    info = json.loads((path / "scene_info.json").read_text())
+    return {name: obj["triangles"] for name, obj in info["objects"].items()}
+
+
+def _network(field: str) -> SourceUnavailableError:
+    return SourceUnavailableError(
+        field, "network sources are not available in this version; pass a local file (or 'none')", retryable=False
+    )
+
+
+def _read_sources(spec: SceneSpec, bounds) -> tuple[SourceResult, SourceResult, Dem | None]:
+    empty = SourceResult([], [], {"provider": None, "release": None, "files": []})
+    if spec.buildings == "auto":
+        raise _network("buildings")
+    if spec.surfaces == "auto":
+        raise _network("surfaces")
+    if spec.terrain_source == "auto":
+        raise _network("terrain_source")
+    buildings = read_layer("buildings", spec.buildings, bounds) if isinstance(spec.buildings, tuple) else empty
+    if spec.surfaces == spec.buildings:
+        surfaces = buildings
+    else:
+        surfaces = read_layer("surfaces", spec.surfaces, bounds) if isinstance(spec.surfaces, tuple) else empty
+    dem = read_dem(spec.terrain_source, bounds) if spec.terrain == "elevation" else None
+    return buildings, surfaces, dem
+
+
+def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
+    """The frame, the terrain grid with heights in it, the class of every triangle, and facts."""
+    frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
+    region = square(spec.radius_m)
+    for record in surfaces.surfaces:
+        record.geometry = to_local(record.geometry, frame0)
+    polygons, counts, sea = class_polygons(surfaces.surfaces, region)
+    grid = TerrainGrid.flat(spec.radius_m, spec.terrain_resolution_m)
+    codes = classify(*grid.face_centroids(), polygons)
+    facts = {"surface_counts": counts}
+    if dem is None:
+        return frame0, grid, codes, facts
+    east, north = grid.vertex_coordinates()
+    lon, lat, _ = frame0.to_geographic(east, north)
+    h = dem.sample(lon, lat)
+    if not sea.is_empty:
+        sea_faces = shapely.contains_xy(sea, *grid.face_centroids())
+        at_sea = np.unique(grid.faces()[sea_faces])
+        h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain
+        facts["sea_vertex_count"] = int(len(at_sea))
+    centre_h = float(TerrainGrid(spec.radius_m, grid.cells, h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
+    frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
+    grid.heights_m = np.asarray(frame.to_local(lon, lat, h)[2]).reshape(grid.heights_m.shape)
+    facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
+    return frame, grid, codes, facts
+
+
+def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: TerrainGrid | None):
+    """Wall and roof meshes, one GeoJSON feature per exported building, and the counts."""
+    region = square(spec.radius_m)
+    counts: collections.Counter = collections.Counter()
+    kept = []
+    for record in records:
+        local = to_local(record.footprint, frame)
+        if not local.intersects(region):
+            continue
+        kind = "part" if record.is_part else "building"
+        counts[f"input_{kind}_count"] += 1
+        if not local.within(region):
+            counts[f"boundary_excluded_{kind}_count"] += 1
+            continue
+        kept.append((record, local))
+    part_points = shapely.points([shapely.get_coordinates(local.representative_point())[0]
+                                  for r, local in kept if r.is_part]) if any(r.is_part for r, _ in kept) else None
+    walls, roofs, features = [], [], []
+    wall_faces = roof_faces = 0
+    for record, local in kept:
+        if not record.is_part and part_points is not None and shapely.contains_xy(local, *shapely.get_coordinates(part_points).T).any():
+            counts["outline_replaced_by_parts_count"] += 1
+            continue
+        polygons, changed = repair(local)
+        if not polygons:
+            counts["dropped_invalid_footprint_count"] += 1
+            continue
+        counts["repaired_footprint_count"] += int(changed)
+        heights = bld.resolve_heights(record, spec.storey_height_m)
+        counts[f"height_from_{heights.height_source}_count"] += 1
+        outline = shapely.MultiPolygon(polygons)
+        if grid is None:
+            ground_z = lowest_z = 0.0
+        else:
+            boundary = shapely.get_coordinates(shapely.segmentize(outline.boundary, grid.spacing_m / 2))
+            ground_z = float(grid.height_at(boundary[:, 0], boundary[:, 1]).min())
+            near = grid.vertex_mask_near(outline, grid.spacing_m * 1.5)
+            lowest_z = float(min(grid.heights_m.ravel()[near].min(initial=ground_z), ground_z))
+        top_z = ground_z + heights.height_m
+        base_z = ground_z + heights.min_height_m if heights.min_height_m > 0 else lowest_z - (bld.EMBED_M if grid else 0.0)
+        if top_z <= base_z + 0.01:
+            counts["dropped_height_not_above_base_count"] += 1
+            continue
+        prisms = [bld.extrude(p, base_z, top_z) for p in polygons]
+        wall = Mesh.concat([Mesh(m.vertices, m.faces[~roof]) for m, roof in prisms])
+        roof = Mesh.concat([Mesh(m.vertices, m.faces[roof]) for m, roof in prisms])
+        walls.append(wall)
+        roofs.append(roof)
+        counts[f"exported_{'part' if record.is_part else 'building'}_count"] += 1
+        lon_lat = shapely.transform(outline, lambda xy: np.column_stack(frame.to_geographic(xy[:, 0], xy[:, 1])[:2]))
+        features.append({
+            "type": "Feature",
+            "geometry": shapely.geometry.mapping(shapely.set_precision(lon_lat, 1e-9)),
+            "properties": {
+                "id": record.id, "is_part": record.is_part, "height_m": heights.height_m,
+                "height_source": heights.height_source, "min_height_m": heights.min_height_m,
+                "ground_z_m": round(ground_z, 4), "base_z_m": round(base_z, 4), "top_z_m": round(top_z, 4),
+                "wall_faces": [wall_faces, wall_faces + len(wall.faces)],
+                "roof_faces": [roof_faces, roof_faces + len(roof.faces)],
+            },
+        })
+        wall_faces += len(wall.faces)
+        roof_faces += len(roof.faces)
+    return Mesh.concat(walls), Mesh.concat(roofs), features, counts
+
+
+def _software_versions() -> dict:
+    import osmium.version
+    import pyarrow
+    import pyproj
+    import rasterio
+
+    return {
+        "owrt": owrt.__version__, "compiler": owrt.COMPILER_VERSION, "python": platform.python_version(),
+        "numpy": np.__version__, "shapely": shapely.__version__, "geos": shapely.geos_version_string,
+        "pyproj": pyproj.__version__, "proj": pyproj.proj_version_str, "pyosmium": osmium.version.pyosmium_release,
+        "pyarrow": pyarrow.__version__, "rasterio": rasterio.__version__, "gdal": rasterio.__gdal_version__,
+    }
+
+
+def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float]) -> None:
+    start = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal start
+        now = time.perf_counter()
+        timings[name] = now - start
+        start = now
+
+    stage("sources", "reading buildings, surfaces and elevation")
+    frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
+    bounds = frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
+    building_source, surface_source, dem = _read_sources(spec, bounds)
+    lap("sources")
+
+    stage("terrain", f"{spec.terrain} terrain at {spec.terrain_resolution_m:g} m and ground classes")
+    if spec.terrain == "none":
+        frame, grid, codes, ground_facts = frame0, None, None, {}
+    else:
+        frame, grid, codes, ground_facts = _ground(spec, surface_source, dem)
+    lap("terrain")
+
+    stage("buildings", f"{len(building_source.buildings)} footprints from {building_source.provenance['provider']}")
+    wall, roof, features, counts = _buildings(spec, building_source.buildings, frame, grid)
+    lap("buildings")
+
+    stage("write", "meshes, scene.xml and provenance")
+    (out / "meshes").mkdir()
+    (out / "terrain").mkdir()
+    objects: dict[str, dict] = {}
+
+    def add(name: str, surface: str, mesh: Mesh) -> None:
+        if len(mesh.faces):
+            write_ply(out / "meshes" / f"{name}.ply", mesh)
+            objects[name] = {
+                "file": f"meshes/{name}.ply", "material": material_for(spec.material_profile, surface),
+                "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)),
+            }
+
+    if grid is not None:
+        full = grid.mesh()
+        for code, surface in enumerate(GROUND_CLASSES):
+            faces = full.faces[codes == code]
+            used, compact = np.unique(faces, return_inverse=True)
+            add(f"terrain-{surface}", surface, Mesh(full.vertices[used], compact.reshape(-1, 3)))
+    add("buildings-wall", "wall", wall)
+    add("buildings-roof", "roof", roof)
+    (out / "scene.xml").write_text(scene_xml(objects), encoding="utf-8")
+
+    warnings = _warnings(counts, ground_facts, dem, building_source)
+    building_prov = building_source.provenance
+    info = {
+        "owrt_version": owrt.__version__,
+        "key": spec.key,
+        "spec": spec.canonical(),
+        "center": {"latitude": spec.latitude, "longitude": spec.longitude, "height_m": frame.height_m},
+        "radius_m": spec.radius_m,
+        "terrain": spec.terrain,
+        "material_profile": spec.material_profile,
+        "objects": objects,
+        "provenance": {
+            "building_provider": building_prov["provider"],
+            "building_release": building_prov.get("release"),
+            "exported_building_count": counts["exported_building_count"],
+            "exported_part_count": counts["exported_part_count"],
+            "boundary_excluded_building_count": counts["boundary_excluded_building_count"],
+            "counts": dict(sorted(counts.items())),
+            "warnings": warnings,
+        },
+    }
+    write_json(out / "scene_info.json", info)
+    terrain_info = {
+        "terrain": spec.terrain,
+        "terrain_resolution_m": spec.terrain_resolution_m,
+        "grid": None if grid is None else {"cells": grid.cells, "spacing_m": grid.spacing_m},
+        "terrain_source": None if dem is None else {
+            **dem.provenance, "void_filled_count": dem.void_count,
+        },
+        "surface_source": {
+            "provider": surface_source.provenance["provider"],
+            "release": surface_source.provenance.get("release"),
+        },
+        "class_triangle_counts": None if codes is None else {
+            surface: int((codes == code).sum()) for code, surface in enumerate(GROUND_CLASSES)
+        },
+        **ground_facts,
+    }
+    write_json(out / "terrain" / "scene_info.json", terrain_info)
+    sources = {"buildings": building_prov, "surfaces": surface_source.provenance}
+    if dem is not None:
+        sources["terrain"] = dem.provenance
+    write_json(out / "buildings.geojson", {"type": "FeatureCollection", "features": features})
+    write_json(out / "provenance.json", {
+        "sources": sources,
+        "releases": {name: s.get("release") for name, s in sources.items()},
+        "licences": sorted({s["licence"] for s in sources.values() if s.get("licence")}),
+        "attribution": sorted({s["attribution"] for s in sources.values() if s.get("attribution")}),
+        "frame": frame.as_dict(),
+        "material_profile": spec.material_profile,
+        "materials": {surface: material_for(spec.material_profile, surface)
+                      for surface in (*GROUND_CLASSES, "wall", "roof")},
+        "assumptions": {
+            "storey_height_m": spec.storey_height_m, "building_class_heights_m": bld.CLASS_HEIGHT_M,
+            "default_building_height_m": bld.DEFAULT_HEIGHT_M, "wall_embedding_m": bld.EMBED_M,
+        },
+        "software": _software_versions(),
+    })
+    lap("write")
+
+
+def _warnings(counts, ground_facts, dem, building_source) -> list[str]:
+    notes = []
+    if not counts["exported_building_count"] and not counts["exported_part_count"]:
+        notes.append("no buildings in the scene square")
+    for key, text in (
+        ("boundary_excluded_building_count", "buildings crossing the square boundary were excluded"),
+        ("boundary_excluded_part_count", "building parts crossing the square boundary were excluded"),
+        ("repaired_footprint_count", "footprints were repaired (self-intersection, duplicate points, slivers)"),
+        ("dropped_invalid_footprint_count", "footprints were unusable after repair and dropped"),
+        ("dropped_height_not_above_base_count", "buildings had a height not above their base and were dropped"),
+        ("height_from_levels_count", "building heights came from levels x storey height"),
+        ("height_from_class_default_count", "building heights came from a class default"),
+        ("outline_replaced_by_parts_count", "building outlines were replaced by their parts"),
+    ):
+        if counts[key]:
+            notes.append(f"{counts[key]} {text}")
+    for key, value in ground_facts.get("surface_counts", {}).items():
+        if key.startswith("road_width_from_") and key != "road_width_from_width" and value:
+            notes.append(f"{value} road widths assumed from {key.removeprefix('road_width_from_')}")
+    if dem is not None and dem.void_count:
+        notes.append(f"{dem.void_count} elevation voids filled from their neighbours")
+    return notes

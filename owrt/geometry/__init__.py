@@ -1,0 +1,1 @@
+"""Pure geometry: footprints, extrusion, terrain mesh and ground classes (numpy + shapely)."""

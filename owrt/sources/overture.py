@@ -1,0 +1,121 @@
+"""Overture Maps GeoParquet: buildings, building parts, transportation segments, base layers."""
+
+from __future__ import annotations
+
+import re
+
+import pyarrow as pa
+import pyarrow.dataset as ds
+import shapely
+from shapely.ops import substring
+
+from owrt.errors import SourceDataError
+from owrt.sources import ODBL, OVERTURE_ATTRIBUTION, BuildingRecord, SourceResult, SurfaceRecord, file_provenance
+
+WATER_SUBTYPES = {"ocean", "lake", "pond", "reservoir", "river", "stream", "canal", "water", "lagoon", "wastewater"}
+VEGETATION_SUBTYPES = {"forest", "grass", "shrub", "crop", "wetland", "moss", "mangrove", "park", "golf",
+                       "agriculture", "horticulture", "recreation", "cemetery"}
+PAVEMENT_CLASSES = {"parking", "pedestrian", "plaza", "square"}
+ROAD_EXCLUDED_FLAGS = {"is_bridge", "is_tunnel", "is_covered"}
+
+
+def _release(path: str) -> str | None:
+    match = re.search(r"release/([^/]+)/", path.replace("\\", "/"))
+    return match.group(1) if match else None
+
+
+def _read(field: str, path: str, bounds) -> pa.Table:
+    west, south, east, north = bounds
+    try:
+        dataset = ds.dataset(path, format="parquet")
+        names = dataset.schema.names
+        if "geometry" not in names:
+            raise SourceDataError(field, f"{path} has no 'geometry' column: not Overture GeoParquet")
+        if "bbox" in names:
+            overlap = (
+                (ds.field("bbox", "xmin") <= east) & (ds.field("bbox", "xmax") >= west)
+                & (ds.field("bbox", "ymin") <= north) & (ds.field("bbox", "ymax") >= south)
+            )
+            return dataset.to_table(filter=overlap)
+        return dataset.to_table()
+    except (OSError, pa.ArrowException) as exc:
+        raise SourceDataError(field, f"{path} is not a readable GeoParquet file: {exc}") from exc
+
+
+def _flagged_intervals(rules, wanted: set[str]) -> list[tuple[float, float]]:
+    intervals = []
+    for rule in rules or []:
+        if wanted & set(rule.get("values") or []):
+            between = rule.get("between") or [0.0, 1.0]
+            intervals.append((float(between[0]), float(between[1])))
+    return sorted(intervals)
+
+
+def _ground_pieces(line, intervals: list[tuple[float, float]]):
+    """The parts of a line outside the flagged fractional intervals."""
+    pieces, start = [], 0.0
+    for low, high in intervals + [(1.0, 1.0)]:
+        if low > start:
+            piece = substring(line, start, low, normalized=True)
+            if piece.length > 0:
+                pieces.append(piece)
+        start = max(start, high)
+    return pieces
+
+
+def _kind(row: dict, geometry, path: str) -> str | None:
+    feature_type = row.get("type") or next(
+        (t for t in ("building_part", "building", "segment", "water", "land_cover", "land_use") if f"type={t}" in path),
+        None,
+    )
+    if feature_type is None:
+        feature_type = "building_part" if "building_id" in row else (
+            "segment" if geometry.geom_type.endswith("LineString") and row.get("subtype") else "building"
+        )
+    return feature_type
+
+
+def read_overture(field: str, path: str, bounds) -> SourceResult:
+    """Records intersecting ``bounds`` (lon/lat) from one Overture GeoParquet file."""
+    table = _read(field, path, bounds)
+    box = shapely.box(*bounds)
+    geometries = shapely.from_wkb(table.column("geometry").to_numpy(zero_copy_only=False))
+    rows = table.drop_columns(["geometry"]).to_pylist()
+    buildings: list[BuildingRecord] = []
+    surfaces: list[SurfaceRecord] = []
+    for row, geometry in zip(rows, geometries):
+        if geometry is None or not geometry.intersects(box):
+            continue
+        kind = _kind(row, geometry, path)
+        oid = str(row.get("id"))
+        if kind in ("building", "building_part"):
+            if row.get("is_underground"):
+                continue
+            buildings.append(BuildingRecord(
+                id=oid, footprint=geometry, height_m=row.get("height"), min_height_m=row.get("min_height"),
+                levels=row.get("num_floors"), min_level=row.get("min_floor"), building_class=row.get("class"),
+                is_part=kind == "building_part", has_parts=bool(row.get("has_parts")),
+            ))
+        elif kind == "segment":
+            if row.get("subtype") != "road":
+                continue
+            width = next((rule.get("value") for rule in row.get("width_rules") or [] if rule.get("value")), None)
+            intervals = _flagged_intervals(row.get("road_flags"), ROAD_EXCLUDED_FLAGS)
+            for i, piece in enumerate(_ground_pieces(geometry, intervals)):
+                surfaces.append(SurfaceRecord(f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width))
+        elif kind in ("water", "land_cover", "land_use") and geometry.geom_type.endswith("Polygon"):
+            subtype, cls = row.get("subtype"), row.get("class")
+            if kind == "water" or subtype in WATER_SUBTYPES:
+                surfaces.append(SurfaceRecord(oid, "water", geometry))
+            elif cls in PAVEMENT_CLASSES:
+                surfaces.append(SurfaceRecord(oid, "pavement", geometry))
+            elif subtype in VEGETATION_SUBTYPES or cls in VEGETATION_SUBTYPES:
+                surfaces.append(SurfaceRecord(oid, "vegetation", geometry))
+    provenance = {
+        "provider": "Overture Maps Foundation",
+        "release": _release(path),
+        "licence": ODBL,
+        "attribution": OVERTURE_ATTRIBUTION,
+        "files": file_provenance([path]),
+    }
+    return SourceResult(buildings, surfaces, provenance)

@@ -1,0 +1,205 @@
+"""SceneSpec: the validated, canonical arguments of a scene and its cache key."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from owrt import COMPILER_VERSION
+from owrt.errors import InvalidSpecError
+
+TERRAIN_MODES = ("elevation", "flat", "none")
+MATERIAL_PROFILES = ("itu", "uniform")
+LAYER_MODES = ("auto", "none")
+DEFAULT_MAX_RADIUS_M = 5000.0
+DEFAULT_MAX_TERRAIN_CELLS = 4_000_000
+MIN_TERRAIN_RESOLUTION_M = 0.1
+MAX_TERRAIN_RESOLUTION_M = 100.0
+
+PathArg = str | os.PathLike | Sequence[str | os.PathLike]
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    """Validated scene arguments.
+
+    Layer fields (``buildings``, ``surfaces``, ``terrain_source``) hold either a mode
+    (``"auto"``, ``"none"``) or a tuple of absolute file paths; ``source_ids`` holds the
+    sha256 of every file, which is what the cache key sees (never the path).
+    """
+
+    latitude: float
+    longitude: float
+    radius_m: float
+    buildings: str | tuple[str, ...]
+    surfaces: str | tuple[str, ...]
+    terrain: str
+    terrain_source: str | tuple[str, ...] | None
+    material_profile: str
+    terrain_resolution_m: float
+    storey_height_m: float
+    source_ids: dict = dataclasses.field(default_factory=dict, compare=False)
+
+    def canonical(self) -> dict:
+        """Everything that determines the compiled geometry, as plain JSON data."""
+
+        def layer(name: str):
+            value = getattr(self, name)
+            return value if isinstance(value, str) or value is None else self.source_ids[name]
+
+        return {
+            "compiler_version": COMPILER_VERSION,
+            "latitude": self.latitude,
+            "longitude": self.longitude,
+            "radius_m": self.radius_m,
+            "buildings": layer("buildings"),
+            "surfaces": layer("surfaces"),
+            "terrain": self.terrain,
+            "terrain_source": layer("terrain_source"),
+            "material_profile": self.material_profile,
+            "terrain_resolution_m": self.terrain_resolution_m,
+            "storey_height_m": self.storey_height_m,
+        }
+
+    @property
+    def key(self) -> str:
+        """20 hex digits of the sha256 of the canonical JSON."""
+        text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+    @property
+    def directory_name(self) -> str:
+        """``scene_p43.73600_p7.41900_<key>``: p/m for the sign of each coordinate."""
+
+        def coord(value: float) -> str:
+            return ("p" if value >= 0 else "m") + f"{abs(value):.5f}"
+
+        return f"scene_{coord(self.latitude)}_{coord(self.longitude)}_{self.key}"
+
+
+def _number(field: str, value, low: float, high: float, *, low_open: bool = False) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InvalidSpecError(field, f"must be a number, got {value!r}") from None
+    bracket = "(" if low_open else "["
+    if not math.isfinite(number) or number < low or (low_open and number == low) or number > high:
+        raise InvalidSpecError(field, f"must be in {bracket}{low:g}, {high:g}], got {value!r}")
+    return number
+
+
+def _choice(field: str, value, allowed: Sequence[str]) -> str:
+    if value not in allowed:
+        raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return value
+
+
+def _layer(field: str, value, modes: Sequence[str]) -> str | tuple[str, ...]:
+    """A mode string, or one or more existing files (a directory of tiles counts as a file)."""
+    if isinstance(value, str) and value in modes:
+        return value
+    paths = [value] if isinstance(value, (str, os.PathLike)) else list(value or [])
+    if not paths:
+        raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, modes))} or a path")
+    resolved = []
+    for path in paths:
+        p = Path(path).expanduser()
+        if not p.exists():
+            raise InvalidSpecError(field, f"no such file: {str(path)!r} (or use one of {', '.join(map(repr, modes))})")
+        if not os.access(p, os.R_OK):
+            raise InvalidSpecError(field, f"file not readable: {str(path)!r}")
+        resolved.append(str(p.resolve()))
+    return tuple(resolved)
+
+
+def file_identity(path: str) -> str:
+    """sha256 of a file, or of the sorted names and hashes of a directory's files."""
+    p = Path(path)
+    digest = hashlib.sha256()
+    if p.is_dir():
+        for child in sorted(c for c in p.rglob("*") if c.is_file()):
+            digest.update(child.relative_to(p).as_posix().encode() + b"\0")
+            digest.update(file_identity(str(child)).encode())
+        return digest.hexdigest()
+    with open(p, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def make_spec(
+    latitude,
+    longitude,
+    radius_m,
+    *,
+    buildings: PathArg = "auto",
+    surfaces: PathArg = "auto",
+    terrain: str = "elevation",
+    terrain_source: PathArg = "auto",
+    material_profile: str = "itu",
+    terrain_resolution_m: float | None = None,
+    storey_height_m: float = 3.0,
+    max_radius_m: float = DEFAULT_MAX_RADIUS_M,
+    max_terrain_cells: int = DEFAULT_MAX_TERRAIN_CELLS,
+) -> SceneSpec:
+    """Validate the arguments of a scene; every error names its field and the allowed range.
+
+    ``terrain_resolution_m=None`` picks 1 m, coarser where the square would exceed
+    ``max_terrain_cells``. ``surfaces="auto"`` reuses OpenStreetMap building files
+    (they carry roads, water and land cover too); with ``terrain="none"`` there is no ground,
+    so surfaces are not read and do not enter the key.
+    """
+    latitude = _number("latitude", latitude, -90.0, 90.0)
+    longitude = _number("longitude", longitude, -180.0, 180.0)
+    radius_m = _number("radius_m", radius_m, 0.0, float(max_radius_m), low_open=True)
+    terrain = _choice("terrain", terrain, TERRAIN_MODES)
+    material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
+    storey_height_m = _number("storey_height_m", storey_height_m, 1.0, 10.0)
+    side_m = 2.0 * radius_m
+    finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / math.sqrt(max_terrain_cells))
+    if terrain_resolution_m is None:
+        terrain_resolution_m = max(1.0, finest_m)
+    terrain_resolution_m = _number(
+        "terrain_resolution_m", terrain_resolution_m, MIN_TERRAIN_RESOLUTION_M, MAX_TERRAIN_RESOLUTION_M
+    )
+    if (side_m / terrain_resolution_m) ** 2 > max_terrain_cells:
+        raise InvalidSpecError(
+            "terrain_resolution_m",
+            f"{terrain_resolution_m:g} m gives more than {max_terrain_cells} cells for radius_m={radius_m:g}; "
+            f"use at least {finest_m:.3g} m",
+        )
+    buildings = _layer("buildings", buildings, LAYER_MODES)
+    surfaces = _layer("surfaces", surfaces, LAYER_MODES) if terrain != "none" else "none"
+    if surfaces == "auto" and isinstance(buildings, tuple) and all(_is_osm(p) for p in buildings):
+        surfaces = buildings
+    terrain_source = _layer("terrain_source", terrain_source, ("auto",)) if terrain == "elevation" else None
+    source_ids = {
+        name: [file_identity(p) for p in value]
+        for name, value in (("buildings", buildings), ("surfaces", surfaces), ("terrain_source", terrain_source))
+        if isinstance(value, tuple)
+    }
+    return SceneSpec(
+        latitude=latitude,
+        longitude=longitude,
+        radius_m=radius_m,
+        buildings=buildings,
+        surfaces=surfaces,
+        terrain=terrain,
+        terrain_source=terrain_source,
+        material_profile=material_profile,
+        terrain_resolution_m=terrain_resolution_m,
+        storey_height_m=storey_height_m,
+        source_ids=source_ids,
+    )
+
+
+OSM_SUFFIXES = (".osm", ".osm.pbf", ".pbf", ".osm.gz", ".osm.bz2", ".json", ".json.gz")
+
+
+def _is_osm(path: str) -> bool:
+    return path.lower().endswith(OSM_SUFFIXES)

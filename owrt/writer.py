@@ -1,0 +1,118 @@
+"""Scene directory writer: Sionna XML, binary PLY, JSON sidecars, published atomically."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from owrt.geometry.mesh import Mesh
+from owrt.materials import THICKNESS_M
+
+PLY_FACE = np.dtype([("count", "u1"), ("index", "<i4", (3,))])
+
+
+def write_ply(path: Path, mesh: Mesh) -> None:
+    """Binary little-endian PLY: float32 x, y, z and int32 triangle indices."""
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment written by owrt\n"
+        f"element vertex {len(mesh.vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(mesh.faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    faces = np.empty(len(mesh.faces), dtype=PLY_FACE)
+    faces["count"] = 3
+    faces["index"] = mesh.faces
+    with open(path, "wb") as handle:
+        handle.write(header.encode("ascii"))
+        handle.write(np.ascontiguousarray(mesh.vertices, dtype="<f4").tobytes())
+        handle.write(faces.tobytes())
+
+
+def read_ply(path: Path) -> Mesh:
+    """Read a PLY written by :func:`write_ply`."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    counts = {}
+    for line in data[:end].decode("ascii").splitlines():
+        if line.startswith("element"):
+            _, name, value = line.split()
+            counts[name] = int(value)
+    vertex_bytes = counts["vertex"] * 12
+    vertices = np.frombuffer(data, dtype="<f4", count=counts["vertex"] * 3, offset=end).reshape(-1, 3)
+    faces = np.frombuffer(data, dtype=PLY_FACE, count=counts["face"], offset=end + vertex_bytes)
+    return Mesh(vertices.astype(float), faces["index"].astype(np.int64))
+
+
+def scene_xml(objects: dict[str, dict]) -> str:
+    """Mitsuba/Sionna scene XML; ``objects`` maps object name -> {"file", "material"}."""
+    materials = sorted({o["material"] for o in objects.values()})
+    lines = ['<scene version="2.1.0">']
+    for name in materials:
+        lines.append(f'    <bsdf type="itu-radio-material" id={quoteattr(name)}>')
+        lines.append(f'        <string name="type" value={quoteattr(name.removeprefix("itu_"))}/>')
+        lines.append(f'        <float name="thickness" value="{THICKNESS_M}"/>')
+        lines.append("    </bsdf>")
+    for name, obj in objects.items():
+        lines.append(f'    <shape type="ply" id={quoteattr("mesh-" + name)}>')
+        lines.append(f'        <string name="filename" value={quoteattr(obj["file"])}/>')
+        lines.append('        <boolean name="face_normals" value="true"/>')
+        lines.append(f'        <ref id={quoteattr(obj["material"])} name="bsdf"/>')
+        lines.append("    </shape>")
+    lines.append("</scene>")
+    return "\n".join(lines) + "\n"
+
+
+def write_json(path: Path, data) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n", encoding="utf-8")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(root: Path) -> None:
+    """Delete ``.tmp-*`` directories left by compiles whose process is gone."""
+    for child in root.glob(".tmp-*"):
+        with contextlib.suppress(ValueError, IndexError):
+            if not _pid_alive(int(child.name.split("-")[2])):
+                shutil.rmtree(child, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def staging_directory(root: Path, key: str):
+    """A private directory under ``root`` that is removed unless published."""
+    root.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(root)
+    staging = root / f".tmp-{key}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        yield staging
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def publish(staging: Path, final: Path) -> bool:
+    """Rename ``staging`` to ``final``; False when another process published it first."""
+    for path in sorted(staging.rglob("*"), reverse=True):
+        if path.is_file():
+            with open(path, "rb") as handle:
+                os.fsync(handle.fileno())
+    try:
+        os.rename(staging, final)
+    except OSError:
+        if (final / "scene_info.json").exists():
+            return False
+        raise
+    return True

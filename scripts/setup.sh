@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Set up owrt on a fresh Debian machine; safe to run again (it skips what is done).
+#  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum").
+#  - A virtual environment in .venv with owrt[rt] (sionna-rt 2.2) and the test group.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1; then
+  echo "setup: installing libllvm19 for Mitsuba's LLVM backend" >&2
+  sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq libllvm19 >/dev/null
+fi
+
+[ -x .venv/bin/python ] || python3 -m venv .venv
+stamp=$(sha256sum pyproject.toml | cut -c1-16)
+if [ "$(cat .venv/.owrt-setup 2>/dev/null)" != "$stamp" ]; then
+  echo "setup: installing owrt[rt] and the test group into .venv" >&2
+  .venv/bin/python -m pip install -q --upgrade "pip>=25.1"
+  .venv/bin/python -m pip install -q -e ".[rt]" --group test
+  echo "$stamp" > .venv/.owrt-setup
+fi
