@@ -149,8 +149,15 @@ def terrain_elevation(scene, east, north) -> np.ndarray:
 
 
 def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.0) -> list[float]:
-    """[x, y, z] in the scene frame of a point ``height_agl`` metres above the modelled ground."""
+    """[x, y, z] in the scene frame of the point ``height_agl`` metres above the modelled ground.
+
+    The ground height under (latitude, longitude) is found in the mesh, and the point at that
+    height plus ``height_agl`` is converted exactly, so ``to_geographic`` gives back the same
+    latitude and longitude.
+    """
     frame = scene_frame(scene)
     east, north, _ = frame.to_local(longitude, latitude)
-    ground = float(terrain_elevation(scene, east, north)[0])
-    return [float(east), float(north), ground + float(height_agl)]
+    ground_z = float(terrain_elevation(scene, east, north)[0])
+    _, _, ground_h = frame.to_geographic(east, north, ground_z)
+    x, y, z = frame.to_local(longitude, latitude, float(ground_h) + float(height_agl))
+    return [float(x), float(y), float(z)]

@@ -46,7 +46,7 @@ def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
         for p in polygons
         if p.area >= MIN_AREA_M2 and not p.buffer(-MIN_WIDTH_M / 2).is_empty
     ]
-    changed = changed or len(kept) != len(polygons) or abs(sum(p.area for p in kept) - geometry.area) > 0.01
+    changed = changed or len(kept) != len(polygons) or sum(map(shapely.get_num_coordinates, kept)) != shapely.get_num_coordinates(geometry)
     return kept, changed
 
 

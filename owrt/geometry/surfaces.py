@@ -46,8 +46,10 @@ def sea_polygon(coastlines: list[BaseGeometry], region: Polygon) -> BaseGeometry
     faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(shapely.unary_union([region.exterior, coast]))))
     sea = []
     for face in faces:
-        ring = np.asarray(orient(face, 1.0).exterior.coords)
-        start, end = ring[:-1], ring[1:]
+        oriented = orient(face, 1.0)  # the face lies left of every edge of every ring
+        rings = [np.asarray(r.coords) for r in (oriented.exterior, *oriented.interiors)]
+        start = np.concatenate([r[:-1] for r in rings])
+        end = np.concatenate([r[1:] for r in rings])
         middle = (start + end) / 2
         on_coast = shapely.distance(shapely.points(middle), coast) < 1e-4
         if not on_coast.any():

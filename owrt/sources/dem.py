@@ -93,8 +93,19 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         west, south, east, north = transform_bounds("EPSG:4326", crs, *bounds)
         dx, dy = abs(datasets[0].res[0]), abs(datasets[0].res[1])
         nodata = datasets[0].nodata
+        import shapely
+
+        covered = shapely.union_all([shapely.box(*d.bounds) for d in datasets])
+        if not covered.contains(shapely.box(west, south, east, north)):
+            raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")
+        # bounds on the source's own pixel edges, so that merge copies pixels and never resamples
+        x0, y0 = datasets[0].transform.c, datasets[0].transform.f
+        west = x0 + (math.floor((west - x0) / dx) - margin_px) * dx
+        east = x0 + (math.ceil((east - x0) / dx) + margin_px) * dx
+        north = y0 - (math.floor((y0 - north) / dy) - margin_px) * dy
+        south = y0 - (math.ceil((y0 - south) / dy) + margin_px) * dy
         array, transform = merge(
-            datasets, bounds=(west - margin_px * dx, south - margin_px * dy, east + margin_px * dx, north + margin_px * dy),
+            datasets, bounds=(west, south, east, north), res=(dx, dy),
             nodata=nodata if nodata is not None else -32768, dtype="float64",
         )
     except (rasterio.errors.RasterioError, ValueError) as exc:
@@ -115,7 +126,7 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
 
     def to_pixel(lon, lat):
         x, y = (lon, lat) if project is None else project.transform(lon, lat)
-        col, row = inverse * (x, y)
+        col, row = inverse @ (x, y)
         return np.asarray(row) - 0.5, np.asarray(col) - 0.5
 
     mid_lat = math.radians((bounds[1] + bounds[3]) / 2)

@@ -1,0 +1,129 @@
+"""Real data through each local reader: Overture (Liverpool), Overpass JSON and PBF (San Francisco), terrain files."""
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Polygon
+
+from owrt import rt
+from owrt.compile import compile_scene
+from owrt.errors import SourceDataError
+from owrt.frame import SceneFrame
+from owrt.geometry.mesh import open_edge_count, signed_volume
+from owrt.spec import make_spec
+from tests.conftest import LIVERPOOL, MONACO, SF, data_file, liverpool_options
+from tests.integration.helpers import building_meshes, buildings, ground_hits, info
+
+
+@pytest.fixture(scope="module")
+def liverpool_dir(scene_cache):
+    return compile_scene(make_spec(**liverpool_options()), cache_dir=scene_cache).path
+
+
+def test_liverpool_overture_flat(liverpool_dir):
+    import pyarrow.parquet as pq
+
+    scene = rt.load_scene(liverpool_dir)
+    assert {"terrain-ground", "terrain-pavement"} <= set(scene.objects)
+    table = pq.read_table(data_file("liverpool/overture_buildings_liverpool.parquet"), columns=["id", "height"])
+    heights = dict(zip(table.column("id").to_pylist(), table.column("height").to_pylist()))
+    features = buildings(liverpool_dir)
+    tagged = [f["properties"] for f in features if heights.get(f["properties"]["id"])]
+    assert len(tagged) >= 15
+    for props in tagged:  # flat ground: the roof is exactly the Overture height above z = 0
+        assert props["top_z_m"] == pytest.approx(heights[props["id"]], abs=1e-3)
+        assert props["height_source"] == "height"
+    assert len({p["top_z_m"] for p in tagged}) > 5
+    for _, mesh in building_meshes(liverpool_dir):
+        assert open_edge_count(mesh.faces) == 0 and signed_volume(mesh) > 0
+    provenance = info(liverpool_dir)["provenance"]
+    assert provenance["building_provider"] == "Overture Maps Foundation"
+    roads = json.loads((liverpool_dir / "terrain" / "scene_info.json").read_text())
+    assert roads["surface_source"]["provider"] == "Overture Maps Foundation"
+    assert roads["class_triangle_counts"]["pavement"] > 1000
+    rng = np.random.default_rng(0)
+    assert np.all(ground_hits(liverpool_dir, *rng.uniform(-249, 249, (2, 50_000))) == 1)
+
+
+def overpass_oracle_footprints() -> dict[str, Polygon]:
+    """Building polygons straight from the Overpass JSON (ways and simple multipolygons)."""
+    payload = json.loads(gzip.open(data_file("sf/overpass_sf_parnassus_buildings.json.gz")).read())
+    nodes = {e["id"]: (e["lon"], e["lat"]) for e in payload["elements"] if e["type"] == "node"}
+    ways = {e["id"]: e for e in payload["elements"] if e["type"] == "way"}
+    footprints = {}
+    for way in ways.values():
+        if "building" in way.get("tags", {}) and len(way["nodes"]) >= 4:
+            footprints[f"w{way['id']}"] = Polygon([nodes[n] for n in way["nodes"]])
+    for rel in (e for e in payload["elements"] if e["type"] == "relation"):
+        if "building" in rel.get("tags", {}):
+            rings = {m["role"]: Polygon([nodes[n] for n in ways[m["ref"]]["nodes"]]) for m in rel["members"]}
+            footprints[f"r{rel['id']}"] = rings["outer"]
+    return footprints
+
+
+@pytest.fixture(scope="module")
+def sf_dirs(scene_cache):
+    common = {**SF, "terrain_source": data_file("sf/N37W123_sfbay_srtm1_crop.tif"), "terrain_resolution_m": 2.0}
+    json_dir = compile_scene(make_spec(buildings=data_file("sf/overpass_sf_parnassus_buildings.json.gz"), **common),
+                             cache_dir=scene_cache).path
+    pbf_dir = compile_scene(make_spec(buildings=data_file("sf/sf_parnassus_buildings.osm.pbf"), **common),
+                            cache_dir=scene_cache).path
+    return json_dir, pbf_dir
+
+
+def test_sf_counts_match_an_independent_reading(sf_dirs):
+    json_dir, _ = sf_dirs
+    frame = SceneFrame(SF["latitude"], SF["longitude"], 0.0, SF["radius_m"])
+    region = shapely.box(-250, -250, 250, 250)
+    inside = crossing = 0
+    for footprint in overpass_oracle_footprints().values():
+        local = shapely.transform(footprint, lambda xy: np.column_stack(frame.to_local(xy[:, 0], xy[:, 1])[:2]))
+        inside += local.within(region)
+        crossing += local.intersects(region) and not local.within(region)
+    counts = info(json_dir)["provenance"]["counts"]
+    assert counts["boundary_excluded_building_count"] == crossing > 0
+    assert counts["input_building_count"] == inside + crossing
+    assert counts["exported_building_count"] + counts.get("dropped_invalid_footprint_count", 0) == inside
+    assert counts["height_from_height_count"] > 400  # the SF LiDAR import tags most buildings
+
+
+def test_sf_overpass_json_and_pbf_give_the_same_buildings(sf_dirs):
+    json_dir, pbf_dir = sf_dirs
+    a, b = buildings(json_dir), buildings(pbf_dir)
+    assert [f["properties"] for f in a] == [f["properties"] for f in b]
+    assert (json_dir / "meshes" / "buildings-wall.ply").read_bytes() == (pbf_dir / "meshes" / "buildings-wall.ply").read_bytes()
+    assert info(json_dir)["provenance"]["building_release"] == "2017-10-20T23:50:02Z"
+
+
+@pytest.mark.parametrize("terrain_source", ["monaco/monaco_srtm3_crop.tif", "monaco/terrarium_z13_from_srtm3"])
+def test_other_terrain_formats_compile(terrain_source, tmp_path):
+    spec = make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=data_file(terrain_source),
+                     terrain_resolution_m=5.0)
+    path = compile_scene(spec, cache_dir=tmp_path).path
+    terrain = json.loads((path / "terrain" / "scene_info.json").read_text())
+    low, high = terrain["dem_height_range_m"]
+    assert 0 <= low < 20 and 80 < high < 200  # Monaco: harbour to hillside
+    assert info(path)["provenance"]["warnings"] == ["no buildings in the scene square"]
+
+
+def test_corrupt_and_foreign_files_are_typed_errors(tmp_path):
+    broken = tmp_path / "broken.osm.pbf"
+    broken.write_bytes(b"\x00\x00\x00\x0dnot a pbf at all")
+    with pytest.raises(SourceDataError, match="buildings"):
+        compile_scene(make_spec(**LIVERPOOL, buildings=broken, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c")
+    not_json = tmp_path / "answer.json"
+    not_json.write_text("<html>rate limited</html>")
+    with pytest.raises(SourceDataError, match="Overpass"):
+        compile_scene(make_spec(**LIVERPOOL, buildings=not_json, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c")
+    tile_dir = tmp_path / "tiles"
+    tile_dir.mkdir()
+    (tile_dir / "13_4264_2986.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    with pytest.raises(SourceDataError, match="terrain_source"):
+        compile_scene(make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=tile_dir), cache_dir=tmp_path / "c")
+    far_dem = data_file("sf/osmnx_elevation1.tif")
+    with pytest.raises(SourceDataError, match="does not cover"):
+        compile_scene(make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=far_dem), cache_dir=tmp_path / "c")
+    assert not list((tmp_path / "c").glob("scene_*")) and not list((tmp_path / "c").glob(".tmp-*"))

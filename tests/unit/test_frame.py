@@ -1,0 +1,55 @@
+"""The frame against an independent oracle: geocentric coordinates rotated into east-north-up."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pyproj import Transformer
+
+from owrt.frame import SceneFrame
+
+GEOCENTRIC = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+
+
+def enu_oracle(frame: SceneFrame, lon, lat, h):
+    """ENU by the textbook rotation of ECEF differences (not the PROJ topocentric step)."""
+    x0 = np.array(GEOCENTRIC.transform(frame.longitude, frame.latitude, frame.height_m))
+    x = np.array(GEOCENTRIC.transform(lon, lat, h))
+    phi, lam = np.radians(frame.latitude), np.radians(frame.longitude)
+    rotation = np.array([
+        [-np.sin(lam), np.cos(lam), 0],
+        [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
+        [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
+    ])
+    return rotation @ (x - x0)
+
+
+centres = st.tuples(st.floats(-89, 89), st.floats(-180, 180), st.floats(-100, 3000))
+offsets = st.tuples(st.floats(-5000, 5000), st.floats(-5000, 5000), st.floats(-500, 500))
+
+
+@settings(max_examples=200, deadline=None)
+@given(centres, offsets)
+def test_round_trip_within_a_millimetre(centre, offset):
+    frame = SceneFrame(*centre, radius_m=5000.0)
+    lon, lat, h = frame.to_geographic(*offset)
+    back = np.array(frame.to_local(lon, lat, h))
+    assert np.all(np.abs(back - np.array(offset)) < 1e-3)
+
+
+@settings(max_examples=100, deadline=None)
+@given(centres, offsets)
+def test_local_coordinates_match_the_rotation_oracle(centre, offset):
+    frame = SceneFrame(*centre, radius_m=5000.0)
+    lon, lat, h = frame.to_geographic(*offset)
+    assert np.allclose(enu_oracle(frame, lon, lat, h), offset, atol=1e-3)
+
+
+def test_centre_is_origin_and_bounds_enclose_the_square():
+    frame = SceneFrame(43.736, 7.419, 49.6, 250.0)
+    assert np.allclose(frame.to_local(7.419, 43.736, 49.6), 0, atol=1e-9)
+    west, south, east, north = frame.lonlat_bounds()
+    corners = frame.to_geographic([-250, 250, 250, -250], [-250, -250, 250, 250])
+    assert west <= corners[0].min() and east >= corners[0].max()
+    assert south <= corners[1].min() and north >= corners[1].max()
+    # one degree of latitude is about 111.1 km here: 500 m is about 0.0045 degrees
+    assert abs((north - south) - 500 / 111_100) < 1e-4

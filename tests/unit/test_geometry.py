@@ -1,0 +1,133 @@
+"""Pure geometry: closed outward prisms, footprint repair, the terrain grid, the sea side."""
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from shapely.geometry import LineString, Polygon
+
+from owrt.geometry.buildings import extrude, resolve_heights
+from owrt.geometry.footprints import repair, square
+from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
+from owrt.geometry.surfaces import classify, road_width_m, sea_polygon
+from owrt.geometry.terrain import TerrainGrid
+from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
+from owrt.sources.dem import fill_voids
+
+
+def star(n: int, radii: list[float], hole: float | None) -> Polygon:
+    angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    outer = [(r * np.cos(a), r * np.sin(a)) for a, r in zip(angles, radii)]
+    holes = [] if hole is None else [[(hole * np.cos(a), hole * np.sin(a)) for a in angles[::-1]]]
+    return Polygon(outer, holes)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(3, 24).flatmap(lambda n: st.tuples(st.just(n), st.lists(st.floats(5, 30), min_size=n, max_size=n))),
+    st.booleans(),
+    st.floats(-50, 50),
+    st.floats(1, 200),
+)
+def test_extruded_prism_is_closed_and_outward(shape, with_hole, base, height):
+    n, radii = shape
+    polygon = star(n, radii, 2.0 if with_hole else None)
+    [clean], _ = repair(polygon)
+    mesh, roof = extrude(clean, base, base + height)
+    assert open_edge_count(mesh.faces) == 0
+    assert signed_volume(mesh) == pytest.approx(clean.area * height, rel=1e-9)
+    normals = mesh.face_normals()
+    assert np.all(normals[roof][:, 2] > 0)
+    # walls are vertical and face away from the footprint interior
+    wall = ~roof & (np.abs(normals[:, 2]) < 1e-9)
+    centres = mesh.vertices[mesh.faces[wall]].mean(axis=1)
+    outside = shapely.points(centres[:, :2] + 1e-3 * normals[wall][:, :2] / np.linalg.norm(normals[wall][:, :2], axis=1)[:, None])
+    assert not shapely.contains(clean, outside).any()
+
+
+def test_repair_fixes_bow_tie_duplicates_and_drops_slivers():
+    bow_tie = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
+    parts, changed = repair(bow_tie)
+    assert changed and len(parts) == 2 and sum(p.area for p in parts) == pytest.approx(50)
+    duplicated = Polygon([(0, 0), (0, 0), (10, 0), (10, 0.0000001), (10, 10), (0, 10)])
+    [part], _ = repair(duplicated)
+    assert len(part.exterior.coords) == 5
+    sliver = Polygon([(0, 0), (40, 0), (40, 0.2), (0, 0.2)])
+    assert repair(sliver) == ([], True)
+    courtyard = star(8, [20] * 8, 8.0)
+    [kept], changed = repair(courtyard)
+    assert not changed and len(kept.interiors) == 1
+    mesh, _ = extrude(kept, 0, 10)
+    assert open_edge_count(mesh.faces) == 0
+
+
+def test_heights_from_tag_levels_or_class():
+    tagged = resolve_heights(BuildingRecord("a", None, height_m=21.0, levels=2), 3.0)
+    assert (tagged.height_m, tagged.height_source) == (21.0, "height")
+    levels = resolve_heights(BuildingRecord("b", None, levels=4, min_level=1), 3.0)
+    assert (levels.height_m, levels.height_source, levels.min_height_m) == (12.0, "levels", 3.0)
+    house = resolve_heights(BuildingRecord("c", None, building_class="house"), 3.0)
+    assert (house.height_m, house.height_source) == (6.0, "class_default")
+
+
+@pytest.mark.parametrize(("text", "metres"), [("12", 12.0), ("12.5 m", 12.5), ("3,5", 3.5), ("40 ft", 12.192),
+                                              ("40'", 12.192), ("tall", None), ("-3", None)])
+def test_parse_length(text, metres):
+    assert parse_length_m(text) == (pytest.approx(metres) if metres is not None else None)
+
+
+def test_grid_height_is_the_mesh_surface():
+    rng = np.random.default_rng(1)
+    grid = TerrainGrid(10.0, 4, rng.normal(0, 5, (5, 5)))
+    mesh = grid.mesh()
+    assert np.allclose(grid.height_at(mesh.vertices[:, 0], mesh.vertices[:, 1]), mesh.vertices[:, 2])
+    assert np.all(mesh.face_normals()[:, 2] > 0)
+    # inside each triangle the height is the barycentric mix of its corners
+    weights = rng.dirichlet([1, 1, 1], size=len(mesh.faces))
+    corners = mesh.vertices[mesh.faces]
+    points = np.einsum("fk,fkd->fd", weights, corners)
+    assert np.allclose(grid.height_at(points[:, 0], points[:, 1]), points[:, 2])
+    east, north = grid.face_centroids()
+    assert np.allclose(np.column_stack([east, north]), corners.mean(axis=1)[:, :2])
+
+
+def test_sea_lies_right_of_the_coastline():
+    region = square(100.0)
+    # walking north along x = 20: land (left) is west, sea (right) is east
+    coast = LineString([(20, -150), (20, 150)])
+    sea = sea_polygon([coast], region)
+    assert sea.area == pytest.approx(80 * 200)
+    assert sea.contains(shapely.Point(60, 0)) and not sea.contains(shapely.Point(-60, 0))
+    reversed_sea = sea_polygon([LineString(coast.coords[::-1])], region)
+    assert reversed_sea.area == pytest.approx(120 * 200)
+    island = LineString([(0, 0), (0, 30), (-30, 30), (-30, 0), (0, 0)])  # counter-clockwise: land inside
+    assert sea_polygon([island], region).area == pytest.approx(200 * 200 - 900)
+    lagoon = LineString(island.coords[::-1])  # clockwise: the sea is inside
+    assert sea_polygon([lagoon], region).area == pytest.approx(900)
+
+
+def test_road_width_sources_and_class_priority():
+    assert road_width_m(SurfaceRecord("a", "road", None, "primary", width_m=7.0)) == (7.0, "width")
+    assert road_width_m(SurfaceRecord("b", "road", None, "primary", lanes=2)) == (6.5, "lanes")
+    assert road_width_m(SurfaceRecord("c", "road", None, "footway")) == (2.0, "class_default")
+    polygons = {"vegetation": shapely.box(0, 0, 10, 10), "pavement": shapely.box(5, 0, 10, 10), "water": shapely.box(8, 0, 10, 10)}
+    assert classify(np.array([1, 6, 9, 20.0]), np.array([5, 5, 5, 5.0]), polygons).tolist() == [1, 2, 3, 0]
+
+
+def test_fill_voids_uses_neighbours_and_counts():
+    z = np.arange(25, dtype=float).reshape(5, 5)
+    void = np.zeros_like(z, dtype=bool)
+    void[2, 2] = void[0, 0] = True
+    filled, count = fill_voids(z, void)
+    assert count == 2
+    assert filled[2, 2] == pytest.approx(12.0)  # mean of a linear ramp's neighbours
+    assert not np.isnan(filled).any()
+
+
+def test_mesh_concat_keeps_meshes_apart():
+    a, _ = extrude(shapely.box(0, 0, 1, 1), 0, 1)
+    b, _ = extrude(shapely.box(5, 5, 6, 6), 0, 2)
+    both = Mesh.concat([a, b])
+    assert open_edge_count(both.faces) == 0
+    assert signed_volume(both) == pytest.approx(3.0)
