@@ -238,6 +238,7 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
     def add(name: str, surface: str, mesh: Mesh) -> None:
         if len(mesh.faces):
             write_ply(out / "meshes" / f"{name}.ply", mesh)
+            stage("write", f"meshes/{name}.ply: {len(mesh.faces)} triangles")
             objects[name] = {
                 "file": f"meshes/{name}.ply", "material": material_for(spec.material_profile, surface),
                 "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)),
