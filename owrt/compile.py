@@ -101,9 +101,8 @@ def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
     """The frame, the terrain grid with heights in it, the class of every triangle, and facts."""
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     region = square(spec.radius_m)
-    for record in surfaces.surfaces:
-        record.geometry = to_local(record.geometry, frame0)
-    polygons, counts, sea = class_polygons(surfaces.surfaces, region)
+    local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in surfaces.surfaces]
+    polygons, counts, sea = class_polygons(local, region)
     grid = TerrainGrid.flat(spec.radius_m, spec.terrain_resolution_m)
     codes = classify(*grid.face_centroids(), polygons)
     facts = {"surface_counts": counts}
@@ -139,12 +138,11 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: TerrainGrid | 
             counts[f"boundary_excluded_{kind}_count"] += 1
             continue
         kept.append((record, local))
-    part_points = shapely.points([shapely.get_coordinates(local.representative_point())[0]
-                                  for r, local in kept if r.is_part]) if any(r.is_part for r, _ in kept) else None
+    part_points = np.array([local.representative_point().coords[0] for r, local in kept if r.is_part]).reshape(-1, 2)
     walls, roofs, features = [], [], []
     wall_faces = roof_faces = 0
     for record, local in kept:
-        if not record.is_part and part_points is not None and shapely.contains_xy(local, *shapely.get_coordinates(part_points).T).any():
+        if not record.is_part and shapely.contains_xy(local, part_points[:, 0], part_points[:, 1]).any():
             counts["outline_replaced_by_parts_count"] += 1
             continue
         polygons, changed = repair(local)

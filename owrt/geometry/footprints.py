@@ -37,10 +37,7 @@ def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
     snapped = shapely.remove_repeated_points(snapped, GRID_M)
     if not snapped.is_valid:
         snapped, changed = shapely.make_valid(snapped), True
-    polygons = [g for g in shapely.get_parts(snapped) if isinstance(g, Polygon)]
-    for g in shapely.get_parts(snapped):
-        if isinstance(g, (MultiPolygon, shapely.GeometryCollection)):
-            polygons.extend(p for p in shapely.get_parts(g) if isinstance(p, Polygon))
+    polygons = _polygons(snapped)
     kept = [
         orient(p, 1.0)
         for p in polygons
@@ -48,6 +45,15 @@ def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
     ]
     changed = changed or len(kept) != len(polygons) or sum(map(shapely.get_num_coordinates, kept)) != shapely.get_num_coordinates(geometry)
     return kept, changed
+
+
+def _polygons(geometry: BaseGeometry) -> list[Polygon]:
+    """The polygons inside any nesting of multi-geometries and collections."""
+    if isinstance(geometry, Polygon):
+        return [geometry]
+    if isinstance(geometry, (MultiPolygon, shapely.GeometryCollection)):
+        return [p for part in geometry.geoms for p in _polygons(part)]
+    return []
 
 
 def square(radius_m: float) -> Polygon:

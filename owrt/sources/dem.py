@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import shapely
 from scipy import ndimage
 
 from owrt.errors import SourceDataError
@@ -93,8 +94,6 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         west, south, east, north = transform_bounds("EPSG:4326", crs, *bounds)
         dx, dy = abs(datasets[0].res[0]), abs(datasets[0].res[1])
         nodata = datasets[0].nodata
-        import shapely
-
         covered = shapely.union_all([shapely.box(*d.bounds) for d in datasets])
         if not covered.contains(shapely.box(west, south, east, north)):
             raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")

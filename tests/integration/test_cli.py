@@ -45,3 +45,16 @@ def test_unreadable_source_exits_3(tmp_path):
 def test_auto_sources_say_what_to_pass(tmp_path):
     done = owrt(*BASE, "--terrain-source", str(data_file("monaco/N43E007.hgt.zip")), "--output", str(tmp_path))
     assert done.returncode == 3 and "buildings: network sources are not available" in done.stderr
+
+
+def test_liverpool_compiles_from_the_cli_and_loads_in_plain_sionna(tmp_path):
+    import sionna.rt
+
+    done = owrt(
+        "--lat", "53.40625", "--lon", "-2.98775", "--radius", "250", "--terrain", "flat",
+        "--buildings", str(data_file("liverpool/overture_buildings_liverpool.parquet")),
+        "--surfaces", str(data_file("liverpool/overture_segments_liverpool.parquet")), "--output", str(tmp_path),
+    )
+    assert done.returncode == 0, done.stderr
+    scene = sionna.rt.load_scene(str(tmp_path / done.stdout.strip().split("/")[-1] / "scene.xml"))
+    assert len(scene.objects) >= 2

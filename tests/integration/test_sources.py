@@ -127,3 +127,53 @@ def test_corrupt_and_foreign_files_are_typed_errors(tmp_path):
     with pytest.raises(SourceDataError, match="does not cover"):
         compile_scene(make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=far_dem), cache_dir=tmp_path / "c")
     assert not list((tmp_path / "c").glob("scene_*")) and not list((tmp_path / "c").glob(".tmp-*"))
+
+
+@pytest.mark.parametrize(
+    ("relative", "bounds"),
+    [
+        ("overture/overture_buildings_mayen_koblenz.parquet", (7.39, 50.34, 7.40, 50.35)),  # release 2024-07-22
+        ("overture/overture_buildings_boston3.parquet", (-71.1, 42.3, -71.0, 42.4)),  # geoarrow.wkb extension type
+    ],
+)
+def test_overture_releases_and_encodings_read_alike(relative, bounds):
+    import pyarrow.parquet as pq
+
+    from owrt.sources.overture import read_overture
+
+    table = pq.read_table(data_file(relative), columns=["height", "class"])
+    result = read_overture("buildings", str(data_file(relative)), bounds)
+    assert len(result.buildings) == table.num_rows
+    assert sum(b.height_m is not None for b in result.buildings) == table.num_rows - table.column("height").null_count
+    assert sum(b.building_class is not None for b in result.buildings) == table.num_rows - table.column("class").null_count
+    assert all(b.footprint.area > 0 for b in result.buildings)
+
+
+def test_overture_bridges_and_tunnels_are_not_ground():
+    import pyarrow.parquet as pq
+    from shapely import wkb
+
+    from owrt.sources.overture import read_overture
+
+    path = data_file("liverpool/overture_segments_liverpool.parquet")
+    table = pq.read_table(path)
+    rows = table.to_pylist()
+    flagged = next(r for r in rows if r["road_flags"] and len(r["road_flags"]) >= 3)
+    result = read_overture("surfaces", str(path), (-3.0, 53.40, -2.98, 53.41))
+    pieces = [s for s in result.surfaces if s.id.startswith(flagged["id"] + ":")]
+    excluded = sum(b - a for a, b in (rule["between"] for rule in flagged["road_flags"]))
+    line = wkb.loads(flagged["geometry"])
+    assert sum(p.geometry.length for p in pieces) == pytest.approx(line.length * (1 - excluded), rel=1e-6)
+
+
+def test_dem_voids_are_filled_and_counted(tmp_path):
+    # monaco_srtm3_crop.tif keeps SRTM voids on the cliffs, e.g. at 43.7592 N 7.4292 E
+    spec = make_spec(43.7592, 7.4292, 150.0, buildings="none", surfaces="none",
+                     terrain_source=data_file("monaco/monaco_srtm3_crop.tif"), terrain_resolution_m=5.0)
+    path = compile_scene(spec, cache_dir=tmp_path).path
+    terrain = json.loads((path / "terrain" / "scene_info.json").read_text())
+    voids = terrain["terrain_source"]["void_filled_count"]
+    assert voids >= 4
+    assert f"{voids} elevation voids filled from their neighbours" in info(path)["provenance"]["warnings"]
+    low, high = terrain["dem_height_range_m"]
+    assert 200 < low < high < 800  # filled from neighbours, nowhere near -32768
