@@ -22,7 +22,7 @@ from owrt.geometry import buildings as bld
 from owrt.geometry.footprints import repair, square, to_local
 from owrt.geometry.mesh import Mesh
 from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify
-from owrt.geometry.terrain import TerrainGrid
+from owrt.geometry.grid import Grid
 from owrt.materials import material_for
 from owrt.sources import SourceResult, read_layer
 from owrt.sources.dem import Dem, read_dem
@@ -103,7 +103,7 @@ def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
     region = square(spec.radius_m)
     local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in surfaces.surfaces]
     polygons, counts, sea = class_polygons(local, region)
-    grid = TerrainGrid.flat(spec.radius_m, spec.terrain_resolution_m)
+    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m)
     codes = classify(*grid.face_centroids(), polygons)
     facts = {"surface_counts": counts}
     if dem is None:
@@ -116,14 +116,14 @@ def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
         at_sea = np.unique(grid.faces()[sea_faces])
         h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain
         facts["sea_vertex_count"] = int(len(at_sea))
-    centre_h = float(TerrainGrid(spec.radius_m, grid.cells, h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
+    centre_h = float(dataclasses.replace(grid, heights_m=h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
     frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
     grid.heights_m = np.asarray(frame.to_local(lon, lat, h)[2]).reshape(grid.heights_m.shape)
     facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
     return frame, grid, codes, facts
 
 
-def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: TerrainGrid | None):
+def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
     """Wall and roof meshes, one GeoJSON feature per exported building, and the counts."""
     region = square(spec.radius_m)
     counts: collections.Counter = collections.Counter()

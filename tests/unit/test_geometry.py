@@ -11,7 +11,7 @@ from owrt.geometry.buildings import extrude, resolve_heights
 from owrt.geometry.footprints import repair, square
 from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
 from owrt.geometry.surfaces import classify, road_width_m, sea_polygon
-from owrt.geometry.terrain import TerrainGrid
+from owrt.geometry.grid import Grid
 from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
 from owrt.sources.dem import fill_voids
 
@@ -79,7 +79,7 @@ def test_parse_length(text, metres):
 
 def test_grid_height_is_the_mesh_surface():
     rng = np.random.default_rng(1)
-    grid = TerrainGrid(10.0, 4, rng.normal(0, 5, (5, 5)))
+    grid = Grid(-10.0, 5.0, 4, rng.normal(0, 5, (5, 5)))
     mesh = grid.mesh()
     assert np.allclose(grid.height_at(mesh.vertices[:, 0], mesh.vertices[:, 1]), mesh.vertices[:, 2])
     assert np.all(mesh.face_normals()[:, 2] > 0)

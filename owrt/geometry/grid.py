@@ -1,4 +1,4 @@
-"""The terrain grid: a regular triangulation of the scene square with heights in the frame."""
+"""A regular triangulated grid: the terrain mesh and the measurement surface share its layout."""
 
 from __future__ import annotations
 
@@ -11,29 +11,34 @@ from owrt.geometry.mesh import Mesh
 
 
 @dataclasses.dataclass
-class TerrainGrid:
-    """``cells`` x ``cells`` squares over [-radius_m, radius_m]^2, two triangles each.
+class Grid:
+    """``cells`` x ``cells`` squares of ``spacing_m`` from (``origin_m``, ``origin_m``), two triangles each.
 
-    ``heights_m[i, j]`` is z at east = -r + j * spacing, north = -r + i * spacing (rows run
-    south to north). Cell (i, j) holds triangles (v00, v01, v11) and (v00, v11, v10).
+    ``heights_m[i, j]`` is z at east = origin + j * spacing, north = origin + i * spacing (rows
+    run south to north, columns west to east). Cell k = i * cells + j holds triangles 2k =
+    (v00, v01, v11) and 2k + 1 = (v00, v11, v10), counter-clockwise seen from above.
     """
 
-    radius_m: float
+    origin_m: float
+    spacing_m: float
     cells: int
     heights_m: np.ndarray
 
     @classmethod
-    def flat(cls, radius_m: float, resolution_m: float) -> "TerrainGrid":
+    def spanning(cls, radius_m: float, resolution_m: float) -> "Grid":
+        """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``."""
         cells = max(1, math.ceil(round(2 * radius_m / resolution_m, 9)))
-        return cls(radius_m, cells, np.zeros((cells + 1, cells + 1)))
+        return cls(-radius_m, 2 * radius_m / cells, cells, np.zeros((cells + 1, cells + 1)))
 
-    @property
-    def spacing_m(self) -> float:
-        return 2 * self.radius_m / self.cells
+    @classmethod
+    def covering(cls, radius_m: float, cell_size_m: float) -> "Grid":
+        """A flat grid of exactly ``cell_size_m`` from the south-west corner, ceil(2r / cell) cells a side."""
+        cells = max(1, math.ceil(round(2 * radius_m / cell_size_m, 9)))
+        return cls(-radius_m, cell_size_m, cells, np.zeros((cells + 1, cells + 1)))
 
     def axis_m(self) -> np.ndarray:
         """Vertex coordinates along one axis, west to east (and south to north)."""
-        return -self.radius_m + np.arange(self.cells + 1) * self.spacing_m
+        return self.origin_m + np.arange(self.cells + 1) * self.spacing_m
 
     def vertex_coordinates(self) -> tuple[np.ndarray, np.ndarray]:
         """(east, north) of every vertex, flattened row by row."""
@@ -41,12 +46,18 @@ class TerrainGrid:
         return east.ravel(), north.ravel()
 
     def faces(self) -> np.ndarray:
-        """All triangles, counter-clockwise seen from above; cell k owns faces 2k and 2k + 1."""
+        """All triangles in cell order, two per cell."""
         n = self.cells
         i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
         v00 = (i * (n + 1) + j).ravel()
         v01, v10, v11 = v00 + 1, v00 + n + 1, v00 + n + 2
         return np.stack([np.stack([v00, v01, v11], 1), np.stack([v00, v11, v10], 1)], 1).reshape(-1, 3)
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(east, north) of every cell's centre, in cell order."""
+        axis = self.axis_m()[:-1] + self.spacing_m / 2
+        east, north = np.meshgrid(axis, axis)
+        return east.ravel(), north.ravel()
 
     def face_centroids(self) -> tuple[np.ndarray, np.ndarray]:
         """(east, north) of every triangle's centroid, in face order."""
@@ -64,8 +75,8 @@ class TerrainGrid:
     def height_at(self, east, north) -> np.ndarray:
         """z of the triangulated surface at (east, north), exactly as the mesh has it."""
         s, n, z = self.spacing_m, self.cells, self.heights_m
-        u = (np.asarray(east, float) + self.radius_m) / s
-        v = (np.asarray(north, float) + self.radius_m) / s
+        u = (np.asarray(east, float) - self.origin_m) / s
+        v = (np.asarray(north, float) - self.origin_m) / s
         j = np.clip(np.floor(u).astype(int), 0, n - 1)
         i = np.clip(np.floor(v).astype(int), 0, n - 1)
         fx, fy = u - j, v - i
