@@ -1,4 +1,4 @@
-"""Command line: ``owrt scene compile``."""
+"""Command line: ``owrt scene compile`` and ``owrt radiomap``."""
 
 from __future__ import annotations
 
@@ -33,6 +33,26 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--storey-height", type=float, default=3.0, help="metres per level")
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
     compile_.add_argument("--quiet", action="store_true", help="print only the scene directory")
+
+    radio = commands.add_parser("radiomap", help="a terrain-following radio map of a compiled scene as a GeoTIFF")
+    radio.add_argument("--scene", required=True, help="a compiled scene directory")
+    radio.add_argument("--tx-lat", type=float, action="append", required=True, help="transmitter latitude (repeat per transmitter)")
+    radio.add_argument("--tx-lon", type=float, action="append", required=True, help="transmitter longitude")
+    radio.add_argument("--tx-height-agl", type=float, action="append", required=True, help="transmitter height above ground, m")
+    radio.add_argument("--power-dbm", type=float, action="append", default=None, help="transmit power, dBm (one, or one per transmitter)")
+    radio.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz (e.g. 3.5e9)")
+    radio.add_argument("--cell-size", type=float, default=5.0, help="measurement cell size, m")
+    radio.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
+    radio.add_argument("--samples", type=float, default=1e6, help="rays per transmitter")
+    radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
+    radio.add_argument("--seed", type=int, default=42)
+    radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
+    radio.add_argument("--polarization", default="V", help="V | H: isotropic antennas of this polarization")
+    radio.add_argument("--device", default="auto", help="auto | cuda | cpu")
+    radio.add_argument("--crs", default=None, help="reproject the GeoTIFF, e.g. EPSG:4326 (default: the scene's own CRS)")
+    radio.add_argument("--output", required=True, help="the GeoTIFF to write")
+    radio.add_argument("--png", default=None, help="also write a PNG map here")
+    radio.add_argument("--stats", default=None, help="also write statistics JSON here")
     return parser
 
 
@@ -64,12 +84,54 @@ def _compile(args) -> int:
     return 0
 
 
+def _radiomap(args) -> int:
+    import json
+
+    from owrt import radiomap, rt
+
+    count = len(args.tx_lat)
+    if not len(args.tx_lon) == len(args.tx_height_agl) == count:
+        raise InvalidSpecError("tx-lon", "give --tx-lat, --tx-lon and --tx-height-agl once per transmitter")
+    powers = args.power_dbm or [30.0]
+    if len(powers) not in (1, count):
+        raise InvalidSpecError("power-dbm", f"give one value or {count}, got {len(powers)}")
+    if not float(args.samples).is_integer():
+        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
+    started = time.perf_counter()
+
+    def step(message: str) -> None:
+        print(f"[{time.perf_counter() - started:7.2f} s] {message}", file=sys.stderr, flush=True)
+
+    step(f"loading {args.scene}")
+    scene = rt.load_scene(args.scene, device=args.device)
+    for i in range(count):
+        rt.add_transmitter(scene, f"tx{i}", latitude=args.tx_lat[i], longitude=args.tx_lon[i],
+                           height_agl=args.tx_height_agl[i], power_dbm=powers[i if len(powers) > 1 else 0],
+                           polarization=args.polarization)
+    step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each, depth {args.max_depth}")
+    radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,
+                                     height=args.rx_height, samples_per_tx=int(args.samples),
+                                     max_depth=args.max_depth, seed=args.seed)
+    step(f"writing {args.output}")
+    radiomap.write_geotiff(scene, radio_map, args.output, metric=args.metric, crs=args.crs)
+    if args.png:
+        radiomap.write_png(scene, radio_map, args.png, metric=args.metric)
+    stats = radiomap.statistics(scene, radio_map, metric=args.metric)
+    if args.stats:
+        with open(args.stats, "w") as handle:
+            json.dump(stats, handle, indent=2)
+    strongest = stats["bands"]["strongest"]
+    step(f"covered {strongest['covered_fraction']:.1%}" + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else ""))
+    print(args.output)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (2 bad input, 3 source problem, 1 other failure)."""
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return _compile(args)
+        return _compile(args) if args.command == "scene" else _radiomap(args)
     except InvalidSpecError as exc:
         print(f"owrt: invalid input: {exc}", file=sys.stderr)
         return EXIT_INVALID

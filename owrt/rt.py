@@ -161,3 +161,163 @@ def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.
     _, _, ground_h = frame.to_geographic(east, north, ground_z)
     x, y, z = frame.to_local(longitude, latitude, float(ground_h) + float(height_agl))
     return [float(x), float(y), float(z)]
+
+
+MEASUREMENT_PREFIX = "owrt-measurement-"
+_radio_map_runs: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
+    """A ``mi.Mesh`` draped ``height`` metres above the modelled ground, for RadioMapSolver.
+
+    The layout is that of :mod:`owrt.measurement` (rows south to north, cell k owns triangles
+    2k and 2k + 1); the mesh and a JSON sidecar stating the layout and the cells inside
+    building footprints are stored in the scene's ``measurement/`` folder.
+    """
+    from owrt import measurement
+
+    directory = scene_path(scene)
+    frame = scene_frame(scene)
+    cell_size, height = measurement.validate(frame.radius_m, cell_size, height)
+    grid = measurement.SurfaceLayout(frame.radius_m, cell_size, height, np.zeros(0, bool)).grid()
+    east, north = grid.vertex_coordinates()
+    limit = frame.radius_m
+    ground = terrain_elevation(scene, np.clip(east, -limit, limit), np.clip(north, -limit, limit))
+    grid.heights_m = (ground + height).reshape(grid.heights_m.shape)
+    layout = measurement.SurfaceLayout(
+        frame.radius_m, cell_size, height,
+        measurement.in_building_cells(grid, measurement.building_footprints(directory, frame)),
+    )
+    mesh = grid.mesh()
+    measurement.store(directory, layout, mesh)
+    return _mitsuba_mesh(MEASUREMENT_PREFIX + layout.name, mesh)
+
+
+def _mitsuba_mesh(name: str, mesh):
+    import mitsuba as mi
+
+    result = mi.Mesh(name, len(mesh.vertices), len(mesh.faces))
+    params = mi.traverse(result)
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.vertices, dtype=np.float32).ravel())
+    params["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, dtype=np.uint32).ravel())
+    params.update()
+    result.set_id(name)
+    return result
+
+
+def check_frequency(scene, frequency_hz: float) -> None:
+    """Raise :class:`InvalidSpecError` when a material of the scene has no ITU model at ``frequency_hz``."""
+    from sionna.rt.radio_materials.itu import ITU_MATERIALS_PROPERTIES
+
+    try:
+        frequency_hz = float(frequency_hz)
+    except (TypeError, ValueError):
+        raise InvalidSpecError("frequency_hz", f"must be a number, got {frequency_hz!r}") from None
+    if not np.isfinite(frequency_hz) or frequency_hz <= 0:
+        raise InvalidSpecError("frequency_hz", f"must be a positive number of hertz, got {frequency_hz!r}")
+    ghz = frequency_hz / 1e9
+    for material in sorted({o.radio_material for o in scene.objects.values()}, key=lambda m: m.name):
+        ranges = ITU_MATERIALS_PROPERTIES.get(getattr(material, "itu_type", None) or "", {})
+        if ranges and not any(low <= ghz <= high for low, high in ranges):
+            allowed = ", ".join(f"{low:g}-{high:g} GHz" for low, high in sorted(ranges))
+            raise InvalidSpecError(
+                "frequency_hz", f"{ghz:g} GHz is outside the ITU-R P.2040 range of {material.name} ({allowed})"
+            )
+
+
+def compute_radio_map(
+    scene, *, frequency_hz: float, cell_size: float, height: float = 1.5,
+    samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, **solver_options,
+):
+    """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
+
+    Checks the frequency against every material first, sets ``scene.frequency``, and records
+    the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``.
+    """
+    import sionna.rt
+
+    check_frequency(scene, frequency_hz)
+    if not scene.transmitters:
+        raise InvalidSpecError("transmitters", "the scene has no transmitter")
+    for field, value, low in (("samples_per_tx", samples_per_tx, 1), ("max_depth", max_depth, 0), ("seed", seed, 0)):
+        if not isinstance(value, (int, np.integer)) or value < low:
+            raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
+    scene.frequency = float(frequency_hz)
+    surface = measurement_surface(scene, cell_size=cell_size, height=height)
+    radio_map = sionna.rt.RadioMapSolver()(
+        scene, measurement_surface=surface, samples_per_tx=int(samples_per_tx), max_depth=int(max_depth),
+        seed=int(seed), **solver_options,
+    )
+    _radio_map_runs[radio_map] = {
+        "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
+        "seed": int(seed), "cell_size_m": float(cell_size), "height_agl_m": float(height),
+        **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
+    }
+    return radio_map
+
+
+def radio_map_run(radio_map) -> dict:
+    """The settings :func:`compute_radio_map` used (empty for a map solved elsewhere)."""
+    return dict(_radio_map_runs.get(radio_map, {}))
+
+
+def radio_map_values(radio_map, metric: str) -> np.ndarray:
+    """A copy of ``path_gain`` (linear), ``rss`` (W) or ``sinr`` (linear): [transmitters, triangles].
+
+    Always a copy: on the LLVM variant ``.numpy()`` shares memory with Sionna's tensor.
+    """
+    if metric not in ("path_gain", "rss", "sinr"):
+        raise InvalidSpecError("metric", f"must be one of 'path_gain', 'rss', 'sinr', got {metric!r}")
+    return np.array(getattr(radio_map, metric).numpy(), dtype=np.float64, copy=True)
+
+
+def surface_name(radio_map) -> str:
+    """The stored measurement surface a radio map was solved on."""
+    name = radio_map.measurement_surface.id()
+    if not name.startswith(MEASUREMENT_PREFIX):
+        raise InvalidSpecError("radio_map", "was not solved on an owrt.rt.measurement_surface")
+    return name.removeprefix(MEASUREMENT_PREFIX)
+
+
+def transmitters(scene) -> list[dict]:
+    """Name, frame position, geographic position, height above ground and power of each transmitter."""
+    frame = scene_frame(scene)
+    result = []
+    for name, tx in scene.transmitters.items():
+        x, y, z = (float(np.asarray(c).ravel()[0]) for c in (tx.position.x, tx.position.y, tx.position.z))
+        lon, lat, h = frame.to_geographic(x, y, z)
+        ground = float(terrain_elevation(scene, np.clip(x, -frame.radius_m, frame.radius_m),
+                                         np.clip(y, -frame.radius_m, frame.radius_m))[0])
+        result.append({
+            "name": name, "position_m": [x, y, z], "longitude": float(lon), "latitude": float(lat),
+            "height_m": float(h), "height_agl_m": z - ground, "power_dbm": float(np.asarray(tx.power_dbm).ravel()[0]),
+        })
+    return result
+
+
+def add_transmitter(
+    scene, name: str, *, latitude: float, longitude: float, height_agl: float, power_dbm: float = 30.0,
+    polarization: str = "V",
+):
+    """Place a ``sionna.rt.Transmitter`` ``height_agl`` metres above the ground at a geographic point.
+
+    When the scene has no arrays yet, both become one isotropic element of ``polarization``.
+    """
+    import sionna.rt
+
+    frame = scene_frame(scene)
+    east, north, _ = frame.to_local(longitude, latitude)
+    if max(abs(float(east)), abs(float(north))) > frame.radius_m:
+        raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
+    if scene.tx_array is None or scene.rx_array is None:
+        if polarization not in ("V", "H", "VH", "cross"):
+            raise InvalidSpecError("polarization", f"must be 'V', 'H', 'VH' or 'cross', got {polarization!r}")
+        array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=polarization)
+        scene.tx_array = scene.tx_array or array
+        scene.rx_array = scene.rx_array or array
+    transmitter = sionna.rt.Transmitter(
+        name, position=position(scene, latitude=latitude, longitude=longitude, height_agl=height_agl),
+        power_dbm=float(power_dbm),
+    )
+    scene.add(transmitter)
+    return transmitter
