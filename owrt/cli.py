@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--samples", type=float, default=1e6, help="rays per transmitter")
     radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     radio.add_argument("--seed", type=int, default=42)
+    radio.add_argument("--fast", action="store_true",
+                       help="solve on all CPU threads: faster, but the last bits vary from run to run")
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
     radio.add_argument("--polarization", default="V", help="V | H: isotropic antennas of this polarization")
     radio.add_argument("--device", default="auto", help="auto | cuda | cpu")
@@ -111,7 +113,7 @@ def _radiomap(args) -> int:
     step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each, depth {args.max_depth}")
     radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,
                                      height=args.rx_height, samples_per_tx=int(args.samples),
-                                     max_depth=args.max_depth, seed=args.seed)
+                                     max_depth=args.max_depth, seed=args.seed, deterministic=not args.fast)
     step(f"writing {args.output}")
     radiomap.write_geotiff(scene, radio_map, args.output, metric=args.metric, crs=args.crs)
     if args.png:

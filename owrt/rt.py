@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from owrt.compile import Progress, compile_scene
-from owrt.errors import InvalidSpecError, SolverError
+from owrt.errors import GeometryError, InvalidSpecError, SolverError
 from owrt.frame import SceneFrame
 from owrt.spec import make_spec
 
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
+EDGE_INSET_M = 1e-3
 TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
 _terrain_scenes: dict[Path, object] = {}
@@ -139,13 +140,15 @@ def terrain_elevation(scene, east, north) -> np.ndarray:
     ground = _terrain_scene(scene_path(scene))
     if ground is None:
         return np.zeros(np.broadcast(east, north).shape)
-    east, north = np.broadcast_arrays(east, north)
+    inside = radius - EDGE_INSET_M  # a ray exactly on the mesh's outer edge may miss it
+    east, north = (np.clip(a, -inside, inside) for a in np.broadcast_arrays(east, north))
     top = float(ground.bbox().max.z) + 10.0
     origin = mi.Point3f(east.ravel().astype(np.float32), north.ravel().astype(np.float32), np.full(east.size, top, np.float32))
-    ray = mi.Ray3f(origin, mi.Vector3f(0, 0, -1))
-    hit = ground.ray_intersect(ray)
-    z = np.where(np.asarray(hit.is_valid()), top - np.asarray(hit.t, dtype=float), np.nan)
-    return z.reshape(east.shape)
+    hit = ground.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0, 0, -1)))
+    valid = np.asarray(hit.is_valid())
+    if not valid.all():
+        raise GeometryError(f"{int((~valid).sum())} vertical rays found no ground: the terrain mesh has a hole")
+    return (top - np.asarray(hit.t, dtype=float)).reshape(east.shape)
 
 
 def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.0) -> list[float]:
@@ -227,13 +230,20 @@ def check_frequency(scene, frequency_hz: float) -> None:
 
 def compute_radio_map(
     scene, *, frequency_hz: float, cell_size: float, height: float = 1.5,
-    samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, **solver_options,
+    samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, deterministic: bool = True,
+    **solver_options,
 ):
     """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
 
     Checks the frequency against every material first, sets ``scene.frequency``, and records
     the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``.
+
+    With ``deterministic`` (the default) the LLVM variant solves on one thread: the same seed
+    then gives bit-identical values. Several threads add ray contributions to a cell in a varying
+    order, which changes the last bits (about 1e-6 relative) and costs reproducibility for
+    about half the solve time on two cores. CUDA atomics are never ordered.
     """
+    import drjit as dr
     import sionna.rt
 
     check_frequency(scene, frequency_hz)
@@ -244,31 +254,57 @@ def compute_radio_map(
             raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
     scene.frequency = float(frequency_hz)
     surface = measurement_surface(scene, cell_size=cell_size, height=height)
-    radio_map = sionna.rt.RadioMapSolver()(
-        scene, measurement_surface=surface, samples_per_tx=int(samples_per_tx), max_depth=int(max_depth),
-        seed=int(seed), **solver_options,
-    )
+    threads = dr.thread_count()
+    try:
+        if deterministic:
+            dr.set_thread_count(1)
+        radio_map = sionna.rt.RadioMapSolver()(
+            scene, measurement_surface=surface, samples_per_tx=int(samples_per_tx), max_depth=int(max_depth),
+            seed=int(seed), **solver_options,
+        )
+        path_gain = np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True)
+    finally:
+        dr.set_thread_count(threads)
     _radio_map_runs[radio_map] = {
-        "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
-        "seed": int(seed), "cell_size_m": float(cell_size), "height_agl_m": float(height),
-        **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
+        "settings": {
+            "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
+            "seed": int(seed), "cell_size_m": float(cell_size), "height_agl_m": float(height),
+            "deterministic": bool(deterministic),
+            **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
+        },
+        # Snapshots taken now: Sionna's own scene.render(rm_metric="rss") scales the stored path
+        # gain in place when a transmitter has 30 dBm (RSS = path gain x 1 W aliases the buffer).
+        "path_gain": path_gain,
+        "tx_power_w": np.array([10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10)
+                                for tx in scene.transmitters.values()]),
+        "noise_w": float(np.asarray(scene.thermal_noise_power).ravel()[0]),
     }
     return radio_map
 
 
 def radio_map_run(radio_map) -> dict:
     """The settings :func:`compute_radio_map` used (empty for a map solved elsewhere)."""
-    return dict(_radio_map_runs.get(radio_map, {}))
+    return dict(_radio_map_runs.get(radio_map, {}).get("settings", {}))
 
 
 def radio_map_values(radio_map, metric: str) -> np.ndarray:
-    """A copy of ``path_gain`` (linear), ``rss`` (W) or ``sinr`` (linear): [transmitters, triangles].
+    """``path_gain`` (linear), ``rss`` (W) or ``sinr`` (linear) per [transmitter, triangle], as a copy.
 
-    Always a copy: on the LLVM variant ``.numpy()`` shares memory with Sionna's tensor.
+    For maps from :func:`compute_radio_map` the values come from the snapshot taken at solve
+    time, so nothing done to the Sionna object afterwards (rendering included) changes them.
     """
     if metric not in ("path_gain", "rss", "sinr"):
         raise InvalidSpecError("metric", f"must be one of 'path_gain', 'rss', 'sinr', got {metric!r}")
-    return np.array(getattr(radio_map, metric).numpy(), dtype=np.float64, copy=True)
+    run = _radio_map_runs.get(radio_map)
+    if run is None:
+        return np.array(getattr(radio_map, metric).numpy(), dtype=np.float64, copy=True)
+    gain = run["path_gain"].copy()
+    if metric == "path_gain":
+        return gain
+    rss = gain * run["tx_power_w"][:, None]
+    if metric == "rss":
+        return rss
+    return rss / (rss.sum(axis=0, keepdims=True) - rss + run["noise_w"])
 
 
 def surface_name(radio_map) -> str:

@@ -1,15 +1,19 @@
 #!/usr/bin/env bash
 # Set up owrt on a fresh Debian machine; safe to run again (it skips what is done).
-#  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum").
+#  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum");
+#    the tests also read GeoTIFFs back with Debian's GDAL command-line tools (gdal-bin).
 #  - A virtual environment in .venv with owrt[rt] (sionna-rt 2.2) and the test group.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1; then
-  echo "setup: installing libllvm19 for Mitsuba's LLVM backend" >&2
+missing=()
+ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
+command -v gdalinfo >/dev/null 2>&1 || missing+=(gdal-bin)  # an independent GDAL that the tests read GeoTIFFs with
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "setup: installing ${missing[*]} (Debian packages)" >&2
   sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
   $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq libllvm19 >/dev/null
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
