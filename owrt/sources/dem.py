@@ -134,9 +134,12 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         resolution = min(resolution, math.radians(dx) * EARTH_RADIUS_M * math.cos(mid_lat))
     else:
         resolution = min(dx, dy)
+    srtm = any(".hgt" in p.lower() for p in paths)
     provenance = {
-        "provider": "SRTM" if any(p.lower().endswith((".hgt", ".hgt.zip")) for p in paths) else "GeoTIFF",
-        "format": "hgt" if any(".hgt" in p.lower() for p in paths) else "geotiff",
+        "provider": "SRTM" if srtm else "GeoTIFF",
+        "format": "hgt" if srtm else "geotiff",
+        "licence": "public domain" if srtm else None,
+        "attribution": "SRTM: NASA / USGS" if srtm else None,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,
         "files": file_provenance(paths),
@@ -207,6 +210,7 @@ def _read_terrarium(directory: str, bounds) -> Dem:
         "tile_px": tile_px,
         "tiles": [f"{zoom}/{x}/{y}" for x, y in needed],
         "source_resolution_m": resolution,
+        "licence": "open data (see tilezen/joerd attribution)",
         "attribution": "Terrain Tiles (Mapzen/AWS open data; see tilezen/joerd attribution)",
         "files": file_provenance(paths),
     }
