@@ -8,6 +8,7 @@ import sys
 import time
 
 from owrt.errors import InvalidSpecError, OwrtError, SourceDataError, SourceUnavailableError
+from owrt.sources.network import NetworkSources
 
 EXIT_INVALID, EXIT_SOURCE, EXIT_OTHER = 2, 3, 1
 
@@ -33,6 +34,19 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--storey-height", type=float, default=3.0, help="metres per level")
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
     compile_.add_argument("--quiet", action="store_true", help="print only the scene directory")
+    network = compile_.add_argument_group("network sources (for 'auto')")
+    defaults = NetworkSources()
+    network.add_argument("--overture-root", default=defaults.overture_root,
+                         help="Overture release bucket (s3://...) or a local mirror in its release/<R>/theme=/type= layout")
+    network.add_argument("--overture-release", default=None, help="pin an Overture release (default: newest in the STAC catalogue)")
+    network.add_argument("--overture-stac-url", default=defaults.overture_stac_url)
+    network.add_argument("--overpass-url", default=defaults.overpass_url, help="Overpass API interpreter URL (fallback for buildings)")
+    network.add_argument("--terrain-tiles-url", default=defaults.terrain_tiles_url, help="terrarium PNG URL template with {z} {x} {y}")
+    network.add_argument("--terrain-tiles-max-zoom", type=int, default=defaults.terrain_tiles_max_zoom)
+    network.add_argument("--terrain-source-resolution", type=float, default=defaults.terrain_source_resolution_m,
+                         help="resolution of the data behind the tiles, metres: no finer zoom is fetched")
+    network.add_argument("--http-cache", default=None, help="raw-response cache directory (default <output>/.http)")
+    network.add_argument("--offline", action="store_true", help="use only cached responses; name what is missing")
 
     radio = commands.add_parser("radiomap", help="a terrain-following radio map of a compiled scene as a GeoTIFF")
     radio.add_argument("--scene", required=True, help="a compiled scene directory")
@@ -79,7 +93,13 @@ def _compile(args) -> int:
         if not args.quiet:
             print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
 
-    result = compile_scene(spec, cache_dir=args.output, progress=progress)
+    network = NetworkSources(
+        overture_root=args.overture_root, overture_release=args.overture_release,
+        overture_stac_url=args.overture_stac_url, overpass_url=args.overpass_url,
+        terrain_tiles_url=args.terrain_tiles_url, terrain_tiles_max_zoom=args.terrain_tiles_max_zoom,
+        terrain_source_resolution_m=args.terrain_source_resolution, http_cache_dir=args.http_cache, offline=args.offline,
+    )
+    result = compile_scene(spec, cache_dir=args.output, progress=progress, network=network)
     if result.cached and not args.quiet:
         print("scene found in the cache", file=sys.stderr)
     print(result.path)

@@ -12,11 +12,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import httpx
 import numpy as np
 import shapely
 
 import owrt
-from owrt.errors import SourceUnavailableError
 from owrt.frame import SceneFrame
 from owrt.geometry import buildings as bld
 from owrt.geometry.footprints import repair, square, to_local
@@ -26,6 +26,15 @@ from owrt.geometry.grid import Grid
 from owrt.materials import material_for
 from owrt.sources import SourceResult, read_layer
 from owrt.sources.dem import Dem, read_dem
+from owrt.sources.http import Fetcher
+from owrt.sources.network import (
+    NetworkSources,
+    read_auto_buildings,
+    read_overture_layer,
+    read_terrain_tiles,
+    resolve_release,
+    terrain_zoom,
+)
 from owrt.spec import SceneSpec
 from owrt.writer import publish, scene_xml, staging_directory, write_json, write_ply
 
@@ -49,24 +58,54 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
     return Path(cache_dir or os.environ.get("OWRT_SCENE_CACHE_ROOT") or DEFAULT_CACHE_ROOT)
 
 
-def compile_scene(spec: SceneSpec, cache_dir=None, progress: Progress | None = None) -> CompiledScene:
-    """Compile ``spec`` into ``<cache root>/<spec.directory_name>``, or return the cached one."""
+def compile_scene(
+    spec: SceneSpec, cache_dir=None, progress: Progress | None = None,
+    network: NetworkSources | None = None, client: httpx.Client | None = None,
+) -> CompiledScene:
+    """Compile ``spec`` into ``<cache root>/<spec.directory_name>``, or return the cached one.
+
+    ``"auto"`` layers come from ``network`` (default: the public services) through ``client``;
+    raw responses are cached in ``network.http_cache_dir`` (default ``<cache root>/.http``).
+    """
     root = cache_root(cache_dir)
-    final = root / spec.directory_name
-    if (final / "scene_info.json").exists():
-        return CompiledScene(final, True, {}, _triangle_counts(final))
-    timings: dict[str, float] = {}
 
     def stage(name: str, message: str) -> None:
         log.info("%s: %s", name, message)
         if progress:
             progress(name, message)
 
+    fetcher = None
+    if "auto" in (spec.buildings, spec.surfaces, spec.terrain_source):
+        network = network or NetworkSources()
+        fetcher = Fetcher(client, network.http_cache_dir or root / ".http", offline=network.offline,
+                          retries=network.http_retries, backoff_s=network.http_backoff_s,
+                          max_concurrency=network.http_max_concurrency,
+                          progress=lambda message: stage("download", message))
+        spec = _resolve_auto(spec, network, fetcher)
+    final = root / spec.directory_name
+    if (final / "scene_info.json").exists():
+        return CompiledScene(final, True, {}, _triangle_counts(final))
+    timings: dict[str, float] = {}
     with staging_directory(root, spec.key) as staging:
-        _build(spec, staging, stage, timings)
+        spec = _build(spec, staging, stage, timings, network, fetcher)
+        final = root / spec.directory_name
         published = publish(staging, final)
     stage("done", f"{final}" + ("" if published else " (compiled concurrently by another process)"))
     return CompiledScene(final, not published, timings, _triangle_counts(final))
+
+
+def _resolve_auto(spec: SceneSpec, network: NetworkSources, fetcher: Fetcher) -> SceneSpec:
+    """The spec with the identity of each "auto" layer: the Overture release, the terrarium zoom."""
+    ids = dict(spec.source_ids)
+    if "auto" in (spec.buildings, spec.surfaces):
+        release = resolve_release(network, fetcher)
+        for name in ("buildings", "surfaces"):
+            if getattr(spec, name) == "auto":
+                ids[name] = {"auto": "overture", "release": release}
+    if spec.terrain_source == "auto":
+        zoom = terrain_zoom(spec.latitude, spec.terrain_resolution_m, network)
+        ids["terrain_source"] = {"auto": "terrarium", "zoom": zoom}
+    return dataclasses.replace(spec, source_ids=ids)
 
 
 def _triangle_counts(path: Path) -> dict[str, int]:
@@ -74,27 +113,31 @@ def _triangle_counts(path: Path) -> dict[str, int]:
     return {name: obj["triangles"] for name, obj in info["objects"].items()}
 
 
-def _network(field: str) -> SourceUnavailableError:
-    return SourceUnavailableError(
-        field, "network sources are not available in this version; pass a local file (or 'none')", retryable=False
-    )
-
-
-def _read_sources(spec: SceneSpec, bounds) -> tuple[SourceResult, SourceResult, Dem | None]:
+def _read_sources(spec: SceneSpec, bounds, network, fetcher) -> tuple[SourceResult, SourceResult, Dem | None, dict]:
+    """The three layers, and the identities of "auto" layers that fell back to another source."""
     empty = SourceResult([], [], {"provider": None, "release": None, "files": []})
+    used: dict = {}
     if spec.buildings == "auto":
-        raise _network("buildings")
-    if spec.surfaces == "auto":
-        raise _network("surfaces")
-    if spec.terrain_source == "auto":
-        raise _network("terrain_source")
-    buildings = read_layer("buildings", spec.buildings, bounds) if isinstance(spec.buildings, tuple) else empty
-    if spec.surfaces == spec.buildings:
-        surfaces = buildings
+        buildings, fallback = read_auto_buildings(bounds, network, fetcher, spec.source_ids["buildings"]["release"])
+        if fallback:
+            used["buildings"] = fallback
+    else:
+        buildings = read_layer("buildings", spec.buildings, bounds) if isinstance(spec.buildings, tuple) else empty
+    if spec.surfaces == spec.buildings and (spec.surfaces != "auto" or "buildings" in used):
+        surfaces = buildings  # one OSM file or one Overpass answer carries both
+        if "buildings" in used:
+            used["surfaces"] = used["buildings"]
+    elif spec.surfaces == "auto":
+        surfaces = read_overture_layer("surfaces", bounds, network, spec.source_ids["surfaces"]["release"])
     else:
         surfaces = read_layer("surfaces", spec.surfaces, bounds) if isinstance(spec.surfaces, tuple) else empty
-    dem = read_dem(spec.terrain_source, bounds) if spec.terrain == "elevation" else None
-    return buildings, surfaces, dem
+    if spec.terrain != "elevation":
+        dem = None
+    elif spec.terrain_source == "auto":
+        dem = read_terrain_tiles(bounds, spec.source_ids["terrain_source"]["zoom"], network, fetcher)
+    else:
+        dem = read_dem(spec.terrain_source, bounds)
+    return buildings, surfaces, dem, used
 
 
 def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
@@ -202,7 +245,8 @@ def _software_versions() -> dict:
     }
 
 
-def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float]) -> None:
+def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float], network, fetcher) -> SceneSpec:
+    """Write the scene into ``out``; returns the spec of the data actually used (after any fallback)."""
     start = time.perf_counter()
 
     def lap(name: str) -> None:
@@ -214,7 +258,8 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
     stage("sources", "reading buildings, surfaces and elevation")
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     bounds = frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
-    building_source, surface_source, dem = _read_sources(spec, bounds)
+    building_source, surface_source, dem, fallbacks = _read_sources(spec, bounds, network, fetcher)
+    spec = dataclasses.replace(spec, source_ids={**spec.source_ids, **fallbacks})
     lap("sources")
 
     stage("terrain", f"{spec.terrain} terrain at {spec.terrain_resolution_m:g} m and ground classes")
@@ -311,6 +356,7 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
         "software": _software_versions(),
     })
     lap("write")
+    return spec
 
 
 def _warnings(counts, ground_facts, dem, building_source) -> list[str]:
@@ -334,4 +380,6 @@ def _warnings(counts, ground_facts, dem, building_source) -> list[str]:
             notes.append(f"{value} road widths assumed from {key.removeprefix('road_width_from_')}")
     if dem is not None and dem.void_count:
         notes.append(f"{dem.void_count} elevation voids filled from their neighbours")
+    if building_source.provenance.get("fallback_reason"):
+        notes.append(f"buildings from OpenStreetMap (Overpass): {building_source.provenance['fallback_reason']}")
     return notes

@@ -64,6 +64,8 @@ def load_scene(
     cache_dir: str | os.PathLike | None = None,
     device: str = "auto",
     progress: Progress | None = None,
+    network=None,
+    client=None,
     **options,
 ):
     """A ``sionna.rt.Scene`` from a compiled directory ``path``, or compiled from a place.
@@ -71,14 +73,16 @@ def load_scene(
     With ``latitude``, ``longitude`` and ``radius_m`` the remaining keyword arguments are
     those of :func:`owrt.spec.make_spec` (``buildings``, ``surfaces``, ``terrain``,
     ``terrain_source``, ``material_profile``, ``terrain_resolution_m``, ...). Terrain objects
-    keep their names (``terrain-ground`` ...); buildings are merged per material.
+    keep their names (``terrain-ground`` ...); buildings are merged per material. ``"auto"``
+    layers come from ``network`` (:class:`owrt.sources.network.NetworkSources`) through the
+    injected ``httpx.Client`` ``client``.
     """
     if path is None:
         if latitude is None or longitude is None or radius_m is None:
             raise InvalidSpecError("latitude", "give a compiled scene path, or latitude, longitude and radius_m")
         spec = make_spec(latitude, longitude, radius_m, **options)
         select_device(device)
-        path = compile_scene(spec, cache_dir=cache_dir, progress=progress).path
+        path = compile_scene(spec, cache_dir=cache_dir, progress=progress, network=network, client=client).path
     elif options or latitude is not None or longitude is not None or radius_m is not None:
         raise InvalidSpecError("path", "a compiled scene path takes no scene options")
     directory = Path(path)

@@ -30,7 +30,8 @@ class SceneSpec:
 
     Layer fields (``buildings``, ``surfaces``, ``terrain_source``) hold either a mode
     (``"auto"``, ``"none"``) or a tuple of absolute file paths; ``source_ids`` holds the
-    sha256 of every file, which is what the cache key sees (never the path).
+    sha256 of every file, or for ``"auto"`` the Overture release / terrarium zoom once the
+    compiler resolved it: that is what the cache key sees (never a path or a URL).
     """
 
     latitude: float
@@ -48,9 +49,9 @@ class SceneSpec:
     def canonical(self) -> dict:
         """Everything that determines the compiled geometry, as plain JSON data."""
 
-        def layer(name: str):
+        def layer(name: str):  # files by their sha256, "auto" by its release or zoom once resolved
             value = getattr(self, name)
-            return value if isinstance(value, str) or value is None else self.source_ids[name]
+            return self.source_ids.get(name, value)
 
         return {
             "compiler_version": COMPILER_VERSION,

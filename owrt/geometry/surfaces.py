@@ -72,17 +72,19 @@ def class_polygons(
     """Union per ground class clipped to ``region``, the counts of what was assumed, and the sea."""
     counts: collections.Counter = collections.Counter()
     shapes: dict[str, list[BaseGeometry]] = {"water": [], "vegetation": [], "pavement": []}
-    coastlines = []
+    coastlines, seas = [], []
     for record in records:
         if record.kind == "coastline":
             coastlines.append(record.geometry)
+        elif record.kind == "sea":
+            seas.append(shapely.make_valid(record.geometry))
         elif record.kind == "road":
             width, origin = road_width_m(record)
             counts[f"road_width_from_{origin}"] += 1
             shapes["pavement"].append(record.geometry.buffer(width / 2, cap_style="flat"))
         else:
             shapes[record.kind].append(record.geometry)
-    sea = sea_polygon(coastlines, region)
+    sea = shapely.union_all([sea_polygon(coastlines, region), *seas]).intersection(region)
     counts["coastline_count"] = len(coastlines)
     polygons = {
         kind: shapely.unary_union([shapely.make_valid(g) for g in geoms] + ([sea] if kind == "water" else [])).intersection(region)

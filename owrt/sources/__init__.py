@@ -32,8 +32,9 @@ class BuildingRecord:
 class SurfaceRecord:
     """A ground-cover feature; geometry in lon/lat.
 
-    ``kind`` is ``water``, ``vegetation``, ``pavement`` (areas), ``road`` (lines, buffered
-    later by ``width_m`` or a class default) or ``coastline`` (land on the left).
+    ``kind`` is ``water``, ``sea`` (water at 0 m), ``vegetation``, ``pavement`` (areas),
+    ``road`` (lines, buffered later by ``width_m`` or a class default) or ``coastline``
+    (land on the left).
     """
 
     id: str

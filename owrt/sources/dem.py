@@ -156,10 +156,65 @@ def _mercator_pixels(lon, lat, zoom: int, tile_px: int = 256):
     return x, y
 
 
-def _read_terrarium(directory: str, bounds) -> Dem:
+def terrarium_tiles(bounds, zoom: int) -> list[tuple[int, int]]:
+    """(x, y) of the tiles at ``zoom`` covering ``bounds`` (lon/lat) with a pixel to spare."""
+    west, south, east, north = bounds
+    (x0, y0), (x1, y1) = _mercator_pixels(west, north, zoom), _mercator_pixels(east, south, zoom)
+    tx0, ty0, tx1, ty1 = int((x0 - 1) // 256), int((y0 - 1) // 256), int((x1 + 1) // 256), int((y1 + 1) // 256)
+    return [(x, y) for x in range(tx0, tx1 + 1) for y in range(ty0, ty1 + 1)]
+
+
+def decode_terrarium(data: bytes, label: str) -> np.ndarray:
+    """Elevation in metres of one terrarium PNG (R * 256 + G + B / 256 - 32768)."""
+    import io
+
     from PIL import Image, UnidentifiedImageError
 
-    tiles: dict[int, dict[tuple[int, int], Path]] = {}
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            rgb = np.asarray(image.convert("RGB"), dtype=float)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise SourceDataError("terrain_source", f"{label} is not a readable PNG tile: {exc}") from exc
+    if rgb.ndim != 3 or rgb.shape[0] != rgb.shape[1] or rgb.shape[0] < 2:
+        raise SourceDataError("terrain_source", f"{label} is {rgb.shape[1]}x{rgb.shape[0]} px, not a square tile")
+    return rgb[..., 0] * 256 + rgb[..., 1] + rgb[..., 2] / 256 - 32768
+
+
+def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenance: dict) -> Dem:
+    """Mosaic decoded tiles of one zoom into a :class:`Dem` (Web-Mercator pixel centres)."""
+    xs, ys = [x for x, _ in tiles], [y for _, y in tiles]
+    tx0, ty0 = min(xs), min(ys)
+    tile_px = next(iter(tiles.values())).shape[0]
+    mosaic = np.zeros(((max(ys) - ty0 + 1) * tile_px, (max(xs) - tx0 + 1) * tile_px))
+    for (x, y), elevation in tiles.items():
+        if elevation.shape != (tile_px, tile_px):
+            raise SourceDataError("terrain_source", f"tile {zoom}/{x}/{y}: tiles of one zoom must be of one size")
+        mosaic[(y - ty0) * tile_px:(y - ty0 + 1) * tile_px, (x - tx0) * tile_px:(x - tx0 + 1) * tile_px] = elevation
+
+    def to_pixel(lon, lat):
+        px, py = _mercator_pixels(lon, lat, zoom, tile_px)
+        return py - ty0 * tile_px - 0.5, px - tx0 * tile_px - 0.5
+
+    lat_mid = _mercator_latitude((ty0 + (max(ys) + 1)) / 2, zoom)
+    resolution = 2 * math.pi * EARTH_RADIUS_M / (tile_px * 2**zoom) * math.cos(math.radians(lat_mid))
+    z, voids = fill_voids(mosaic, mosaic < VOID_BELOW_M)
+    provenance = {
+        "provider": "terrarium tiles", "format": "terrarium-png", "zoom": zoom, "tile_px": tile_px,
+        "tiles": [f"{zoom}/{x}/{y}" for x, y in sorted(tiles)], "source_resolution_m": resolution,
+        "licence": "open data (see tilezen/joerd attribution)",
+        "attribution": "Terrain Tiles (Mapzen/AWS open data; see tilezen/joerd attribution)",
+        **provenance,
+    }
+    return Dem(z, to_pixel, voids, resolution, provenance)
+
+
+def _mercator_latitude(tile_y: float, zoom: int) -> float:
+    """Latitude in degrees of a (fractional) tile row."""
+    return math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * tile_y / 2**zoom))))
+
+
+def _read_terrarium(directory: str, bounds) -> Dem:
+    found: dict[int, dict[tuple[int, int], Path]] = {}
     for child in Path(directory).rglob("*.png"):
         parts = child.relative_to(directory).with_suffix("").parts
         match = TERRARIUM_NAME.search(child.name) if len(parts) == 1 else None
@@ -169,52 +224,16 @@ def _read_terrarium(directory: str, bounds) -> Dem:
             z, x, y = map(int, parts)
         else:
             continue
-        tiles.setdefault(z, {})[(x, y)] = child
-    west, south, east, north = bounds
-    for zoom in sorted(tiles, reverse=True):
-        (x0, y0), (x1, y1) = _mercator_pixels(west, north, zoom), _mercator_pixels(east, south, zoom)
-        tx0, ty0, tx1, ty1 = int((x0 - 1) // 256), int((y0 - 1) // 256), int((x1 + 1) // 256), int((y1 + 1) // 256)
-        needed = [(x, y) for x in range(tx0, tx1 + 1) for y in range(ty0, ty1 + 1)]
-        if all(key in tiles[zoom] for key in needed):
+        found.setdefault(z, {})[(x, y)] = child
+    for zoom in sorted(found, reverse=True):
+        needed = terrarium_tiles(bounds, zoom)
+        if all(key in found[zoom] for key in needed):
             break
     else:
         raise SourceDataError("terrain_source", f"no zoom level in {directory} has every tile covering the scene")
-    paths, images = [], {}
-    for x, y in needed:
-        path = tiles[zoom][(x, y)]
-        paths.append(str(path))
-        try:
-            with Image.open(path) as image:
-                images[(x, y)] = np.asarray(image.convert("RGB"), dtype=float)
-        except (UnidentifiedImageError, OSError) as exc:
-            raise SourceDataError("terrain_source", f"{path} is not a readable PNG tile: {exc}") from exc
-    tile_px = images[needed[0]].shape[0]
-    mosaic = np.zeros(((ty1 - ty0 + 1) * tile_px, (tx1 - tx0 + 1) * tile_px))
-    for (x, y), rgb in images.items():
-        if rgb.shape[:2] != (tile_px, tile_px):
-            raise SourceDataError("terrain_source", f"{tiles[zoom][(x, y)]}: tiles of one zoom must be square and equal")
-        r0, c0 = (y - ty0) * tile_px, (x - tx0) * tile_px
-        mosaic[r0:r0 + tile_px, c0:c0 + tile_px] = rgb[..., 0] * 256 + rgb[..., 1] + rgb[..., 2] / 256 - 32768
-
-    def to_pixel(lon, lat):
-        px, py = _mercator_pixels(lon, lat, zoom, tile_px)
-        return py - ty0 * tile_px - 0.5, px - tx0 * tile_px - 0.5
-
-    mid_lat = math.radians((south + north) / 2)
-    resolution = 2 * math.pi * EARTH_RADIUS_M / (tile_px * 2**zoom) * math.cos(mid_lat)
-    z, voids = fill_voids(mosaic, mosaic < VOID_BELOW_M)
-    provenance = {
-        "provider": "terrarium tiles",
-        "format": "terrarium-png",
-        "zoom": zoom,
-        "tile_px": tile_px,
-        "tiles": [f"{zoom}/{x}/{y}" for x, y in needed],
-        "source_resolution_m": resolution,
-        "licence": "open data (see tilezen/joerd attribution)",
-        "attribution": "Terrain Tiles (Mapzen/AWS open data; see tilezen/joerd attribution)",
-        "files": file_provenance(paths),
-    }
-    return Dem(z, to_pixel, voids, resolution, provenance)
+    paths = [found[zoom][key] for key in needed]
+    tiles = {key: decode_terrarium(path.read_bytes(), str(path)) for key, path in zip(needed, paths)}
+    return terrarium_dem(zoom, tiles, {"files": file_provenance(paths)})
 
 
 def read_dem(paths: tuple[str, ...], bounds: tuple[float, float, float, float]) -> Dem:

@@ -11,7 +11,7 @@ import osmium
 import shapely
 from shapely import wkb
 
-from owrt.errors import SourceDataError
+from owrt.errors import SourceDataError, SourceUnavailableError
 from owrt.sources import (
     ODBL,
     OSM_ATTRIBUTION,
@@ -155,21 +155,35 @@ def _overpass_to_xml(payload: dict) -> bytes:
     return "".join(parts).encode()
 
 
+def parse_overpass(field: str, raw: bytes, label: str):
+    """A pyosmium input from an Overpass JSON answer, and its OSM base timestamp.
+
+    An answer with a ``remark`` (the query timed out, ran out of memory) is an error, never
+    data: Overpass sends what it had so far, which would silently drop buildings.
+    """
+    try:
+        payload = json.loads(raw)
+    except ValueError as exc:
+        raise SourceDataError(field, f"{label} is not Overpass JSON: {exc}") from exc
+    if not isinstance(payload, dict) or "elements" not in payload:
+        raise SourceDataError(field, f"{label} has no 'elements': not an Overpass JSON answer")
+    if payload.get("remark"):
+        raise SourceUnavailableError(field, f"{label}: Overpass reported an error: {payload['remark']}", retryable=True)
+    timestamp = (payload.get("osm3s") or {}).get("timestamp_osm_base")
+    return osmium.io.FileBuffer(_overpass_to_xml(payload), "osm"), timestamp
+
+
 def _open(field: str, path: str):
     """A pyosmium input and the OSM base timestamp of the file."""
-    lower = path.lower()
-    if lower.endswith((".json", ".json.gz")):
+    if path.lower().endswith((".json", ".json.gz")):
         try:
-            raw = gzip.open(path).read() if lower.endswith(".gz") else open(path, "rb").read()
-            payload = json.loads(raw)
-        except (OSError, ValueError) as exc:
+            raw = gzip.open(path).read() if path.lower().endswith(".gz") else open(path, "rb").read()
+        except OSError as exc:
             raise SourceDataError(field, f"{path} is not a readable Overpass JSON file: {exc}") from exc
-        if not isinstance(payload, dict) or "elements" not in payload:
-            raise SourceDataError(field, f"{path} has no 'elements': not an Overpass JSON answer")
-        if payload.get("remark"):
-            raise SourceDataError(field, f"{path}: Overpass reported an error: {payload['remark']}")
-        timestamp = (payload.get("osm3s") or {}).get("timestamp_osm_base")
-        return osmium.io.FileBuffer(_overpass_to_xml(payload), "osm"), timestamp
+        try:
+            return parse_overpass(field, raw, path)
+        except SourceUnavailableError as exc:  # a recorded answer with a remark stays bad
+            raise SourceDataError(field, str(exc)) from exc
     try:
         reader = osmium.io.Reader(path, osmium.osm.osm_entity_bits.NOTHING)
         header = reader.header()
@@ -183,6 +197,11 @@ def _open(field: str, path: str):
 def read_osm(field: str, path: str, bounds: tuple[float, float, float, float]) -> SourceResult:
     """Buildings, building parts and surfaces intersecting ``bounds`` (lon/lat) from one OSM file."""
     source, timestamp = _open(field, path)
+    return read_osm_input(field, source, timestamp, bounds, file_provenance([path]), label=path)
+
+
+def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], label: str) -> SourceResult:
+    """The records of a pyosmium input (a path or a FileBuffer) intersecting ``bounds``."""
     box = shapely.box(*bounds)
     factory = osmium.geom.WKBFactory()
     buildings: list[BuildingRecord] = []
@@ -222,12 +241,12 @@ def read_osm(field: str, path: str, bounds: tuple[float, float, float, float]) -
                     record.geometry = geometry
                     surfaces.append(record)
     except RuntimeError as exc:
-        raise SourceDataError(field, f"{path} could not be read: {exc}") from exc
+        raise SourceDataError(field, f"{label} could not be read: {exc}") from exc
     provenance = {
         "provider": "OpenStreetMap",
         "release": timestamp,
         "licence": ODBL,
         "attribution": OSM_ATTRIBUTION,
-        "files": file_provenance([path]),
+        "files": files,
     }
     return SourceResult(buildings, surfaces, provenance)

@@ -12,6 +12,7 @@ from shapely.ops import substring
 from owrt.errors import SourceDataError
 from owrt.sources import ODBL, OVERTURE_ATTRIBUTION, BuildingRecord, SourceResult, SurfaceRecord, file_provenance
 
+SEA_SUBTYPES = {"ocean", "sea"}  # their surface sits at 0 m, whatever the DEM's bathymetry says
 WATER_SUBTYPES = {"ocean", "lake", "pond", "reservoir", "river", "stream", "canal", "water", "lagoon", "wastewater"}
 VEGETATION_SUBTYPES = {"forest", "grass", "shrub", "crop", "wetland", "moss", "mangrove", "park", "golf",
                        "agriculture", "horticulture", "recreation", "cemetery"}
@@ -24,10 +25,10 @@ def _release(path: str) -> str | None:
     return match.group(1) if match else None
 
 
-def _read(field: str, path: str, bounds) -> pa.Table:
+def _read(field: str, path: str, bounds, filesystem=None) -> pa.Table:
     west, south, east, north = bounds
     try:
-        dataset = ds.dataset(path, format="parquet")
+        dataset = ds.dataset(path, format="parquet", filesystem=filesystem)
         names = dataset.schema.names
         if "geometry" not in names:
             raise SourceDataError(field, f"{path} has no 'geometry' column: not Overture GeoParquet")
@@ -75,9 +76,12 @@ def _kind(row: dict, geometry, path: str) -> str | None:
     return feature_type
 
 
-def read_overture(field: str, path: str, bounds) -> SourceResult:
-    """Records intersecting ``bounds`` (lon/lat) from one Overture GeoParquet file."""
-    table = _read(field, path, bounds)
+def read_overture(field: str, path: str, bounds, filesystem=None, files: list[dict] | None = None) -> SourceResult:
+    """Records intersecting ``bounds`` (lon/lat) from an Overture GeoParquet file or directory.
+
+    Only row groups whose ``bbox`` column statistics overlap ``bounds`` are read.
+    """
+    table = _read(field, path, bounds, filesystem)
     box = shapely.box(*bounds)
     geometries = shapely.from_wkb(table.column("geometry").to_numpy(zero_copy_only=False))
     rows = table.drop_columns(["geometry"]).to_pylist()
@@ -105,7 +109,9 @@ def read_overture(field: str, path: str, bounds) -> SourceResult:
                 surfaces.append(SurfaceRecord(f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width))
         elif kind in ("water", "land_cover", "land_use") and geometry.geom_type.endswith("Polygon"):
             subtype, cls = row.get("subtype"), row.get("class")
-            if kind == "water" or subtype in WATER_SUBTYPES:
+            if subtype in SEA_SUBTYPES or cls in SEA_SUBTYPES:
+                surfaces.append(SurfaceRecord(oid, "sea", geometry))
+            elif kind == "water" or subtype in WATER_SUBTYPES:
                 surfaces.append(SurfaceRecord(oid, "water", geometry))
             elif cls in PAVEMENT_CLASSES:
                 surfaces.append(SurfaceRecord(oid, "pavement", geometry))
@@ -116,6 +122,6 @@ def read_overture(field: str, path: str, bounds) -> SourceResult:
         "release": _release(path),
         "licence": ODBL,
         "attribution": OVERTURE_ATTRIBUTION,
-        "files": file_provenance([path]),
+        "files": files if files is not None else file_provenance([path]),
     }
     return SourceResult(buildings, surfaces, provenance)

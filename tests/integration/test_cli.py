@@ -42,9 +42,12 @@ def test_unreadable_source_exits_3(tmp_path):
     assert not list((tmp_path / "out").glob("scene_*"))
 
 
-def test_auto_sources_say_what_to_pass(tmp_path):
-    done = owrt(*BASE, "--terrain-source", str(data_file("monaco/N43E007.hgt.zip")), "--output", str(tmp_path))
-    assert done.returncode == 3 and "buildings: network sources are not available" in done.stderr
+def test_offline_without_a_cache_names_what_is_missing(tmp_path):
+    done = owrt(*BASE, "--terrain-source", str(data_file("monaco/N43E007.hgt.zip")), "--offline",
+                "--overture-stac-url", "http://127.0.0.1:9/catalog.json", "--output", str(tmp_path))
+    assert done.returncode == 3
+    assert "overture_release: offline, and not in the cache: GET http://127.0.0.1:9/catalog.json" in done.stderr
+    assert not list(tmp_path.glob("scene_*"))
 
 
 def test_liverpool_compiles_from_the_cli_and_loads_in_plain_sionna(tmp_path):

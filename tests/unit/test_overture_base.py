@@ -34,4 +34,14 @@ def test_base_layers_classify_by_type_subtype_and_class(tmp_path):
         result = read_overture("surfaces", str(release / "theme=base" / f"type={layer}" / "part-0.parquet"), bounds)
         kinds[layer] = [s.kind for s in result.surfaces]
         assert result.provenance["release"] == "2025-01-22.0"
-    assert kinds == {"water": ["water"], "land_cover": ["vegetation"], "land_use": ["vegetation", "pavement"]}
+    assert kinds == {"water": ["sea"], "land_cover": ["vegetation"], "land_use": ["vegetation", "pavement"]}
+
+
+def test_ocean_is_sea_at_sea_level():
+    from owrt.geometry.surfaces import class_polygons
+    from owrt.sources import SurfaceRecord
+
+    region = shapely.box(-100, -100, 100, 100)
+    ocean = SurfaceRecord("o", "sea", shapely.box(0, -200, 200, 200))
+    polygons, _, sea = class_polygons([ocean], region)
+    assert sea.area == 100 * 200 and polygons["water"].area == 100 * 200

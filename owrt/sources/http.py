@@ -1,0 +1,140 @@
+"""HTTP under every network source: one injected client, an on-disk cache, retries, offline mode.
+
+Only validated payloads are cached, so a corrupt or truncated answer is never served twice.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import hashlib
+import logging
+import random
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+
+import owrt
+from owrt.errors import SourceDataError, SourceUnavailableError
+
+log = logging.getLogger(__name__)
+USER_AGENT = f"owrt/{owrt.__version__} (open-world radio twin; python-httpx)"
+RETRY_STATUS = {429, 500, 502, 503, 504}
+
+
+class Fetcher:
+    """GET/POST with a raw-response cache, exponential backoff with jitter, and Retry-After.
+
+    ``client`` is the injected ``httpx.Client`` (a default one names owrt in its User-Agent);
+    ``cache_dir`` holds raw responses (diskcache); ``offline`` answers from the cache only.
+    ``progress(message)`` hears about each download.
+    """
+
+    def __init__(
+        self,
+        client: httpx.Client | None = None,
+        cache_dir: str | Path | None = None,
+        *,
+        offline: bool = False,
+        retries: int = 4,
+        backoff_s: float = 0.5,
+        max_backoff_s: float = 30.0,
+        max_concurrency: int = 4,
+        progress: Callable[[str], None] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        self.client = client or httpx.Client(timeout=httpx.Timeout(30.0, connect=10.0), follow_redirects=True,
+                                             headers={"User-Agent": USER_AGENT})
+        if "owrt" not in self.client.headers.get("User-Agent", ""):
+            self.client.headers["User-Agent"] = USER_AGENT
+        self.cache = None
+        if cache_dir is not None:
+            import diskcache
+
+            self.cache = diskcache.Cache(str(cache_dir))
+        self.offline = offline
+        self.retries = retries
+        self.backoff_s = backoff_s
+        self.max_backoff_s = max_backoff_s
+        self.max_concurrency = max_concurrency
+        self.progress = progress
+        self.sleep = sleep
+
+    @staticmethod
+    def _key(method: str, url: str, data: bytes | None) -> str:
+        return f"{method} {url} {hashlib.sha256(data or b'').hexdigest()}"
+
+    def fetch(self, source: str, url: str, *, data: bytes | None = None, validate: Callable[[bytes], None]) -> bytes:
+        """The validated body of ``url`` (POST when ``data`` is given), from the cache when there.
+
+        Transient failures (timeouts, connection errors, 429, 5xx, a payload ``validate``
+        rejects) are retried; what remains is a :class:`SourceUnavailableError` or
+        :class:`SourceDataError` naming ``source``.
+        """
+        method = "POST" if data is not None else "GET"
+        key = self._key(method, url, data)
+        if self.cache is not None and key in self.cache:
+            return self.cache[key]
+        if self.offline:
+            raise SourceUnavailableError(source, f"offline, and not in the cache: {method} {url}")
+        last: Exception | None = None
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.sleep(self._delay(attempt, last))
+            try:
+                if self.progress:
+                    self.progress(f"{source}: {method} {url}" + (f" (retry {attempt})" if attempt else ""))
+                response = self.client.request(method, url, content=data)
+            except httpx.TransportError as exc:  # timeouts, refused connections, truncated bodies
+                last = exc
+                log.info("%s: %s %s failed: %s", source, method, url, exc)
+                continue
+            if response.status_code in RETRY_STATUS:
+                last = _RetryAfter(response)
+                continue
+            if response.status_code >= 400:
+                raise SourceUnavailableError(source, f"{method} {url} answered HTTP {response.status_code}", retryable=False)
+            body = response.content
+            try:
+                validate(body)
+            except (SourceDataError, SourceUnavailableError) as exc:
+                last = exc
+                log.info("%s: rejected the answer of %s: %s", source, url, exc)
+                continue
+            if self.cache is not None:
+                self.cache[key] = body
+            return body
+        if isinstance(last, SourceDataError):
+            raise SourceDataError(source, f"{url}: {last} (after {self.retries + 1} tries)") from last
+        raise SourceUnavailableError(source, f"{method} {url} failed after {self.retries + 1} tries: {last}", retryable=True) from last
+
+    def fetch_many(self, source: str, urls: list[str], *, validate: Callable[[bytes], None]) -> list[bytes]:
+        """Several GETs with at most ``max_concurrency`` in flight; results in the order of ``urls``."""
+        with ThreadPoolExecutor(max_workers=max(1, min(self.max_concurrency, len(urls)))) as pool:
+            return list(pool.map(lambda url: self.fetch(source, url, validate=validate), urls))
+
+    def _delay(self, attempt: int, last: Exception | None) -> float:
+        delay = min(self.max_backoff_s, self.backoff_s * 2 ** (attempt - 1)) * (0.5 + random.random())
+        if isinstance(last, _RetryAfter) and last.seconds is not None:
+            delay = max(delay, min(last.seconds, self.max_backoff_s))
+        return delay
+
+
+class _RetryAfter(Exception):
+    """A 429 or 5xx answer, with the seconds its Retry-After header asks for."""
+
+    def __init__(self, response: httpx.Response):
+        super().__init__(f"HTTP {response.status_code}")
+        self.seconds = _retry_after_s(response.headers.get("Retry-After"))
+
+
+def _retry_after_s(value: str | None) -> float | None:
+    if not value:
+        return None
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        moment = email.utils.parsedate_to_datetime(value)
+        return max(0.0, moment.timestamp() - time.time()) if moment else None
