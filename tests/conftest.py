@@ -24,6 +24,23 @@ def data_file(relative: str) -> Path:
 
 
 @pytest.fixture(scope="session", autouse=True)
+def loopback_only():
+    """No test reaches beyond 127.0.0.1: any other connection from this process fails loudly."""
+    import socket
+
+    connect = socket.socket.connect
+
+    def guarded(self, address):
+        if self.family in (socket.AF_INET, socket.AF_INET6) and address[0] not in ("127.0.0.1", "::1", "localhost"):
+            raise AssertionError(f"a test tried to reach {address!r}")
+        return connect(self, address)
+
+    socket.socket.connect = guarded
+    yield
+    socket.socket.connect = connect
+
+
+@pytest.fixture(scope="session", autouse=True)
 def cpu_variant():
     """Every test process renders with Mitsuba's LLVM (CPU) variant."""
     from owrt.rt import select_device

@@ -22,6 +22,7 @@ ROAD_WIDTH_M = {  # carriageway width by OSM/Overture road class where the data 
     "motorway_link": 7.0, "trunk_link": 7.0, "primary_link": 6.0, "secondary_link": 6.0, "tertiary_link": 6.0,
 }
 DEFAULT_ROAD_WIDTH_M = 4.0
+UNPAVED = {"unpaved", "gravel", "fine_gravel", "dirt", "earth", "ground", "grass", "sand", "mud", "compacted", "woodchips"}
 
 
 def road_width_m(record: SurfaceRecord) -> tuple[float, str]:
@@ -79,6 +80,9 @@ def class_polygons(
         elif record.kind == "sea":
             seas.append(shapely.make_valid(record.geometry))
         elif record.kind == "road":
+            if record.road_surface in UNPAVED:
+                counts["unpaved_road_count"] += 1  # left as bare ground
+                continue
             width, origin = road_width_m(record)
             counts[f"road_width_from_{origin}"] += 1
             shapes["pavement"].append(record.geometry.buffer(width / 2, cap_style="flat"))

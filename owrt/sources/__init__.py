@@ -43,6 +43,7 @@ class SurfaceRecord:
     road_class: str | None = None
     width_m: float | None = None
     lanes: float | None = None
+    road_surface: str | None = None
 
 
 @dataclasses.dataclass

@@ -101,6 +101,7 @@ def _way_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
     return SurfaceRecord(
         oid, "road", geometry, road_class=road_class,
         width_m=parse_length_m(tags.get("width")), lanes=parse_length_m(tags.get("lanes")),
+        road_surface=tags.get("surface"),
     )
 
 

@@ -104,9 +104,11 @@ def read_overture(field: str, path: str, bounds, filesystem=None, files: list[di
             if row.get("subtype") != "road":
                 continue
             width = next((rule.get("value") for rule in row.get("width_rules") or [] if rule.get("value")), None)
+            surface = next((rule.get("value") for rule in row.get("road_surface") or [] if rule.get("value")), None)
             intervals = _flagged_intervals(row.get("road_flags"), ROAD_EXCLUDED_FLAGS)
             for i, piece in enumerate(_ground_pieces(geometry, intervals)):
-                surfaces.append(SurfaceRecord(f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width))
+                surfaces.append(SurfaceRecord(f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width,
+                                              road_surface=surface))
         elif kind in ("water", "land_cover", "land_use") and geometry.geom_type.endswith("Polygon"):
             subtype, cls = row.get("subtype"), row.get("class")
             if subtype in SEA_SUBTYPES or cls in SEA_SUBTYPES:

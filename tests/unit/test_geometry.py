@@ -131,3 +131,14 @@ def test_mesh_concat_keeps_meshes_apart():
     both = Mesh.concat([a, b])
     assert open_edge_count(both.faces) == 0
     assert signed_volume(both) == pytest.approx(3.0)
+
+
+def test_unpaved_roads_stay_bare_ground():
+    from owrt.geometry.surfaces import class_polygons
+
+    region = square(50.0)
+    paved = SurfaceRecord("p", "road", LineString([(-60, 0), (60, 0)]), "residential", road_surface="asphalt")
+    gravel = SurfaceRecord("g", "road", LineString([(0, -60), (0, 60)]), "track", road_surface="gravel")
+    polygons, counts, _ = class_polygons([paved, gravel], region)
+    assert polygons["pavement"].area == pytest.approx(100 * 6.0)
+    assert counts["unpaved_road_count"] == 1
