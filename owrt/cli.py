@@ -1,4 +1,4 @@
-"""Command line: ``owrt scene compile`` and ``owrt radiomap``."""
+"""Command line: ``owrt scene compile``, ``owrt radiomap``, ``owrt serve`` and ``owrt worker``."""
 
 from __future__ import annotations
 
@@ -47,6 +47,18 @@ def _parser() -> argparse.ArgumentParser:
                          help="resolution of the data behind the tiles, metres: no finer zoom is fetched")
     network.add_argument("--http-cache", default=None, help="raw-response cache directory (default <output>/.http)")
     network.add_argument("--offline", action="store_true", help="use only cached responses; name what is missing")
+
+    for name, text in (("serve", "run the HTTP service and one worker"), ("worker", "run one more worker")):
+        sub = commands.add_parser(name, help=text)
+        sub.add_argument("--data-dir", default=None, help="scene cache, artifacts and the SQLite queue (default .cache/service)")
+        sub.add_argument("--source-dir", default=None, help="the directory request-named local source files come from")
+        sub.add_argument("--redis-url", default=None, help="share the queue through Redis (default: embedded SQLite)")
+        sub.add_argument("--device", default="auto", help="auto | cuda | cpu: the worker's Mitsuba variant")
+        if name == "serve":
+            sub.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+            sub.add_argument("--port", type=int, default=None)
+            sub.add_argument("--api-key", action="append", default=None, help="require this bearer key (repeatable)")
+            sub.add_argument("--workers", type=int, default=1, help="worker processes to start beside the API")
 
     radio = commands.add_parser("radiomap", help="a terrain-following radio map of a compiled scene as a GeoTIFF")
     radio.add_argument("--scene", required=True, help="a compiled scene directory")
@@ -148,11 +160,54 @@ def _radiomap(args) -> int:
     return 0
 
 
+def _service(args) -> int:
+    """``owrt serve`` / ``owrt worker``: the service is the edge, so only here does owrt start it."""
+    from pathlib import Path
+
+    from service.settings import Settings
+
+    overrides = {k: v for k, v in {
+        "data_dir": Path(args.data_dir) if args.data_dir else None,
+        "source_dir": Path(args.source_dir) if args.source_dir else None,
+        "redis_url": args.redis_url,
+        "host": getattr(args, "host", None), "port": getattr(args, "port", None),
+        "api_keys": tuple(args.api_key) if getattr(args, "api_key", None) else None,
+    }.items() if v is not None}
+    settings = Settings.from_env(**overrides)
+    if args.command == "worker":
+        from service.worker import main as worker_main
+
+        worker_main(settings, device=args.device)
+        return 0
+    import subprocess
+
+    import uvicorn
+
+    from service.app import create_app
+
+    command = [sys.executable, "-m", "owrt.cli", "worker", "--data-dir", str(settings.data_dir), "--device", args.device]
+    if settings.source_dir:
+        command += ["--source-dir", str(settings.source_dir)]
+    if settings.redis_url:
+        command += ["--redis-url", settings.redis_url]
+    workers = [subprocess.Popen(command) for _ in range(args.workers)]
+    try:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    finally:
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.wait(timeout=30)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (2 bad input, 3 source problem, 1 other failure)."""
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
+        if args.command in ("serve", "worker"):
+            return _service(args)
         return _compile(args) if args.command == "scene" else _radiomap(args)
     except InvalidSpecError as exc:
         print(f"owrt: invalid input: {exc}", file=sys.stderr)

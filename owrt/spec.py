@@ -110,7 +110,11 @@ def _layer(field: str, value, modes: Sequence[str]) -> str | tuple[str, ...]:
     resolved = []
     for path in paths:
         p = Path(path).expanduser()
-        if not p.exists():
+        try:
+            exists = p.exists()
+        except (ValueError, OSError):  # a NUL byte, a name too long
+            exists = False
+        if not exists:
             raise InvalidSpecError(field, f"no such file: {str(path)!r} (or use one of {', '.join(map(repr, modes))})")
         if not os.access(p, os.R_OK):
             raise InvalidSpecError(field, f"file not readable: {str(path)!r}")

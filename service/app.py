@@ -1,0 +1,197 @@
+"""HTTP routes: submit jobs keyed by their hash, poll them, fetch their artifacts. No Mitsuba here."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+from fastapi import Depends, FastAPI, Path as PathParam, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+import owrt
+from owrt.errors import InvalidSpecError, OwrtError
+from service.jobs import Jobs
+from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
+from service.settings import Settings
+from service.worker import scene_spec
+
+ID = PathParam(pattern=r"^[0-9a-f]{20}$", description="a job id: 20 hex digits of the request's hash")
+ERRORS = {
+    400: {"model": ErrorBody, "description": "the body is not JSON"},
+    401: {"model": ErrorBody, "description": "missing or wrong API key"},
+    404: {"model": ErrorBody, "description": "no such job"},
+    409: {"model": ErrorBody, "description": "the job has not succeeded (yet)"},
+    422: {"model": ErrorBody, "description": "invalid request: the detail names the field"},
+    503: {"model": ErrorBody, "description": "the queue is full; retry after the Retry-After seconds"},
+}
+
+
+class ApiError(Exception):
+    """An error answer: status code, a stable code and a detail."""
+
+    def __init__(self, status: int, code: str, detail: str, headers: dict | None = None):
+        super().__init__(detail)
+        self.status, self.code, self.detail, self.headers = status, code, detail, headers
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The FastAPI app for ``settings``."""
+    app = FastAPI(title="owrt service", version=owrt.__version__,
+                  description="Scene and radio-map jobs for owrt, keyed by the hash of their request.")
+    jobs = Jobs(settings)
+    bearer = HTTPBearer(auto_error=False)
+
+    def authorize(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+        if settings.api_keys and (credentials is None or credentials.credentials not in settings.api_keys):
+            raise ApiError(401, "unauthorized", "a valid bearer API key is required", {"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(ApiError)
+    def api_error(request: Request, exc: ApiError):
+        return JSONResponse({"code": exc.code, "detail": exc.detail}, status_code=exc.status, headers=exc.headers)
+
+    @app.exception_handler(StarletteHTTPException)
+    def http_error(request: Request, exc: StarletteHTTPException):
+        code = {400: "bad_request", 404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        return JSONResponse({"code": code, "detail": str(exc.detail)}, status_code=exc.status_code, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    def invalid(request: Request, exc: RequestValidationError):
+        detail = [{"field": ".".join(str(p) for p in e["loc"][1:]), "message": e["msg"]} for e in exc.errors()]
+        return JSONResponse({"code": "invalid_request", "detail": detail}, status_code=422)
+
+    @app.exception_handler(InvalidSpecError)
+    def invalid_spec(request: Request, exc: InvalidSpecError):
+        return JSONResponse({"code": "invalid_request", "detail": [{"field": exc.field, "message": str(exc)}]},
+                            status_code=422)
+
+    @app.exception_handler(OwrtError)
+    def owrt_error(request: Request, exc: OwrtError):
+        return JSONResponse({"code": type(exc).__name__, "detail": str(exc)}, status_code=422)
+
+    def admit() -> None:
+        if jobs.queue_size() >= settings.max_queue:
+            raise ApiError(503, "queue_full", f"{settings.max_queue} jobs are waiting", {"Retry-After": str(settings.retry_after_s)})
+
+    def job_view(state: dict, base: str) -> Job:
+        links = {}
+        if state["status"] == "succeeded":
+            links = ({"zip": f"{base}.zip", "provenance": f"{base}/provenance.json"} if state["kind"] == "scene"
+                     else {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json"})
+        return Job(id=state["id"], kind=state["kind"], status=state["status"], stage=state.get("stage"),
+                   progress=state.get("progress"), attempt=state["attempt"], error=state.get("error"), links=links)
+
+    def submitted(kind: str, job_id: str, request: dict, base: str) -> JSONResponse:
+        existing = jobs.look(job_id)
+        if existing is None:
+            admit()
+        state, _ = jobs.submit(kind, job_id, request) if existing is None else (existing, False)
+        status = 200 if state["status"] == "succeeded" else 202
+        return JSONResponse(job_view(state, base).model_dump(), status_code=status, headers={"Location": base})
+
+    def find(job_id: str, kind: str) -> dict:
+        state = jobs.look(job_id)
+        if state is None or state["kind"] != kind:
+            raise ApiError(404, "not_found", f"no {kind} job {job_id}")
+        return state
+
+    def artifact(state: dict, path: Path, media_type: str) -> FileResponse:
+        if state["status"] != "succeeded":
+            raise ApiError(409, "not_ready", f"the job is {state['status']}")
+        return FileResponse(path, media_type=media_type, filename=path.name)
+
+    responses = {k: ERRORS[k] for k in (400, 401, 422, 503)}
+
+    @app.post("/scenes", status_code=202, response_model=Job, operation_id="submit_scene",
+              responses={200: {"model": Job, "description": "the scene is already compiled"}, **responses},
+              dependencies=[Depends(authorize)])
+    def submit_scene(body: SceneRequest):
+        request = body.model_dump()
+        job_id = scene_spec(settings, request).key
+        return submitted("scene", job_id, request, f"/scenes/{job_id}")
+
+    @app.get("/scenes/{job_id}.zip", operation_id="get_scene_zip", response_class=FileResponse,
+             responses={200: {"content": {"application/zip": {}}}, **{k: ERRORS[k] for k in (401, 404, 409, 422)}},
+             dependencies=[Depends(authorize)])
+    def scene_zip(job_id: str = ID):
+        state = find(job_id, "scene")
+        return artifact(state, Path((state.get("result") or {}).get("zip", "")), "application/zip")
+
+    @app.get("/scenes/{job_id}/provenance.json", operation_id="get_scene_provenance",
+             responses={200: {"content": {"application/json": {}}}, **{k: ERRORS[k] for k in (401, 404, 409, 422)}},
+             dependencies=[Depends(authorize)])
+    def scene_provenance(job_id: str = ID):
+        state = find(job_id, "scene")
+        return artifact(state, Path((state.get("result") or {}).get("path", "")) / "provenance.json", "application/json")
+
+    @app.get("/scenes/{job_id}", response_model=Job, operation_id="get_scene",
+             responses={k: ERRORS[k] for k in (401, 404, 422)}, dependencies=[Depends(authorize)])
+    def scene_status(job_id: str = ID):
+        return job_view(find(job_id, "scene"), f"/scenes/{job_id}")
+
+    @app.post("/radiomaps", status_code=202, response_model=Job, operation_id="submit_radiomap",
+              responses={200: {"model": Job, "description": "the radio map is already done"},
+                         404: ERRORS[404], 409: ERRORS[409], **responses},
+              dependencies=[Depends(authorize)])
+    def submit_radiomap(body: RadioMapRequest):
+        scene = find(body.scene_id, "scene")
+        if scene["status"] != "succeeded":
+            raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
+        cells = math.ceil(2 * scene["request"]["radius_m"] / body.cell_size) ** 2
+        limits = (("cell_size", cells, settings.max_cells, "cells"),
+                  ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),
+                  ("transmitters", len(body.transmitters), settings.max_transmitters, "transmitters"))
+        for field, value, limit, what in limits:
+            if value > limit:
+                raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
+        request = body.model_dump()
+        job_id = hashlib.sha256(json.dumps(request, sort_keys=True).encode()).hexdigest()[:20]
+        return submitted("radiomap", job_id, {**request, "scene_path": scene["result"]["path"]}, f"/radiomaps/{job_id}")
+
+    def radiomap_file(job_id: str, name: str, media_type: str) -> FileResponse:
+        state = find(job_id, "radiomap")
+        return artifact(state, Path((state.get("result") or {}).get("path", "")) / name, media_type)
+
+    file_errors = {k: ERRORS[k] for k in (401, 404, 409, 422)}
+
+    @app.get("/radiomaps/{job_id}.tif", operation_id="get_radiomap_geotiff",
+             responses={200: {"content": {"image/tiff": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+    def radiomap_tif(job_id: str = ID):
+        return radiomap_file(job_id, "map.tif", "image/tiff")
+
+    @app.get("/radiomaps/{job_id}.png", operation_id="get_radiomap_png",
+             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+    def radiomap_png(job_id: str = ID):
+        return radiomap_file(job_id, "map.png", "image/png")
+
+    @app.get("/radiomaps/{job_id}.json", operation_id="get_radiomap_statistics",
+             responses={200: {"content": {"application/json": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+    def radiomap_json(job_id: str = ID):
+        return radiomap_file(job_id, "stats.json", "application/json")
+
+    @app.get("/radiomaps/{job_id}", response_model=Job, operation_id="get_radiomap",
+             responses={k: ERRORS[k] for k in (401, 404, 422)}, dependencies=[Depends(authorize)])
+    def radiomap_status(job_id: str = ID):
+        return job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}")
+
+    @app.get("/healthz", response_model=Health, operation_id="healthz")
+    def healthz():
+        return Health(status="ok")
+
+    @app.get("/readyz", response_model=Health, operation_id="readyz", responses={503: {"model": Health}})
+    def readyz():
+        try:
+            jobs.queue_size()
+            queue = True
+        except Exception:  # the queue's storage is unreachable
+            queue = False
+        seen = jobs.worker_seen_s_ago() if queue else None
+        ready = queue and seen is not None and seen < settings.stale_after_s
+        body = Health(status="ok" if ready else "unavailable", queue=queue, worker_seen_s_ago=seen)
+        return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
+
+    return app

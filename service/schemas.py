@@ -1,0 +1,79 @@
+"""Request and response bodies (pydantic); the OpenAPI spec is generated from these."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+JobStatus = Literal["queued", "running", "succeeded", "failed"]
+
+
+class SceneRequest(BaseModel):
+    """A place and the scene options of :func:`owrt.spec.make_spec`.
+
+    Local source files are named relative to the service's source directory.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    radius_m: float = Field(gt=0)
+    buildings: str | list[str] = "auto"
+    surfaces: str | list[str] = "auto"
+    terrain: Literal["elevation", "flat", "none"] = "elevation"
+    terrain_source: str | list[str] = "auto"
+    material_profile: Literal["itu", "uniform"] = "itu"
+    terrain_resolution_m: float | None = Field(default=None, ge=0.1, le=100)
+    storey_height_m: float = Field(default=3.0, ge=1, le=10)
+
+
+class Transmitter(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    height_agl: float = Field(ge=0, le=1000, description="metres above the modelled ground")
+    power_dbm: float = Field(default=30.0, ge=-50, le=90)
+
+
+class RadioMapRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    scene_id: str = Field(pattern=r"^[0-9a-f]{20}$")
+    transmitters: list[Transmitter] = Field(min_length=1)
+    frequency_hz: float = Field(gt=0, le=1e12)
+    cell_size: float = Field(default=5.0, gt=0)
+    rx_height: float = Field(default=1.5, ge=0, le=1000)
+    samples_per_tx: int = Field(default=10**6, ge=1)
+    max_depth: int = Field(default=3, ge=0, le=10)
+    seed: int = Field(default=42, ge=0, le=2**31 - 1)
+    metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
+
+
+class JobError(BaseModel):
+    code: str
+    detail: str
+    stage: str | None = None
+
+
+class Job(BaseModel):
+    """A job's state; ``links`` name the artifacts once it has succeeded."""
+
+    id: str
+    kind: Literal["scene", "radiomap"]
+    status: JobStatus
+    stage: str | None = None
+    progress: str | None = None
+    attempt: int = 1
+    error: JobError | None = None
+    links: dict[str, str] = {}
+
+
+class ErrorBody(BaseModel):
+    code: str
+    detail: str | list
+
+
+class Health(BaseModel):
+    status: Literal["ok", "unavailable"]
+    queue: bool | None = None
+    worker_seen_s_ago: float | None = None

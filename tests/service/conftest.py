@@ -1,0 +1,110 @@
+"""Real service processes for the tests: uvicorn on 127.0.0.1, worker processes, a redis-server."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from owrt.client import Client
+from tests.conftest import DATA, ROOT
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Service:
+    """``owrt serve --workers 0`` plus workers started and killed by the test."""
+
+    def __init__(self, data_dir: Path, redis_url: str | None = None, api_key: str | None = None, **env):
+        self.data_dir = data_dir
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.redis_url = redis_url
+        self.env = {**os.environ, "OWRT_SERVICE_STALE_AFTER_S": "4", **{k: str(v) for k, v in env.items()}}
+        self.common = ["--data-dir", str(data_dir), "--source-dir", str(DATA)] + (["--redis-url", redis_url] if redis_url else [])
+        command = [sys.executable, "-m", "owrt.cli", "serve", "--workers", "0", "--port", str(self.port), *self.common]
+        if api_key:
+            command += ["--api-key", api_key]
+        self.api = subprocess.Popen(command, env=self.env, cwd=ROOT)
+        self.workers: list[subprocess.Popen] = []
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert self.api.poll() is None and time.monotonic() < deadline, "the API did not start"
+            time.sleep(0.2)
+        self.client = Client(self.url, api_key=api_key)
+
+    def start_worker(self) -> subprocess.Popen:
+        worker = subprocess.Popen([sys.executable, "-m", "owrt.cli", "worker", "--device", "cpu", *self.common],
+                                  env=self.env, cwd=ROOT)
+        self.workers.append(worker)
+        return worker
+
+    def wait_ready(self, timeout_s: float = 60) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.client.http.get("/readyz").status_code != 200:
+            assert time.monotonic() < deadline, "no worker became ready"
+            time.sleep(0.2)
+
+    def stop(self) -> None:
+        for process in [*self.workers, self.api]:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in [*self.workers, self.api]:
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        self.client.close()
+
+
+@pytest.fixture()
+def service(tmp_path):
+    running = Service(tmp_path / "service")
+    yield running
+    running.stop()
+
+
+@pytest.fixture()
+def redis_url(tmp_path):
+    """A real redis-server (Debian's package) on a free loopback port, for this test only."""
+    binary = shutil.which("redis-server")
+    if binary is None:
+        pytest.fail("redis-server is missing: scripts/setup.sh installs Debian's redis-server")
+    port = free_port()
+    server = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                               "--dir", str(tmp_path)], stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            break
+        except OSError:
+            assert time.monotonic() < deadline, "redis-server did not start"
+            time.sleep(0.1)
+    yield f"redis://127.0.0.1:{port}/0"
+    server.terminate()
+    server.wait(timeout=10)
+
+
+MONACO_SCENE = {
+    "latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0,
+    "buildings": "monaco/monaco-latest.osm.pbf", "terrain_source": "monaco/N43E007.hgt.zip",
+    "terrain_resolution_m": 2.0,
+}

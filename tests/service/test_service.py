@@ -1,0 +1,162 @@
+"""The service end to end: real uvicorn, real worker processes, the httpx client, SQLite and Redis queues."""
+
+import concurrent.futures
+import json
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+
+import httpx
+import numpy as np
+import pytest
+import rasterio
+
+from service.jobs import Jobs
+from service.settings import Settings
+from tests.conftest import ROOT
+from tests.service.conftest import MONACO_SCENE, Service
+
+RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
+         "frequency_hz": 3.5e9, "cell_size": 10.0, "samples_per_tx": 100_000, "max_depth": 2, "seed": 3}
+
+
+def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
+    """Scene, zip loaded in Sionna, provenance, radio map, GeoTIFF read back."""
+    import sionna.rt
+
+    client = service.client
+    first = client.http.post("/scenes", json=scene)
+    assert first.status_code == 202 and first.headers["Location"] == f"/scenes/{first.json()['id']}"
+    job = client.wait(first.json(), timeout_s=300)
+    again = client.http.post("/scenes", json=scene)
+    assert again.status_code == 200 and again.json()["id"] == job["id"]
+    archive = client.download(job["links"]["zip"], tmp_path / "scene.zip")
+    with zipfile.ZipFile(archive) as zipped:
+        zipped.extractall(tmp_path / "unzipped")
+    [scene_xml] = (tmp_path / "unzipped").glob("*/scene.xml")
+    loaded = sionna.rt.load_scene(str(scene_xml), merge_shapes_exclude_regex="^mesh-terrain-")
+    assert "terrain-ground" in loaded.objects
+    provenance = client.http.get(job["links"]["provenance"]).json()
+    assert "ODbL-1.0" in provenance["licences"]
+    radio = client.radiomap(scene_id=job["id"], timeout_s=300, **RADIO)
+    tif = client.download(radio["links"]["geotiff"], tmp_path / "map.tif")
+    with rasterio.open(tif) as dataset:
+        assert dataset.count == 2 and np.isfinite(dataset.read(2)).mean() > 0.2
+        assert dataset.tags()["seed"] == "3"
+    stats = client.http.get(radio["links"]["statistics"]).json()
+    assert 0 < stats["bands"]["strongest"]["covered_fraction"] <= 1
+    assert client.http.get(radio["links"]["png"]).content[:4] == b"\x89PNG"
+
+
+def test_scene_and_radio_map_over_http(service, tmp_path):
+    service.start_worker()
+    service.wait_ready()
+    flow(service, tmp_path)
+
+
+def test_redis_queue_with_two_workers(tmp_path, redis_url):
+    service = Service(tmp_path / "service", redis_url=redis_url)
+    try:
+        service.start_worker()
+        service.start_worker()
+        service.wait_ready()
+        flow(service, tmp_path)
+        assert Jobs(Settings(data_dir=tmp_path / "probe", redis_url=redis_url)).worker_seen_s_ago() < 5
+    finally:
+        service.stop()
+
+
+def test_errors_are_typed(service):
+    http = service.client.http
+    bad = http.post("/scenes", json={**MONACO_SCENE, "latitude": 91})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "latitude"
+    far = http.post("/scenes", json={**MONACO_SCENE, "radius_m": 50_000})
+    assert far.status_code == 422 and far.json()["detail"][0]["field"] == "radius_m"
+    outside = http.post("/scenes", json={**MONACO_SCENE, "buildings": "../../etc/passwd"})
+    assert outside.status_code == 422 and "outside" in outside.json()["detail"][0]["message"]
+    assert http.get("/scenes/0123456789abcdef0123").status_code == 404
+    assert http.get("/scenes/..%2F..%2Fetc").status_code in (404, 422)
+    assert http.get("/scenes/not-a-hash").status_code == 422
+    queued = http.post("/scenes", json=MONACO_SCENE).json()  # no worker runs in this service yet
+    assert http.get(f"/scenes/{queued['id']}.zip").json()["code"] == "not_ready"
+    assert http.get(f"/scenes/{queued['id']}.zip").status_code == 409
+    radio = http.post("/radiomaps", json={"scene_id": queued["id"], **RADIO})
+    assert radio.status_code == 409
+    assert http.get("/readyz").status_code == 503  # no worker has been seen
+
+
+def test_queue_limit_answers_503_with_retry_after(tmp_path):
+    service = Service(tmp_path / "service", OWRT_SERVICE_MAX_QUEUE=2)
+    try:
+        answers = [service.client.http.post("/scenes", json={**MONACO_SCENE, "radius_m": 100.0 + i}) for i in range(3)]
+        assert [a.status_code for a in answers] == [202, 202, 503]
+        assert answers[2].headers["Retry-After"] == "5" and answers[2].json()["code"] == "queue_full"
+    finally:
+        service.stop()
+
+
+def test_twenty_identical_posts_compile_once(service):
+    service.start_worker()
+    with concurrent.futures.ThreadPoolExecutor(20) as pool:
+        answers = list(pool.map(lambda _: httpx.post(f"{service.url}/scenes", json=MONACO_SCENE, timeout=60), range(20)))
+    ids = {a.json()["id"] for a in answers}
+    assert len(ids) == 1 and all(a.status_code in (200, 202) for a in answers)
+    job = service.client.wait(answers[0].json(), timeout_s=300)
+    assert Jobs(Settings(data_dir=service.data_dir)).runs(job["id"]) == 1
+
+
+def test_a_killed_worker_is_replaced_and_the_job_finishes(service):
+    worker = service.start_worker()
+    slow = {**MONACO_SCENE, "terrain_resolution_m": 0.5}  # about ten seconds of compiling here
+    job = service.client.submit_scene(**slow)
+    deadline = time.monotonic() + 120
+    while service.client.job("scene", job["id"])["stage"] not in ("terrain", "buildings", "write"):
+        assert time.monotonic() < deadline, "the compile never started"
+        time.sleep(0.1)
+    worker.send_signal(signal.SIGKILL)
+    worker.wait()
+    assert not list((service.data_dir / "scenes").glob("scene_*"))  # nothing half-written is visible
+    service.start_worker()
+    done = service.client.wait(service.client.job("scene", job["id"]), timeout_s=300)
+    assert done["attempt"] == 2
+    assert Jobs(Settings(data_dir=service.data_dir)).runs(job["id"]) == 2
+    [scene] = (service.data_dir / "scenes").glob("scene_*")
+    assert (scene / "scene_info.json").exists()
+
+
+def test_api_keys(tmp_path):
+    service = Service(tmp_path / "service", api_key="s3cret")
+    try:
+        assert httpx.post(f"{service.url}/scenes", json=MONACO_SCENE).status_code == 401
+        assert service.client.http.post("/scenes", json=MONACO_SCENE).status_code == 202
+        assert httpx.get(f"{service.url}/healthz").status_code == 200
+    finally:
+        service.stop()
+
+
+def test_openapi_has_not_drifted():
+    from service.app import create_app
+
+    current = json.dumps(create_app(Settings(data_dir=ROOT / ".cache" / "openapi-check")).openapi(), indent=2, sort_keys=True) + "\n"
+    assert (ROOT / "openapi" / "openapi.json").read_text() == current, "run scripts/make_openapi.py"
+
+
+def test_schemathesis_finds_no_server_error(tmp_path):
+    # no worker: submitted jobs just wait, so /readyz answers its documented 503 and is left out
+    service = Service(tmp_path / "service", OWRT_SERVICE_MAX_QUEUE=1_000_000)
+    try:
+        run_schemathesis(service)
+    finally:
+        service.stop()
+
+
+def run_schemathesis(service: Service) -> None:
+    done = subprocess.run(
+        [str(ROOT / ".venv" / "bin" / "schemathesis"), "run", f"{service.url}/openapi.json", "--exclude-path", "/readyz",
+         "--checks", "not_a_server_error,response_schema_conformance,status_code_conformance,content_type_conformance",
+         "--max-examples", "25", "--seed", "1", "--request-timeout", "20"],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )
+    assert done.returncode == 0, done.stdout[-4000:]
