@@ -49,10 +49,20 @@ class Settings:
         if env.get("OWRT_SERVICE_SOURCE_DIR"):
             values["source_dir"] = Path(env["OWRT_SERVICE_SOURCE_DIR"])
         for name, cast in (("host", str), ("port", int), ("max_radius_m", float), ("max_cells", int),
-                           ("max_samples_per_tx", int), ("max_queue", int), ("stale_after_s", float)):
+                           ("max_samples_per_tx", int), ("max_queue", int), ("stale_after_s", float),
+                           ("retry_after_s", int), ("max_attempts", int)):
             key = f"OWRT_SERVICE_{name.upper()}"
             if key in env:
                 values[name] = cast(env[key])
+        network = {}
+        for field in dataclasses.fields(NetworkSources):
+            key = f"OWRT_SERVICE_{field.name.upper()}"
+            if key in env:
+                kind = type(getattr(NetworkSources(), field.name))
+                network[field.name] = env[key].lower() in ("1", "true", "yes") if kind is bool else (
+                    env[key] if kind in (str, type(None)) else kind(env[key]))
+        if network:
+            values["network"] = NetworkSources(**network)
         return cls(**{**values, **overrides})
 
     @property

@@ -51,3 +51,15 @@ def test_load_scene_compiles_from_a_place(scene_cache):
     assert rt.terrain_elevation(scene, [10.0, -100.0], [0.0, 200.0]).tolist() == [0.0, 0.0]
     with pytest.raises(InvalidSpecError, match="path"):
         rt.load_scene(rt.scene_path(scene), terrain="flat")
+
+
+def test_the_api_process_loads_no_renderer(tmp_path):
+    done = run(
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from service.app import create_app\n"
+        "from service.settings import Settings\n"
+        f"create_app(Settings(data_dir=Path({str(tmp_path)!r})))\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit', 'sionna')))"
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr

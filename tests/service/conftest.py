@@ -32,7 +32,13 @@ class Service:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.redis_url = redis_url
-        self.env = {**os.environ, "OWRT_SERVICE_STALE_AFTER_S": "4", **{k: str(v) for k, v in env.items()}}
+        # every network source of the workers points at a closed loopback port unless a test says otherwise
+        closed = "http://127.0.0.1:9"
+        self.env = {
+            **os.environ, "OWRT_SERVICE_STALE_AFTER_S": "4", "OWRT_SERVICE_OVERTURE_ROOT": str(data_dir / "no-overture"),
+            "OWRT_SERVICE_OVERTURE_STAC_URL": f"{closed}/catalog.json", "OWRT_SERVICE_OVERPASS_URL": f"{closed}/overpass",
+            "OWRT_SERVICE_TERRAIN_TILES_URL": closed + "/{z}/{x}/{y}.png", **{k: str(v) for k, v in env.items()},
+        }
         self.common = ["--data-dir", str(data_dir), "--source-dir", str(DATA)] + (["--redis-url", redis_url] if redis_url else [])
         command = [sys.executable, "-m", "owrt.cli", "serve", "--workers", "0", "--port", str(self.port), *self.common]
         if api_key:

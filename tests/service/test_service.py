@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import rasterio
 
+from owrt.client import JobFailed
 from service.jobs import Jobs
 from service.settings import Settings
 from tests.conftest import ROOT
@@ -160,3 +161,27 @@ def run_schemathesis(service: Service) -> None:
         capture_output=True, text=True, cwd=ROOT, timeout=600,
     )
     assert done.returncode == 0, done.stdout[-4000:]
+
+
+def test_transient_source_errors_are_retried_then_fail(tmp_path):
+    # the terrain tiles' server is gone: retryable, so the job is tried max_attempts times, then fails
+    service = Service(tmp_path / "service", OWRT_SERVICE_TERRAIN_TILES_URL="http://127.0.0.1:9/{z}/{x}/{y}.png",
+                      OWRT_SERVICE_HTTP_RETRIES=0, OWRT_SERVICE_RETRY_AFTER_S=1, OWRT_SERVICE_MAX_ATTEMPTS=3)
+    try:
+        service.start_worker()
+        job = service.client.submit_scene(latitude=43.736, longitude=7.419, radius_m=100.0, buildings="none",
+                                          surfaces="none", terrain_resolution_m=10.0)
+        with pytest.raises(JobFailed) as caught:
+            service.client.wait(job, timeout_s=120, poll_s=0.2)
+        failed = caught.value.job
+        assert failed["attempt"] == 3
+        assert failed["error"]["code"] == "SourceUnavailableError" and failed["error"]["stage"] == "download"
+        assert "terrain_source" in failed["error"]["detail"]
+        # a permanent error (a file that is no OSM data) fails at once
+        bad = service.client.submit_scene(latitude=43.736, longitude=7.419, radius_m=100.0, buildings="README.md",
+                                          surfaces="none", terrain="flat")
+        with pytest.raises(JobFailed) as caught:
+            service.client.wait(bad, timeout_s=120, poll_s=0.2)
+        assert caught.value.job["attempt"] == 1 and caught.value.job["error"]["code"] == "SourceDataError"
+    finally:
+        service.stop()
