@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +14,7 @@ from owrt.frame import SceneFrame
 from owrt.geometry.footprints import to_local
 from owrt.geometry.grid import Grid
 from owrt.geometry.mesh import Mesh
-from owrt.writer import read_ply, write_ply
+from owrt.writer import read_ply, replace_atomically, write_ply
 
 LAYOUT = (
     "rows run south to north, columns west to east; cell k = row * columns + column owns "
@@ -95,24 +93,13 @@ def in_building_cells(grid: Grid, footprints) -> np.ndarray:
     return shapely.contains_xy(footprints, *grid.cell_centres())
 
 
-def _replace_atomically(path: Path, write) -> None:
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(handle)
-    try:
-        write(Path(temporary))
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def store(directory: Path, layout: SurfaceLayout, mesh: Mesh) -> Path:
     """Write ``measurement/<name>.ply`` and its ``.json`` sidecar into a scene directory."""
     folder = directory / "measurement"
     folder.mkdir(exist_ok=True)
     ply = folder / f"{layout.name}.ply"
-    _replace_atomically(ply, lambda p: write_ply(p, mesh))
-    _replace_atomically(folder / f"{layout.name}.json",
+    replace_atomically(ply, lambda p: write_ply(p, mesh))
+    replace_atomically(folder / f"{layout.name}.json",
                         lambda p: p.write_text(json.dumps(layout.sidecar(), indent=1) + "\n"))
     return ply
 

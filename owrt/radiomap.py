@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ from pyproj import CRS, Transformer
 import owrt
 from owrt import measurement, rt
 from owrt.frame import SceneFrame
+from owrt.writer import replace_atomically
 
 UNITS = {"path_gain": "dB", "rss": "dBm", "sinr": "dB"}
 PERCENTILES = (5, 25, 50, 75, 95)
@@ -78,19 +77,6 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
                   metric, layout, rt.scene_frame(scene), tags)
 
 
-def _replace_atomically(path: Path, write) -> Path:
-    path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(handle)
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | None = None) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
     transmitter plus the strongest, in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326").
@@ -113,7 +99,7 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
         "dtype": "float32", "crs": source_crs, "transform": transform, "nodata": float("nan"),
     }
 
-    def write(target: str) -> None:
+    def write(target: Path) -> None:
         with MemoryFile() as memory:
             with memory.open(**profile) as dataset:
                 dataset.write(array)
@@ -122,9 +108,9 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
                     dataset.set_band_description(band, name)
                     dataset.set_band_unit(band, data.units)
             with memory.open() as dataset:
-                rasterio.shutil.copy(dataset, target, driver="COG", COMPRESS="DEFLATE", PREDICTOR="3", BLOCKSIZE=256)
+                rasterio.shutil.copy(dataset, str(target), driver="COG", COMPRESS="DEFLATE", PREDICTOR="3", BLOCKSIZE=256)
 
-    return _replace_atomically(Path(path), write)
+    return replace_atomically(Path(path), write)
 
 
 def _reproject(array, transform, source_crs, bounds_m, crs: str):
@@ -198,7 +184,7 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
     ax.set_xlim(west, east)
     ax.set_ylim(south, north)
     fig.tight_layout()
-    result = _replace_atomically(Path(path), lambda target: fig.savefig(target, format="png"))
+    result = replace_atomically(Path(path), lambda target: fig.savefig(target, format="png"))
     plt.close(fig)
     return result
 

@@ -68,6 +68,7 @@ def execute(settings: Settings):
 
 def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
     from owrt.compile import compile_scene
+    from owrt.writer import replace_atomically
 
     result = compile_scene(scene_spec(settings, request), cache_dir=settings.scene_dir, progress=progress,
                            network=settings.network)
@@ -75,12 +76,13 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
     target = settings.artifact_dir / "scenes" / f"{job_id}.zip"
     target.parent.mkdir(parents=True, exist_ok=True)
     if not target.exists():
-        handle, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{job_id}.", suffix=".zip")
-        os.close(handle)
-        with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            for path in sorted(p for p in result.path.rglob("*") if p.is_file() and "measurement" not in p.parts):
-                archive.write(path, f"{result.path.name}/{path.relative_to(result.path)}")
-        os.replace(temporary, target)
+
+        def pack(temporary: Path) -> None:
+            with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+                for path in sorted(p for p in result.path.rglob("*") if p.is_file() and "measurement" not in p.parts):
+                    archive.write(path, f"{result.path.name}/{path.relative_to(result.path)}")
+
+        replace_atomically(target, pack)
     return {"path": str(result.path), "zip": str(target), "directory": result.path.name}
 
 

@@ -4,7 +4,6 @@ import concurrent.futures
 import json
 import signal
 import subprocess
-import sys
 import time
 import zipfile
 
