@@ -17,6 +17,7 @@ import numpy as np
 import shapely
 
 import owrt
+from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.geometry import buildings as bld
 from owrt.geometry.footprints import repair, square, to_local
@@ -41,6 +42,7 @@ from owrt.writer import publish, scene_xml, staging_directory, write_json, write
 log = logging.getLogger(__name__)
 Progress = Callable[[str, str], None]
 DEFAULT_CACHE_ROOT = ".cache/scenes"
+BOUNDARY_TOLERANCE_M = 0.01
 
 
 @dataclasses.dataclass
@@ -177,7 +179,7 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
             continue
         kind = "part" if record.is_part else "building"
         counts[f"input_{kind}_count"] += 1
-        if not local.within(region):
+        if not local.within(region.buffer(BOUNDARY_TOLERANCE_M)):  # on the boundary counts as inside
             counts[f"boundary_excluded_{kind}_count"] += 1
             continue
         kept.append((record, local))
@@ -258,6 +260,9 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
     stage("sources", "reading buildings, surfaces and elevation")
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     bounds = frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
+    if bounds[2] - bounds[0] > 180 and (spec.terrain == "elevation" or spec.buildings != "none" or spec.surfaces != "none"):
+        raise InvalidSpecError("longitude", "a scene that crosses the antimeridian can only be compiled "
+                               "without source data (buildings and surfaces 'none', terrain 'flat' or 'none')")
     building_source, surface_source, dem, fallbacks = _read_sources(spec, bounds, network, fetcher)
     spec = dataclasses.replace(spec, source_ids={**spec.source_ids, **fallbacks})
     lap("sources")

@@ -349,6 +349,9 @@ def add_transmitter(
     east, north, _ = frame.to_local(longitude, latitude)
     if max(abs(float(east)), abs(float(north))) > frame.radius_m:
         raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
+    if not float(height_agl) >= 0:
+        raise InvalidSpecError("height_agl", f"must be >= 0 m above the ground, got {height_agl!r}")
+    _refuse_inside_building(scene, frame, float(east), float(north), float(height_agl))
     if scene.tx_array is None or scene.rx_array is None:
         if polarization not in ("V", "H", "VH", "cross"):
             raise InvalidSpecError("polarization", f"must be 'V', 'H', 'VH' or 'cross', got {polarization!r}")
@@ -361,3 +364,22 @@ def add_transmitter(
     )
     scene.add(transmitter)
     return transmitter
+
+
+def _refuse_inside_building(scene, frame: SceneFrame, east: float, north: float, height_agl: float) -> None:
+    """An error naming the building when (east, north, height above ground) lies inside one."""
+    import shapely
+
+    from owrt.geometry.footprints import to_local
+
+    ground = float(terrain_elevation(scene, east, north)[0])
+    point = shapely.Point(east, north)
+    features = json.loads((scene_path(scene) / "buildings.geojson").read_text())["features"]
+    for feature in features:
+        props = feature["properties"]
+        if props["base_z_m"] < ground + height_agl < props["top_z_m"]:
+            if to_local(shapely.geometry.shape(feature["geometry"]), frame).contains(point):
+                raise InvalidSpecError(
+                    "height_agl", f"{height_agl:g} m above the ground is inside building {props['id']} "
+                    f"(roof {props['top_z_m'] - ground:.1f} m above the ground here); place it above the roof"
+                )

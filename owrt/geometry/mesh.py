@@ -37,12 +37,15 @@ class Mesh:
 
 
 def open_edge_count(faces: np.ndarray) -> int:
-    """Directed edges without exactly one opposite partner: 0 for a closed, consistently oriented mesh."""
+    """Directed edges not balanced by as many opposite ones: 0 for a closed, consistently oriented surface.
+
+    Two closed prisms that touch along an edge (a repaired bow-tie footprint) still count as closed.
+    """
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    forward = {}
+    counts: dict[tuple[int, int], int] = {}
     for a, b in map(tuple, edges):
-        forward[(a, b)] = forward.get((a, b), 0) + 1
-    return sum(1 for (a, b), n in forward.items() if n != 1 or forward.get((b, a), 0) != 1)
+        counts[(a, b)] = counts.get((a, b), 0) + 1
+    return sum(1 for (a, b), n in counts.items() if counts.get((b, a), 0) != n)
 
 
 def signed_volume(mesh: Mesh) -> float:

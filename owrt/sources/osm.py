@@ -76,6 +76,21 @@ def _building(oid: str, tags: dict, geometry) -> BuildingRecord | None:
     )
 
 
+def _way_building(oid: str, tags: dict, way) -> BuildingRecord | None:
+    """A building from a closed way, its ring taken as drawn (repaired later if invalid)."""
+    if not way.is_closed():
+        return None
+    record = _building(oid, tags, None)
+    if record is None:
+        return None
+    try:
+        ring = [(n.location.lon, n.location.lat) for n in way.nodes]
+    except osmium.InvalidLocationError:
+        return None
+    record.footprint = shapely.Polygon(ring) if len(ring) >= 4 else shapely.LineString(ring)
+    return record
+
+
 def _area_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
     if _is_raised_or_buried(tags):
         return None
@@ -218,10 +233,11 @@ def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], lab
             tags = dict(obj.tags)
             if is_area:
                 oid = ("w" if obj.from_way() else "r") + str(obj.orig_id())
-                candidates = (_building(oid, tags, None), _area_surface(oid, tags, None))
+                # building ways are read as ways below: the area assembler drops invalid rings silently
+                candidates = (None if obj.from_way() else _building(oid, tags, None), _area_surface(oid, tags, None))
             else:
                 oid = "w" + str(obj.id)
-                candidates = (_way_surface(oid, tags, None),)
+                candidates = (_way_surface(oid, tags, None), _way_building(oid, tags, obj))
             records = [c for c in candidates if c is not None]
             if not records:
                 continue
@@ -230,15 +246,17 @@ def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], lab
                     factory.create_multipolygon(obj) if is_area else factory.create_linestring(obj), hex=True
                 )
             except (RuntimeError, shapely.errors.GEOSException) as exc:
-                log.debug("skipping %s: %s", oid, exc)
-                continue
-            if not geometry.intersects(box):
-                continue
+                if is_area or not any(isinstance(r, BuildingRecord) for r in records):
+                    log.debug("skipping %s: %s", oid, exc)
+                    continue
+                geometry = None
             for record in records:
                 if isinstance(record, BuildingRecord):
-                    record.footprint = geometry
-                    buildings.append(record)
-                else:
+                    if record.footprint is None:
+                        record.footprint = geometry
+                    if record.footprint.intersects(box):
+                        buildings.append(record)
+                elif geometry is not None and geometry.intersects(box):
                     record.geometry = geometry
                     surfaces.append(record)
     except RuntimeError as exc:

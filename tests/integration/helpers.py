@@ -23,6 +23,8 @@ def buildings(directory: Path) -> list[dict]:
 
 def building_meshes(directory: Path):
     """(feature, closed mesh of its walls and roof with shared vertices merged) per building."""
+    if not (directory / "meshes" / "buildings-wall.ply").exists():
+        return
     wall = read_ply(directory / "meshes" / "buildings-wall.ply")
     roof = read_ply(directory / "meshes" / "buildings-roof.ply")
     for feature in buildings(directory):
