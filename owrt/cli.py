@@ -30,6 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--terrain-source", nargs="+", default=["auto"],
                           help="'auto', GeoTIFF / .hgt / .hgt.zip files, or a directory of terrarium tiles")
     compile_.add_argument("--terrain-resolution", type=float, default=None, help="terrain grid spacing, metres")
+    compile_.add_argument("--terrain-tolerance", type=float, default=None,
+                          help="simplify the terrain within this vertical error, metres (default: the full grid)")
     compile_.add_argument("--material-profile", default="itu", help="itu | uniform")
     compile_.add_argument("--storey-height", type=float, default=3.0, help="metres per level")
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
@@ -96,7 +98,8 @@ def _compile(args) -> int:
         args.lat, args.lon, args.radius,
         buildings=_layer(args.buildings), surfaces=_layer(args.surfaces), terrain=args.terrain,
         terrain_source=_layer(args.terrain_source), material_profile=args.material_profile,
-        terrain_resolution_m=args.terrain_resolution, storey_height_m=args.storey_height,
+        terrain_resolution_m=args.terrain_resolution, terrain_tolerance_m=args.terrain_tolerance,
+        storey_height_m=args.storey_height,
         max_radius_m=args.max_radius or DEFAULT_MAX_RADIUS_M,
     )
     started = time.perf_counter()

@@ -23,6 +23,7 @@ from owrt.geometry import buildings as bld
 from owrt.geometry.footprints import repair, square, to_local
 from owrt.geometry.mesh import Mesh
 from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify
+from owrt.geometry import rtin
 from owrt.geometry.grid import Grid
 from owrt.materials import material_for
 from owrt.sources import SourceResult, read_layer
@@ -142,30 +143,47 @@ def _read_sources(spec: SceneSpec, bounds, network, fetcher) -> tuple[SourceResu
     return buildings, surfaces, dem, used
 
 
-def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
-    """The frame, the terrain grid with heights in it, the class of every triangle, and facts."""
+def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None, footprints):
+    """The frame, the terrain grid with heights in it, the ground faces and their classes, and facts.
+
+    With ``terrain_tolerance_m`` the faces are an error-bounded RTIN over a 2^k grid whose class
+    borders and building outlines (``footprints``) keep the grid's resolution; without it every
+    grid cell gives two faces.
+    """
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     region = square(spec.radius_m)
     local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in surfaces.surfaces]
     polygons, counts, sea = class_polygons(local, region)
-    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m)
-    codes = classify(*grid.face_centroids(), polygons)
+    tolerance = spec.terrain_tolerance_m
+    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m, power_of_two=tolerance is not None)
     facts = {"surface_counts": counts}
-    if dem is None:
-        return frame0, grid, codes, facts
-    east, north = grid.vertex_coordinates()
-    lon, lat, _ = frame0.to_geographic(east, north)
-    h = dem.sample(lon, lat)
-    if not sea.is_empty:
-        sea_faces = shapely.contains_xy(sea, *grid.face_centroids())
-        at_sea = np.unique(grid.faces()[sea_faces])
-        h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain
-        facts["sea_vertex_count"] = int(len(at_sea))
-    centre_h = float(dataclasses.replace(grid, heights_m=h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
-    frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
-    grid.heights_m = np.asarray(frame.to_local(lon, lat, h)[2]).reshape(grid.heights_m.shape)
-    facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
-    return frame, grid, codes, facts
+    frame = frame0
+    if dem is not None:
+        east, north = grid.vertex_coordinates()
+        lon, lat, _ = frame0.to_geographic(east, north)
+        h = dem.sample(lon, lat)
+        if not sea.is_empty:
+            sea_faces = shapely.contains_xy(sea, *grid.face_centroids())
+            at_sea = np.unique(grid.faces()[sea_faces])
+            h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain
+            facts["sea_vertex_count"] = int(len(at_sea))
+        centre_h = float(dataclasses.replace(grid, heights_m=h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
+        frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
+        grid.heights_m = np.asarray(frame.to_local(lon, lat, h)[2]).reshape(grid.heights_m.shape)
+        facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
+    if tolerance is None:
+        return frame, grid, grid.faces(), classify(*grid.face_centroids(), polygons), facts
+    if not footprints.is_empty:
+        shapely.prepare(footprints)
+
+    def leaf_codes(col, row):
+        east, north = grid.origin_m + col * grid.spacing_m, grid.origin_m + row * grid.spacing_m
+        inside = shapely.contains_xy(footprints, east, north) if not footprints.is_empty else False
+        return classify(east, north, polygons) + len(GROUND_CLASSES) * inside
+
+    faces, codes = rtin.simplify(grid.heights_m, tolerance, leaf_codes)
+    facts["terrain_tolerance_m"] = tolerance
+    return frame, grid, faces, codes % len(GROUND_CLASSES), facts
 
 
 def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
@@ -206,7 +224,8 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
             near = grid.vertex_mask_near(outline, grid.spacing_m * 1.5)
             lowest_z = float(min(grid.heights_m.ravel()[near].min(initial=ground_z), ground_z))
         top_z = ground_z + heights.height_m
-        base_z = ground_z + heights.min_height_m if heights.min_height_m > 0 else lowest_z - (bld.EMBED_M if grid else 0.0)
+        embed = bld.EMBED_M + (spec.terrain_tolerance_m or 0.0) if grid else 0.0  # the mesh may sit that much lower
+        base_z = ground_z + heights.min_height_m if heights.min_height_m > 0 else lowest_z - embed
         if top_z <= base_z + 0.01:
             counts["dropped_height_not_above_base_count"] += 1
             continue
@@ -269,9 +288,11 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
 
     stage("terrain", f"{spec.terrain} terrain at {spec.terrain_resolution_m:g} m and ground classes")
     if spec.terrain == "none":
-        frame, grid, codes, ground_facts = frame0, None, None, {}
+        frame, grid, ground_faces, codes, ground_facts = frame0, None, None, None, {}
     else:
-        frame, grid, codes, ground_facts = _ground(spec, surface_source, dem)
+        footprints = shapely.union_all([to_local(b.footprint, frame0) for b in building_source.buildings]) \
+            if spec.terrain_tolerance_m is not None and building_source.buildings else shapely.Polygon()
+        frame, grid, ground_faces, codes, ground_facts = _ground(spec, surface_source, dem, footprints)
     lap("terrain")
 
     stage("buildings", f"{len(building_source.buildings)} footprints from {building_source.provenance['provider']}")
@@ -295,7 +316,7 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
     if grid is not None:
         full = grid.mesh()
         for code, surface in enumerate(GROUND_CLASSES):
-            faces = full.faces[codes == code]
+            faces = ground_faces[codes == code]
             used, compact = np.unique(faces, return_inverse=True)
             add(f"terrain-{surface}", surface, Mesh(full.vertices[used], compact.reshape(-1, 3)))
     add("buildings-wall", "wall", wall)

@@ -44,6 +44,7 @@ class SceneSpec:
     material_profile: str
     terrain_resolution_m: float
     storey_height_m: float
+    terrain_tolerance_m: float | None = None
     source_ids: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def canonical(self) -> dict:
@@ -65,6 +66,7 @@ class SceneSpec:
             "material_profile": self.material_profile,
             "terrain_resolution_m": self.terrain_resolution_m,
             "storey_height_m": self.storey_height_m,
+            "terrain_tolerance_m": self.terrain_tolerance_m,
         }
 
     @property
@@ -149,13 +151,15 @@ def make_spec(
     material_profile: str = "itu",
     terrain_resolution_m: float | None = None,
     storey_height_m: float = 3.0,
+    terrain_tolerance_m: float | None = None,
     max_radius_m: float = DEFAULT_MAX_RADIUS_M,
     max_terrain_cells: int = DEFAULT_MAX_TERRAIN_CELLS,
 ) -> SceneSpec:
     """Validate the arguments of a scene; every error names its field and the allowed range.
 
     ``terrain_resolution_m=None`` picks 1 m, coarser where the square would exceed
-    ``max_terrain_cells``. ``surfaces="auto"`` reuses OpenStreetMap building files
+    ``max_terrain_cells``. ``terrain_tolerance_m`` replaces the full grid by a mesh within that
+    vertical error of it (class borders and building outlines keep the resolution). ``surfaces="auto"`` reuses OpenStreetMap building files
     (they carry roads, water and land cover too); with ``terrain="none"`` there is no ground,
     so surfaces are not read and do not enter the key.
     """
@@ -163,6 +167,8 @@ def make_spec(
     longitude = _number("longitude", longitude, -180.0, 180.0)
     radius_m = _number("radius_m", radius_m, 0.0, float(max_radius_m), low_open=True)
     terrain = _choice("terrain", terrain, TERRAIN_MODES)
+    if terrain_tolerance_m is not None:
+        terrain_tolerance_m = _number("terrain_tolerance_m", terrain_tolerance_m, 0.01, 100.0)
     material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
     storey_height_m = _number("storey_height_m", storey_height_m, 1.0, 10.0)
     side_m = 2.0 * radius_m
@@ -199,6 +205,7 @@ def make_spec(
         material_profile=material_profile,
         terrain_resolution_m=terrain_resolution_m,
         storey_height_m=storey_height_m,
+        terrain_tolerance_m=terrain_tolerance_m if terrain != "none" else None,
         source_ids=source_ids,
     )
 

@@ -25,9 +25,12 @@ class Grid:
     heights_m: np.ndarray
 
     @classmethod
-    def spanning(cls, radius_m: float, resolution_m: float) -> "Grid":
-        """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``."""
+    def spanning(cls, radius_m: float, resolution_m: float, power_of_two: bool = False) -> "Grid":
+        """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``
+        (with ``power_of_two``, 2^k cells a side, as an RTIN needs)."""
         cells = max(1, math.ceil(round(2 * radius_m / resolution_m, 9)))
+        if power_of_two:
+            cells = 2 ** math.ceil(math.log2(cells))
         return cls(-radius_m, 2 * radius_m / cells, cells, np.zeros((cells + 1, cells + 1)))
 
     @classmethod

@@ -142,3 +142,40 @@ def test_unpaved_roads_stay_bare_ground():
     polygons, counts, _ = class_polygons([paved, gravel], region)
     assert polygons["pavement"].area == pytest.approx(100 * 6.0)
     assert counts["unpaved_road_count"] == 1
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(2, 6), st.floats(0.05, 2.0), st.integers(0, 2**31 - 1))
+def test_rtin_is_conforming_and_within_tolerance(k, tolerance, seed):
+    from owrt.geometry.rtin import simplify
+
+    n = 2**k
+    rng = np.random.default_rng(seed)
+    heights = np.cumsum(np.cumsum(rng.normal(0, 0.3, (n + 1, n + 1)), 0), 1)
+    faces, codes = simplify(heights, tolerance, lambda col, row: (col + row > n).astype(int))
+    xs, ys = np.meshgrid(np.arange(n + 1), np.arange(n + 1))
+    mesh = Mesh(np.column_stack([xs.ravel(), ys.ravel(), heights.ravel()]).astype(float), faces)
+    normals = mesh.face_normals()
+    assert np.all(normals[:, 2] > 0) and np.isclose(normals[:, 2].sum() / 2, n * n)
+    # every grid vertex lies within the tolerance of the face that covers it
+    for face in faces:
+        corners = mesh.vertices[face]
+        lo, hi = corners[:, :2].min(0).astype(int), corners[:, :2].max(0).astype(int)
+        px, py = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+        a, b, c = corners
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        wb = ((px - a[0]) * (c[1] - a[1]) - (py - a[1]) * (c[0] - a[0])) / d
+        wc = ((b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0])) / d
+        inside = (wb >= -1e-9) & (wc >= -1e-9) & (wb + wc <= 1 + 1e-9)
+        plane = a[2] + wb * (b[2] - a[2]) + wc * (c[2] - a[2])
+        assert np.all(np.abs(plane - heights[py, px])[inside] <= tolerance + 1e-9)
+    # interior edges pair up (no T-junctions); codes never straddle the class border
+    assert open_edge_count(faces) == sum(
+        1 for f in faces for i in range(3) if _on_boundary(mesh.vertices[f[i]], mesh.vertices[f[(i + 1) % 3]], n)
+    )
+    centroid = mesh.vertices[faces].mean(1)
+    assert np.all((centroid[:, 0] + centroid[:, 1] > n) == (codes == 1))
+
+
+def _on_boundary(p, q, n):
+    return (p[0] == q[0] and p[0] in (0, n)) or (p[1] == q[1] and p[1] in (0, n))
