@@ -189,13 +189,6 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
     return result
 
 
-def lonlat_to_cell(frame: SceneFrame, layout: measurement.SurfaceLayout, longitude, latitude) -> tuple[int, int]:
-    """(row, column) of the measurement cell containing a geographic point (rows south to north)."""
-    east, north, _ = frame.to_local(longitude, latitude)
-    grid = layout.grid()
-    return int((north - grid.origin_m) // grid.spacing_m), int((east - grid.origin_m) // grid.spacing_m)
-
-
 def file_crs_transformer(path) -> Transformer:
     """A lon/lat -> file-CRS transformer for a written GeoTIFF (for checking georeferencing)."""
     import rasterio
