@@ -3,7 +3,7 @@
 A job's id is its hash, so a repeated submit finds the same job. States live under
 ``job:<id>``; a running job's worker refreshes ``heartbeat:<id>``. A job whose heartbeat is
 older than ``stale_after_s`` (its worker died) is queued again, once per attempt, by whoever
-looks at it next.
+looks at it next: a status request, a submit, or the sweep every live worker makes.
 """
 
 from __future__ import annotations
@@ -82,6 +82,13 @@ class Jobs:
             self._put(state)
             self.task(state["kind"], job_id, state["attempt"])
         return self.get(job_id)
+
+    def reap(self) -> int:
+        """Requeue every running job whose worker went silent; returns how many were looked at."""
+        ids = [key[4:] for key in self.huey.storage.result_items() if str(key).startswith("job:")]
+        for job_id in ids:
+            self.look(job_id)
+        return len(ids)
 
     # --- worker side -------------------------------------------------------------------
     def _run(self, kind: str, job_id: str, attempt: int) -> None:

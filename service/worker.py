@@ -121,8 +121,16 @@ def main(settings: Settings, device: str = "auto") -> None:
     stop = threading.Event()
 
     def alive() -> None:
+        sweep_at = 0.0
         while not stop.wait(settings.heartbeat_s):
             jobs.mark_worker_alive()
+            sweep_at += settings.heartbeat_s
+            if sweep_at >= settings.stale_after_s / 2:  # requeue jobs of dead workers nobody asks about
+                sweep_at = 0.0
+                try:
+                    jobs.reap()
+                except Exception:  # the sweep must never take the worker down
+                    log.exception("sweep for stale jobs failed")
 
     jobs.mark_worker_alive()
     threading.Thread(target=alive, daemon=True).start()

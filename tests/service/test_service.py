@@ -119,7 +119,13 @@ def test_a_killed_worker_is_replaced_and_the_job_finishes(service):
     worker.wait()
     assert not list((service.data_dir / "scenes").glob("scene_*"))  # nothing half-written is visible
     service.start_worker()
-    done = service.client.wait(service.client.job("scene", job["id"]), timeout_s=300)
+    # nobody asks the API: the new worker's sweep must find the orphaned job by itself
+    jobs = Jobs(Settings(data_dir=service.data_dir))
+    deadline = time.monotonic() + 120
+    while jobs.get(job["id"])["status"] != "succeeded":
+        assert time.monotonic() < deadline and jobs.get(job["id"])["status"] != "failed"
+        time.sleep(0.2)
+    done = service.client.job("scene", job["id"])
     assert done["attempt"] == 2
     assert Jobs(Settings(data_dir=service.data_dir)).runs(job["id"]) == 2
     [scene] = (service.data_dir / "scenes").glob("scene_*")
