@@ -56,6 +56,8 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_argument("--source-dir", default=None, help="the directory request-named local source files come from")
         sub.add_argument("--redis-url", default=None, help="share the queue through Redis (default: embedded SQLite)")
         sub.add_argument("--device", default="auto", help="auto | cuda | cpu: the worker's Mitsuba variant")
+        if name == "worker":
+            sub.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
         if name == "serve":
             sub.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
             sub.add_argument("--port", type=int, default=None)
@@ -165,6 +167,7 @@ def _radiomap(args) -> int:
 
 def _service(args) -> int:
     """``owrt serve`` / ``owrt worker``: the service is the edge, so only here does owrt start it."""
+    import os
     from pathlib import Path
 
     from service.settings import Settings
@@ -180,7 +183,7 @@ def _service(args) -> int:
     if args.command == "worker":
         from service.worker import main as worker_main
 
-        worker_main(settings, device=args.device)
+        worker_main(settings, device=args.device, parent_pid=args.parent_pid)
         return 0
     import subprocess
 
@@ -188,7 +191,9 @@ def _service(args) -> int:
 
     from service.app import create_app
 
-    command = [sys.executable, "-m", "owrt.cli", "worker", "--data-dir", str(settings.data_dir), "--device", args.device]
+    # uvicorn re-raises SIGTERM after shutting down, which skips our clean-up: the workers watch this pid
+    command = [sys.executable, "-m", "owrt.cli", "worker", "--data-dir", str(settings.data_dir), "--device", args.device,
+               "--parent-pid", str(os.getpid())]
     if settings.source_dir:
         command += ["--source-dir", str(settings.source_dir)]
     if settings.redis_url:

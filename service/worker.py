@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import shutil
+import signal
 import tempfile
 import threading
 import zipfile
@@ -111,8 +112,11 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     return {"path": str(final)}
 
 
-def main(settings: Settings, device: str = "auto") -> None:
-    """Select the Mitsuba variant, then consume jobs on one thread of this process (no forking)."""
+def main(settings: Settings, device: str = "auto", parent_pid: int | None = None) -> None:
+    """Select the Mitsuba variant, then consume jobs on one thread of this process (no forking).
+
+    With ``parent_pid`` (set by ``owrt serve``) the worker stops when that process is gone.
+    """
     from owrt.rt import select_device
 
     variant = select_device(device)
@@ -123,6 +127,10 @@ def main(settings: Settings, device: str = "auto") -> None:
     def alive() -> None:
         sweep_at = 0.0
         while not stop.wait(settings.heartbeat_s):
+            if parent_pid is not None and os.getppid() != parent_pid:
+                log.warning("worker %d: owrt serve (%d) is gone, stopping", os.getpid(), parent_pid)
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
             jobs.mark_worker_alive()
             sweep_at += settings.heartbeat_s
             if sweep_at >= settings.stale_after_s / 2:  # requeue jobs of dead workers nobody asks about

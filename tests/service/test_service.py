@@ -190,3 +190,41 @@ def test_transient_source_errors_are_retried_then_fail(tmp_path):
         assert caught.value.job["attempt"] == 1 and caught.value.job["error"]["code"] == "SourceDataError"
     finally:
         service.stop()
+
+
+def test_serve_takes_its_worker_down_with_it(tmp_path):
+    from tests.service.conftest import free_port
+
+    port = free_port()
+    serve = subprocess.Popen([str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--port", str(port), "--data-dir",
+                              str(tmp_path / "service"), "--device", "cpu"], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "owrt serve did not become ready"
+            time.sleep(0.2)
+        children = open(f"/proc/{serve.pid}/task/{serve.pid}/children").read().split()
+        assert len(children) == 1
+        worker = int(children[0])
+        serve.terminate()
+        serve.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while _alive(worker):
+            assert time.monotonic() < deadline, "the worker outlived owrt serve"
+            time.sleep(0.2)
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
