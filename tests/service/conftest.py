@@ -24,6 +24,19 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+def wait_for(url: str, process: subprocess.Popen, timeout_s: float = 60) -> None:
+    """Poll ``url`` until it answers 200, failing if ``process`` exits or time runs out."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if httpx.get(url, timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        assert process.poll() is None and time.monotonic() < deadline, f"{url} never answered 200"
+        time.sleep(0.2)
+
+
 class Service:
     """``owrt serve --workers 0`` plus workers started and killed by the test."""
 
@@ -45,15 +58,7 @@ class Service:
             command += ["--api-key", api_key]
         self.api = subprocess.Popen(command, env=self.env, cwd=ROOT)
         self.workers: list[subprocess.Popen] = []
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert self.api.poll() is None and time.monotonic() < deadline, "the API did not start"
-            time.sleep(0.2)
+        wait_for(f"{self.url}/healthz", self.api)
         self.client = Client(self.url, api_key=api_key)
 
     def start_worker(self) -> subprocess.Popen:

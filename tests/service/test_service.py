@@ -193,21 +193,13 @@ def test_transient_source_errors_are_retried_then_fail(tmp_path):
 
 
 def test_serve_takes_its_worker_down_with_it(tmp_path):
-    from tests.service.conftest import free_port
+    from tests.service.conftest import free_port, wait_for
 
     port = free_port()
     serve = subprocess.Popen([str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--port", str(port), "--data-dir",
                               str(tmp_path / "service"), "--device", "cpu"], cwd=ROOT)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "owrt serve did not become ready"
-            time.sleep(0.2)
+        wait_for(f"http://127.0.0.1:{port}/readyz", serve)
         children = open(f"/proc/{serve.pid}/task/{serve.pid}/children").read().split()
         assert len(children) == 1
         worker = int(children[0])
