@@ -9,6 +9,7 @@ import time
 
 from owrt.errors import InvalidSpecError, OwrtError, SourceDataError, SourceUnavailableError
 from owrt.sources.network import NetworkSources
+from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M
 
 EXIT_INVALID, EXIT_SOURCE, EXIT_OTHER = 2, 3, 1
 
@@ -30,8 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--terrain-source", nargs="+", default=["auto"],
                           help="'auto', GeoTIFF / .hgt / .hgt.zip files, or a directory of terrarium tiles")
     compile_.add_argument("--terrain-resolution", type=float, default=None, help="terrain grid spacing, metres")
-    compile_.add_argument("--terrain-tolerance", type=float, default=None,
-                          help="simplify the terrain within this vertical error, metres (default: the full grid)")
+    compile_.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULT_TERRAIN_TOLERANCE_M,
+                          help="largest vertical error of the ground against the grid, metres, or 'full' for "
+                               f"the full grid (default {DEFAULT_TERRAIN_TOLERANCE_M:g})")
     compile_.add_argument("--material-profile", default="itu", help="itu | uniform")
     compile_.add_argument("--storey-height", type=float, default=3.0, help="metres per level")
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
@@ -86,6 +88,10 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--png", default=None, help="also write a PNG map here")
     radio.add_argument("--stats", default=None, help="also write statistics JSON here")
     return parser
+
+
+def _tolerance(value: str) -> float | None:
+    return None if value == "full" else float(value)
 
 
 def _layer(values: list[str]):

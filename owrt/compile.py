@@ -20,10 +20,10 @@ import owrt
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.geometry import buildings as bld
-from owrt.geometry.footprints import repair, square, to_local
+from owrt.geometry.footprints import GRID_M, repair, square, to_local
 from owrt.geometry.mesh import Mesh
-from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify
-from owrt.geometry import rtin
+from owrt.geometry import ground
+from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons
 from owrt.geometry.grid import Grid
 from owrt.materials import material_for
 from owrt.sources import SourceResult, read_layer
@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, str], None]
 DEFAULT_CACHE_ROOT = ".cache/scenes"
 BOUNDARY_TOLERANCE_M = 0.01
+UNDER_BUILDINGS = "under-buildings.ply"  # ground cut out under buildings: for height queries, not for rays
 
 
 @dataclasses.dataclass
@@ -143,19 +144,16 @@ def _read_sources(spec: SceneSpec, bounds, network, fetcher) -> tuple[SourceResu
     return buildings, surfaces, dem, used
 
 
-def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None, footprints):
-    """The frame, the terrain grid with heights in it, the ground faces and their classes, and facts.
+def _terrain(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
+    """The frame, the terrain grid with the DEM's heights, the class polygons, the sea, and facts.
 
-    With ``terrain_tolerance_m`` the faces are an error-bounded RTIN over a 2^k grid whose class
-    borders and building outlines (``footprints``) keep the grid's resolution; without it every
-    grid cell gives two faces.
+    The error-bounded terrain (``terrain_tolerance_m``) needs a grid of 2^k cells a side.
     """
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     region = square(spec.radius_m)
     local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in surfaces.surfaces]
     polygons, counts, sea = class_polygons(local, region)
-    tolerance = spec.terrain_tolerance_m
-    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m, power_of_two=tolerance is not None)
+    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m, power_of_two=spec.terrain_tolerance_m is not None)
     facts = {"surface_counts": counts}
     frame = frame0
     if dem is not None:
@@ -171,23 +169,27 @@ def _ground(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None, footprints
         frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
         grid.heights_m = np.asarray(frame.to_local(lon, lat, h)[2]).reshape(grid.heights_m.shape)
         facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
-    if tolerance is None:
-        return frame, grid, grid.faces(), classify(*grid.face_centroids(), polygons), facts
-    if not footprints.is_empty:
-        shapely.prepare(footprints)
+    return frame, grid, polygons, sea, facts
 
-    def leaf_codes(col, row):
-        east, north = grid.origin_m + col * grid.spacing_m, grid.origin_m + row * grid.spacing_m
-        inside = shapely.contains_xy(footprints, east, north) if not footprints.is_empty else False
-        return classify(east, north, polygons) + len(GROUND_CLASSES) * inside
 
-    faces, codes = rtin.simplify(grid.heights_m, tolerance, leaf_codes)
-    facts["terrain_tolerance_m"] = tolerance
-    return frame, grid, faces, codes % len(GROUND_CLASSES), facts
+def _ground_mesh(spec: SceneSpec, frame: SceneFrame, grid: Grid, polygons, sea, footprints) -> ground.GroundMesh:
+    """The full grid, or the error-bounded ground cut along class borders and ``footprints``."""
+    if spec.terrain_tolerance_m is None:
+        return ground.full_grid(grid, polygons)
+
+    def sea_z(east, north):
+        lon, lat, _ = frame.to_geographic(east, north)
+        return np.asarray(frame.to_local(lon, lat, np.zeros(len(east)))[2])
+
+    return ground.error_bounded(grid, spec.terrain_tolerance_m, polygons, sea, footprints, sea_z, square(spec.radius_m))
 
 
 def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
-    """Wall and roof meshes, one GeoJSON feature per exported building, and the counts."""
+    """Wall and roof meshes, one GeoJSON feature per exported building, the counts, and the grounded footprints.
+
+    Over the error-bounded terrain the ground under grounded footprints is cut out, so their
+    buried bottom caps are left out too: the walls reach below the ground all round.
+    """
     region = square(spec.radius_m)
     counts: collections.Counter = collections.Counter()
     kept = []
@@ -202,7 +204,8 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
             continue
         kept.append((record, local))
     part_points = np.array([local.representative_point().coords[0] for r, local in kept if r.is_part]).reshape(-1, 2)
-    walls, roofs, features = [], [], []
+    walls, roofs, features, grounded = [], [], [], []
+    cut_ground = grid is not None and spec.terrain_tolerance_m is not None
     wall_faces = roof_faces = 0
     for record, local in kept:
         if not record.is_part and shapely.contains_xy(local, part_points[:, 0], part_points[:, 1]).any():
@@ -229,7 +232,10 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
         if top_z <= base_z + 0.01:
             counts["dropped_height_not_above_base_count"] += 1
             continue
-        prisms = [bld.extrude(p, base_z, top_z) for p in polygons]
+        on_ground = heights.min_height_m == 0
+        prisms = [bld.extrude(p, base_z, top_z, bottom=not (cut_ground and on_ground)) for p in polygons]
+        if on_ground:
+            grounded.extend(polygons)
         wall = Mesh.concat([Mesh(m.vertices, m.faces[~roof]) for m, roof in prisms])
         roof = Mesh.concat([Mesh(m.vertices, m.faces[roof]) for m, roof in prisms])
         walls.append(wall)
@@ -249,7 +255,14 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
         })
         wall_faces += len(wall.faces)
         roof_faces += len(roof.faces)
-    return Mesh.concat(walls), Mesh.concat(roofs), features, counts
+    footprints = shapely.union_all(grounded, grid_size=GRID_M).intersection(region) if grounded else shapely.Polygon()
+    return Mesh.concat(walls), Mesh.concat(roofs), features, counts, footprints
+
+
+def _submesh(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
+    """``faces`` with only the vertices they use."""
+    used, compact = np.unique(faces, return_inverse=True)
+    return Mesh(vertices[used], compact.reshape(-1, 3))
 
 
 def _software_versions() -> dict:
@@ -288,16 +301,21 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
 
     stage("terrain", f"{spec.terrain} terrain at {spec.terrain_resolution_m:g} m and ground classes")
     if spec.terrain == "none":
-        frame, grid, ground_faces, codes, ground_facts = frame0, None, None, None, {}
+        frame, grid, ground_facts = frame0, None, {}
     else:
-        footprints = shapely.union_all([to_local(b.footprint, frame0) for b in building_source.buildings]) \
-            if spec.terrain_tolerance_m is not None and building_source.buildings else shapely.Polygon()
-        frame, grid, ground_faces, codes, ground_facts = _ground(spec, surface_source, dem, footprints)
+        frame, grid, polygons, sea, ground_facts = _terrain(spec, surface_source, dem)
     lap("terrain")
 
     stage("buildings", f"{len(building_source.buildings)} footprints from {building_source.provenance['provider']}")
-    wall, roof, features, counts = _buildings(spec, building_source.buildings, frame, grid)
+    wall, roof, features, counts, footprints = _buildings(spec, building_source.buildings, frame, grid)
     lap("buildings")
+
+    surface = None
+    if grid is not None:
+        stage("ground", "full grid" if spec.terrain_tolerance_m is None else
+              f"error-bounded at {spec.terrain_tolerance_m:g} m, cut along class borders and footprints")
+        surface = _ground_mesh(spec, frame, grid, polygons, sea, footprints)
+        lap("ground")
 
     stage("write", "meshes, scene.xml and provenance")
     (out / "meshes").mkdir()
@@ -313,12 +331,11 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
                 "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)),
             }
 
-    if grid is not None:
-        full = grid.mesh()
-        for code, surface in enumerate(GROUND_CLASSES):
-            faces = ground_faces[codes == code]
-            used, compact = np.unique(faces, return_inverse=True)
-            add(f"terrain-{surface}", surface, Mesh(full.vertices[used], compact.reshape(-1, 3)))
+    if surface is not None:
+        for code, name in enumerate(GROUND_CLASSES):
+            add(f"terrain-{name}", name, _submesh(surface.vertices, surface.faces[(surface.codes == code) & ~surface.under_buildings]))
+        if surface.under_buildings.any():
+            write_ply(out / "terrain" / UNDER_BUILDINGS, _submesh(surface.vertices, surface.faces[surface.under_buildings]))
     add("buildings-wall", "wall", wall)
     add("buildings-roof", "roof", roof)
     (out / "scene.xml").write_text(scene_xml(objects), encoding="utf-8")
@@ -356,8 +373,12 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
             "provider": surface_source.provenance["provider"],
             "release": surface_source.provenance.get("release"),
         },
-        "class_triangle_counts": None if codes is None else {
-            surface: int((codes == code).sum()) for code, surface in enumerate(GROUND_CLASSES)
+        "class_triangle_counts": None if surface is None else {
+            name: int(((surface.codes == code) & ~surface.under_buildings).sum()) for code, name in enumerate(GROUND_CLASSES)
+        },
+        "terrain_tolerance_m": spec.terrain_tolerance_m,
+        "under_buildings": None if surface is None or not surface.under_buildings.any() else {
+            "file": f"terrain/{UNDER_BUILDINGS}", "triangles": int(surface.under_buildings.sum()),
         },
         **ground_facts,
     }
@@ -378,6 +399,9 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
         "assumptions": {
             "storey_height_m": spec.storey_height_m, "building_class_heights_m": bld.CLASS_HEIGHT_M,
             "default_building_height_m": bld.DEFAULT_HEIGHT_M, "wall_embedding_m": bld.EMBED_M,
+            "terrain_tolerance_m": spec.terrain_tolerance_m,
+            "class_border_simplification_m": None if grid is None or spec.terrain_tolerance_m is None
+            else grid.spacing_m / 2,
         },
         "software": _software_versions(),
     })

@@ -21,6 +21,7 @@ from owrt.spec import make_spec
 
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
+EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
 TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
 _terrain_scenes: dict[Path, object] = {}
@@ -121,9 +122,11 @@ def _terrain_scene(directory: Path):
 
     if directory not in _terrain_scenes:
         info = json.loads((directory / "scene_info.json").read_text())
-        shapes = {
-            name: {"type": "ply", "filename": str(directory / obj["file"]), "face_normals": True}
-            for name, obj in info["objects"].items() if name in TERRAIN_OBJECTS
+        files = [obj["file"] for name, obj in info["objects"].items() if name in TERRAIN_OBJECTS]
+        under = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("under_buildings")
+        shapes = {  # with the ground cut out under buildings: heights are asked for there too
+            f"s{i}": {"type": "ply", "filename": str(directory / file), "face_normals": True}
+            for i, file in enumerate(files + ([under["file"]] if under else []))
         }
         _terrain_scenes[directory] = mi.load_dict({"type": "scene", **shapes}) if shapes else None
     return _terrain_scenes[directory]
@@ -138,21 +141,32 @@ def terrain_elevation(scene, east, north) -> np.ndarray:
 
     east = np.atleast_1d(np.asarray(east, dtype=float))
     north = np.atleast_1d(np.asarray(north, dtype=float))
+    shape = np.broadcast(east, north).shape
     radius = scene_info(scene)["radius_m"]
     if np.any(np.abs(east) > radius) or np.any(np.abs(north) > radius):
         raise InvalidSpecError("east/north", f"must lie within the scene square, |x|, |y| <= {radius:g} m")
     ground = _terrain_scene(scene_path(scene))
     if ground is None:
-        return np.zeros(np.broadcast(east, north).shape)
+        return np.zeros(shape)
     inside = radius - EDGE_INSET_M  # a ray exactly on the mesh's outer edge may miss it
-    east, north = (np.clip(a, -inside, inside) for a in np.broadcast_arrays(east, north))
+    east, north = (np.clip(a, -inside, inside).ravel() for a in np.broadcast_arrays(east, north))
     top = float(ground.bbox().max.z) + 10.0
-    origin = mi.Point3f(east.ravel().astype(np.float32), north.ravel().astype(np.float32), np.full(east.size, top, np.float32))
-    hit = ground.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0, 0, -1)))
-    valid = np.asarray(hit.is_valid())
+
+    def cast(x, y):
+        origin = mi.Point3f(x.astype(np.float32), y.astype(np.float32), np.full(x.size, top, np.float32))
+        hit = ground.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0, 0, -1)))
+        return top - np.asarray(hit.t, dtype=float), np.asarray(hit.is_valid())
+
+    z, valid = cast(east, north)
+    missed = np.nonzero(~valid)[0]
+    if len(missed):  # float32 rays exactly along a shared edge can slip through: average four offset rays
+        found = [cast(east[missed] + dx, north[missed] + dy) for dx, dy in EDGE_OFFSETS_M]
+        hits = np.array([v for _, v in found])
+        z[missed] = np.sum([np.where(v, h, 0.0) for h, v in found], axis=0) / np.maximum(hits.sum(axis=0), 1)
+        valid[missed] = hits.any(axis=0)
     if not valid.all():
         raise GeometryError(f"{int((~valid).sum())} vertical rays found no ground: the terrain mesh has a hole")
-    return (top - np.asarray(hit.t, dtype=float)).reshape(east.shape)
+    return z.reshape(shape)
 
 
 def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.0) -> list[float]:

@@ -12,10 +12,12 @@ from pathlib import Path
 
 from owrt import COMPILER_VERSION
 from owrt.errors import InvalidSpecError
+from owrt.geometry.grid import cells_spanning
 
 TERRAIN_MODES = ("elevation", "flat", "none")
 MATERIAL_PROFILES = ("itu", "uniform")
 LAYER_MODES = ("auto", "none")
+DEFAULT_TERRAIN_TOLERANCE_M = 0.1  # docs/speed-vs-error.md: 20x fewer triangles on Monaco, 0.13 dB from the grid
 DEFAULT_MAX_RADIUS_M = 5000.0
 DEFAULT_MAX_TERRAIN_CELLS = 4_000_000
 MIN_TERRAIN_RESOLUTION_M = 0.1
@@ -151,15 +153,15 @@ def make_spec(
     material_profile: str = "itu",
     terrain_resolution_m: float | None = None,
     storey_height_m: float = 3.0,
-    terrain_tolerance_m: float | None = None,
+    terrain_tolerance_m: float | None = DEFAULT_TERRAIN_TOLERANCE_M,
     max_radius_m: float = DEFAULT_MAX_RADIUS_M,
     max_terrain_cells: int = DEFAULT_MAX_TERRAIN_CELLS,
 ) -> SceneSpec:
     """Validate the arguments of a scene; every error names its field and the allowed range.
 
     ``terrain_resolution_m=None`` picks 1 m, coarser where the square would exceed
-    ``max_terrain_cells``. ``terrain_tolerance_m`` replaces the full grid by a mesh within that
-    vertical error of it (class borders and building outlines keep the resolution). ``surfaces="auto"`` reuses OpenStreetMap building files
+    ``max_terrain_cells``. The ground keeps every grid vertex within ``terrain_tolerance_m`` of it,
+    with class borders and building outlines as its edges; ``None`` gives the full grid. ``surfaces="auto"`` reuses OpenStreetMap building files
     (they carry roads, water and land cover too); with ``terrain="none"`` there is no ground,
     so surfaces are not read and do not enter the key.
     """
@@ -172,13 +174,17 @@ def make_spec(
     material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
     storey_height_m = _number("storey_height_m", storey_height_m, 1.0, 10.0)
     side_m = 2.0 * radius_m
-    finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / math.sqrt(max_terrain_cells))
+    power_of_two = terrain_tolerance_m is not None and terrain != "none"  # the error-bounded ground: 2^k cells a side
+    per_side = math.isqrt(max_terrain_cells)
+    if power_of_two:
+        per_side = 2 ** (per_side.bit_length() - 1)
+    finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / per_side)
     if terrain_resolution_m is None:
         terrain_resolution_m = max(1.0, finest_m)
     terrain_resolution_m = _number(
         "terrain_resolution_m", terrain_resolution_m, MIN_TERRAIN_RESOLUTION_M, MAX_TERRAIN_RESOLUTION_M
     )
-    if (side_m / terrain_resolution_m) ** 2 > max_terrain_cells:
+    if cells_spanning(radius_m, terrain_resolution_m, power_of_two) > per_side:
         raise InvalidSpecError(
             "terrain_resolution_m",
             f"{terrain_resolution_m:g} m gives more than {max_terrain_cells} cells for radius_m={radius_m:g}; "

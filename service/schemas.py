@@ -6,6 +6,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M
+
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
 
 
@@ -26,6 +28,10 @@ class SceneRequest(BaseModel):
     material_profile: Literal["itu", "uniform"] = "itu"
     terrain_resolution_m: float | None = Field(default=None, ge=0.1, le=100)
     storey_height_m: float = Field(default=3.0, ge=1, le=10)
+    terrain_tolerance_m: float | None = Field(
+        default=DEFAULT_TERRAIN_TOLERANCE_M, ge=0.01, le=100,
+        description="largest vertical error of the ground against the terrain grid; null: the full grid",
+    )
 
 
 class Transmitter(BaseModel):

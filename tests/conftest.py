@@ -76,6 +76,15 @@ def monaco_dir(scene_cache) -> Path:
     from owrt.compile import compile_scene
     from owrt.spec import make_spec
 
+    return compile_scene(make_spec(**monaco_options(), terrain_tolerance_m=None), cache_dir=scene_cache).path
+
+
+@pytest.fixture(scope="session")
+def monaco_bounded_dir(scene_cache) -> Path:
+    """Monaco with the default, error-bounded ground."""
+    from owrt.compile import compile_scene
+    from owrt.spec import make_spec
+
     return compile_scene(make_spec(**monaco_options()), cache_dir=scene_cache).path
 
 

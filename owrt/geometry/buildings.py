@@ -49,8 +49,8 @@ def resolve_heights(record: BuildingRecord, storey_height_m: float) -> Heights:
     return Heights(height, base, source, base_source)
 
 
-def extrude(polygon: Polygon, base_z: float, top_z: float) -> tuple[Mesh, np.ndarray]:
-    """A closed, outward-facing prism over ``polygon`` (CCW exterior, CW holes).
+def extrude(polygon: Polygon, base_z: float, top_z: float, bottom: bool = True) -> tuple[Mesh, np.ndarray]:
+    """A closed, outward-facing prism over ``polygon`` (CCW exterior, CW holes); open below without ``bottom``.
 
     Returns the mesh and a boolean per face that is True for the roof (the top cap).
     """
@@ -85,7 +85,7 @@ def extrude(polygon: Polygon, base_z: float, top_z: float) -> tuple[Mesh, np.nda
         walls.append(np.stack([i, j, j + count], 1))
         walls.append(np.stack([i, j + count, i + count], 1))
         offset += n
-    faces = np.concatenate([cap + count, cap[:, ::-1]] + walls)
+    faces = np.concatenate([cap + count] + ([cap[:, ::-1]] if bottom else []) + walls)
     roof = np.zeros(len(faces), dtype=bool)
     roof[: len(cap)] = True
     return Mesh(vertices, faces), roof

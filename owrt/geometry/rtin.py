@@ -2,15 +2,11 @@
 
 Longest-edge bisection of the square's two halves, split where the surface needs it:
 a triangle stays whole only when every grid vertex it covers lies within ``tolerance_m`` of its
-plane (checked exactly, not just at the hypotenuse midpoints) and it does not straddle a change
-of class (ground classes and building footprints), so class borders keep the grid's resolution.
-Neighbours share the midpoint that decides a split, which keeps the mesh conforming: no
-T-junctions, no cracks.
+plane (checked exactly, not just at the hypotenuse midpoints). Neighbours share the midpoint
+that decides a split, which keeps the mesh conforming: no T-junctions, no cracks.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import numpy as np
 
@@ -33,14 +29,8 @@ def hierarchy(cells: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
                        np.stack([m, m], 1).reshape(-1, 2)))
 
 
-def simplify(
-    heights_m: np.ndarray, tolerance_m: float, classify: Callable[[np.ndarray, np.ndarray], np.ndarray]
-) -> tuple[np.ndarray, np.ndarray]:
-    """Faces (as flat vertex indices, counter-clockwise from above) and their class codes.
-
-    ``heights_m`` is (cells + 1)^2 with cells a power of two; ``classify(col, row)`` gives the
-    class code at fractional grid coordinates (used at leaf centroids).
-    """
+def simplify(heights_m: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Faces as flat vertex indices, counter-clockwise from above; ``heights_m`` is (cells + 1)^2, cells = 2^k."""
     cells = heights_m.shape[0] - 1
     if cells & (cells - 1):
         raise ValueError("the grid must have 2^k cells a side")
@@ -50,24 +40,18 @@ def simplify(
     def index(p: np.ndarray) -> np.ndarray:
         return p[:, 1] * (cells + 1) + p[:, 0]
 
-    a, b, c = levels[-1]
-    codes = [None] * len(levels)
-    codes[-1] = classify((a[:, 0] + b[:, 0] + c[:, 0]) / 3, (a[:, 1] + b[:, 1] + c[:, 1]) / 3)
-    for level in range(len(levels) - 2, -1, -1):
-        child = codes[level + 1].reshape(-1, 2)
-        codes[level] = np.where(child[:, 0] == child[:, 1], child[:, 0], -1)
     forced = np.zeros(z.size)
     while True:
-        errors = _propagate(levels, codes, z, forced, index)
-        faces, face_codes, violations = _extract(levels, codes, errors, z, tolerance_m, index)
+        errors = _propagate(levels, z, forced, index)
+        faces, violations = _extract(levels, errors, z, tolerance_m, index)
         if not violations:
-            return faces, face_codes
+            return faces
         for level, triangles in violations:  # split these too, and (by propagation) all they touch
             a, b, _ = levels[level]
             forced[index((a[triangles] + b[triangles]) // 2)] = np.inf
 
 
-def _propagate(levels, codes, z, forced, index) -> np.ndarray:
+def _propagate(levels, z, forced, index) -> np.ndarray:
     """Per-vertex split errors, bottom-up: a midpoint carries the worst error beneath it (martini)."""
     errors = forced.copy()
     for level in range(len(levels) - 2, -1, -1):
@@ -77,14 +61,13 @@ def _propagate(levels, codes, z, forced, index) -> np.ndarray:
         if level + 1 < len(levels) - 1:
             ca, cb, _ = levels[level + 1]
             error = np.maximum(error, errors[index((ca + cb) // 2)].reshape(-1, 2).max(axis=1))
-        error[codes[level] < 0] = np.inf  # straddles a class border: down to the grid
         np.maximum.at(errors, m, error)
     return errors
 
 
-def _extract(levels, codes, errors, z, tolerance_m, index):
+def _extract(levels, errors, z, tolerance_m, index):
     """Split top-down where the shared midpoint error exceeds the tolerance; check what stays whole."""
-    faces, face_codes, violations = [], [], []
+    faces, violations = [], []
     active = np.arange(2)
     for level, (a, b, c) in enumerate(levels):
         a, b, c = a[active], b[active], c[active]
@@ -100,10 +83,9 @@ def _extract(levels, codes, errors, z, tolerance_m, index):
             cross = (b[keep] - a[keep])[:, 0] * (c[keep] - a[keep])[:, 1] - (b[keep] - a[keep])[:, 1] * (c[keep] - a[keep])[:, 0]
             tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
             faces.append(tri)
-            face_codes.append(codes[level][active[keep]])
         split = active[~keep]
         active = np.stack([2 * split, 2 * split + 1], 1).ravel()
-    return np.concatenate(faces), np.concatenate(face_codes), violations
+    return np.concatenate(faces), violations
 
 
 def _over_tolerance(a, b, c, z, tolerance_m, index) -> np.ndarray:
@@ -118,9 +100,9 @@ def _over_tolerance(a, b, c, z, tolerance_m, index) -> np.ndarray:
         s = slice(start, start + chunk)
         points = low[s, None, :] + offsets[None, :, :]
         pa, pb, pc = a[s, None, :], b[s, None, :], c[s, None, :]
-        area = _cross(pb - pa, pc - pa)
-        wa = _cross(pb - points, pc - points) / area
-        wb = _cross(pc - points, pa - points) / area
+        area = cross_2d(pb - pa, pc - pa)
+        wa = cross_2d(pb - points, pc - points) / area
+        wb = cross_2d(pc - points, pa - points) / area
         wc = 1.0 - wa - wb
         inside = (wa >= -1e-9) & (wb >= -1e-9) & (wc >= -1e-9)
         plane = wa * z[index(a[s])][:, None] + wb * z[index(b[s])][:, None] + wc * z[index(c[s])][:, None]
@@ -129,5 +111,6 @@ def _over_tolerance(a, b, c, z, tolerance_m, index) -> np.ndarray:
     return result
 
 
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def cross_2d(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """z of the cross product of 2-D vectors (last axis)."""
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]

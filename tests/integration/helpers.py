@@ -22,7 +22,7 @@ def buildings(directory: Path) -> list[dict]:
 
 
 def building_meshes(directory: Path):
-    """(feature, closed mesh of its walls and roof with shared vertices merged) per building."""
+    """(feature, mesh of its walls and roof with shared vertices merged, capped below if open there) per building."""
     if not (directory / "meshes" / "buildings-wall.ply").exists():
         return
     wall = read_ply(directory / "meshes" / "buildings-wall.ply")
@@ -36,17 +36,37 @@ def building_meshes(directory: Path):
         unique, inverse = np.unique(vertices[np.unique(faces)], axis=0, return_inverse=True)
         remap = np.full(len(vertices), -1)
         remap[np.unique(faces)] = inverse.ravel()
-        yield feature, Mesh(unique, remap[faces])
+        yield feature, _closed_below(Mesh(unique, remap[faces]), props["base_z_m"])
 
 
-def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: int = 4) -> np.ndarray:
-    """How many times a vertical ray at each (east, north) crosses the ground meshes (Mitsuba)."""
+def _closed_below(mesh: Mesh, base_z: float) -> Mesh:
+    """A building left open below (its ground is cut out) with a fan cap over that opening.
+
+    Asserts that every open edge lies at the base, so the cap is flat there and the signed
+    volume of the capped mesh tells outward from inward.
+    """
+    edges = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
+    directed = {tuple(e) for e in edges.tolist()}
+    open_edges = np.array([e for e in edges.tolist() if (e[1], e[0]) not in directed]).reshape(-1, 2)
+    if not len(open_edges):
+        return mesh
+    assert np.allclose(mesh.vertices[open_edges.ravel(), 2], base_z, atol=2e-3), "a building is open above its base"
+    centre = len(mesh.vertices)
+    cap = np.column_stack([open_edges[:, 1], open_edges[:, 0], np.full(len(open_edges), centre)])
+    point = [*mesh.vertices[open_edges[:, 0], :2].mean(axis=0), base_z]
+    return Mesh(np.vstack([mesh.vertices, point]), np.vstack([mesh.faces, cap]))
+
+
+def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: int = 4,
+                under_buildings: bool = False) -> np.ndarray:
+    """How many times a vertical ray at each (east, north) crosses the ground meshes (Mitsuba),
+    with ``under_buildings`` also the ground cut out under buildings."""
     import mitsuba as mi
 
-    shapes = {
-        name: {"type": "ply", "filename": str(directory / "meshes" / f"{name}.ply")}
-        for name in TERRAIN if (directory / "meshes" / f"{name}.ply").exists()
-    }
+    files = [directory / "meshes" / f"{name}.ply" for name in TERRAIN]
+    if under_buildings:
+        files.append(directory / "terrain" / "under-buildings.ply")
+    shapes = {f"s{i}": {"type": "ply", "filename": str(file)} for i, file in enumerate(files) if file.exists()}
     scene = mi.load_dict({"type": "scene", **shapes})
     top = float(scene.bbox().max.z) + 10.0
     counts = np.zeros(len(east), dtype=int)

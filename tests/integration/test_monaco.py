@@ -1,4 +1,4 @@
-"""Monaco, La Condamine (real OSM, SRTM and harbour): the compiled scene checked against its inputs."""
+"""Monaco, La Condamine (real OSM, SRTM and harbour), full 1 m grid: the compiled scene checked against its inputs."""
 
 import json
 import subprocess
@@ -21,7 +21,7 @@ def test_cli_compiles_the_same_directory_as_the_library(monaco_dir, tmp_path):
         sys.executable, "-m", "owrt.cli", "scene", "compile",
         "--lat", str(MONACO["latitude"]), "--lon", str(MONACO["longitude"]), "--radius", str(MONACO["radius_m"]),
         "--buildings", str(options["buildings"]), "--terrain-source", str(options["terrain_source"]),
-        "--terrain-resolution", "1", "--output", str(tmp_path),
+        "--terrain-resolution", "1", "--terrain-tolerance", "full", "--output", str(tmp_path),
     ]
     done = subprocess.run(command, capture_output=True, text=True, check=True)
     path = tmp_path / done.stdout.strip().split("/")[-1]

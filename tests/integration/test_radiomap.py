@@ -19,8 +19,8 @@ CELL_M = 10.0
 
 
 @pytest.fixture(scope="module")
-def solved(monaco_dir):
-    scene = rt.load_scene(monaco_dir)
+def solved(monaco_bounded_dir):
+    scene = rt.load_scene(monaco_bounded_dir)
     rt.add_transmitter(scene, "north", latitude=43.7370, longitude=7.4190, height_agl=25.0, power_dbm=30.0)
     rt.add_transmitter(scene, "south", latitude=43.7345, longitude=7.4180, height_agl=15.0, power_dbm=40.0)
     radio_map = rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5,
@@ -28,10 +28,10 @@ def solved(monaco_dir):
     return scene, radio_map
 
 
-def test_measurement_surface_follows_the_terrain(monaco_dir, solved):
+def test_measurement_surface_follows_the_terrain(monaco_bounded_dir, solved):
     scene, _ = solved
-    data = json.loads((monaco_dir / "measurement" / "surface_c10m_h1p5m.json").read_text())
-    mesh = read_ply(monaco_dir / "measurement" / "surface_c10m_h1p5m.ply")
+    data = json.loads((monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.json").read_text())
+    mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.ply")
     assert data["rows"] == data["columns"] == 50 and len(mesh.faces) == 2 * 50 * 50 == data["triangles"]
     assert "rows run south to north" in data["layout"]
     ground = rt.terrain_elevation(scene, np.clip(mesh.vertices[:, 0], -250, 250), np.clip(mesh.vertices[:, 1], -250, 250))
@@ -100,7 +100,7 @@ def test_bounds_and_cells_are_georeferenced(solved, tmp_path):
         assert np.nanmax(dataset.read(3)) == pytest.approx(np.nanmax(data.values_db[2]), abs=1e-4)
 
 
-def test_nodata_in_buildings_and_where_no_path_arrived(monaco_dir, solved):
+def test_nodata_in_buildings_and_where_no_path_arrived(monaco_bounded_dir, solved):
     scene, radio_map = solved
     data = radiomap.raster(scene, radio_map)
     assert np.isnan(data.values_db[:, data.layout.in_building.reshape(50, 50)]).all()
@@ -109,7 +109,7 @@ def test_nodata_in_buildings_and_where_no_path_arrived(monaco_dir, solved):
     no_path = (values[:, 0::2] == 0) & (values[:, 1::2] == 0)
     assert np.isnan(data.values_db[0][no_path[0].reshape(50, 50) & outside]).all()
     assert np.isfinite(data.values_db[2][outside]).mean() > 0.5
-    assert len(buildings(monaco_dir)) > 200
+    assert len(buildings(monaco_bounded_dir)) > 200
 
 
 def test_rss_and_sinr_agree_with_sionna(solved):
@@ -129,7 +129,7 @@ def test_rss_and_sinr_agree_with_sionna(solved):
     assert np.allclose(ours[moderate], sionnas[moderate], rtol=1e-3, atol=1e-9)
 
 
-def test_same_seed_same_bytes_and_render_changes_nothing(monaco_dir, solved, tmp_path):
+def test_same_seed_same_bytes_and_render_changes_nothing(monaco_bounded_dir, solved, tmp_path):
     scene, radio_map = solved
     first = radiomap.write_geotiff(scene, radio_map, tmp_path / "a.tif", metric="rss").read_bytes()
     import sionna.rt
@@ -163,8 +163,8 @@ def test_png_and_statistics(solved, tmp_path):
     (28e9, "itu_medium_dry_ground", "1-10 GHz"),
     (0.5e9, "itu_concrete", "1-100 GHz"),
 ])
-def test_frequency_outside_a_material_range_is_refused(monaco_dir, frequency_hz, material, allowed):
-    scene = rt.load_scene(monaco_dir)
+def test_frequency_outside_a_material_range_is_refused(monaco_bounded_dir, frequency_hz, material, allowed):
+    scene = rt.load_scene(monaco_bounded_dir)
     rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=10)
     with pytest.raises(InvalidSpecError) as caught:
         rt.compute_radio_map(scene, frequency_hz=frequency_hz, cell_size=CELL_M)
@@ -172,10 +172,10 @@ def test_frequency_outside_a_material_range_is_refused(monaco_dir, frequency_hz,
     assert material in str(caught.value) and allowed in str(caught.value)
 
 
-def test_cli_radiomap_with_two_transmitters(monaco_dir, tmp_path):
+def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
     tif, png, stats = tmp_path / "m.tif", tmp_path / "m.png", tmp_path / "m.json"
     done = subprocess.run([
-        sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_dir),
+        sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir),
         "--tx-lat", "43.7370", "--tx-lon", "7.4190", "--tx-height-agl", "25",
         "--tx-lat", "43.7345", "--tx-lon", "7.4180", "--tx-height-agl", "15",
         "--frequency", "3.5e9", "--power-dbm", "30", "--cell-size", "20", "--rx-height", "1.5",
@@ -188,7 +188,7 @@ def test_cli_radiomap_with_two_transmitters(monaco_dir, tmp_path):
         assert dataset.count == 3 and dataset.tags()["units"] == "dBm"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(stats.read_text())["units"] == "dBm"
-    bad = subprocess.run([sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_dir), "--tx-lat", "43.7370",
+    bad = subprocess.run([sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir), "--tx-lat", "43.7370",
                           "--tx-lon", "7.4190", "--tx-height-agl", "25", "--frequency", "3.5e9", "--cell-size", "0.01",
                           "--output", str(tmp_path / "x.tif")], capture_output=True, text=True)
     assert bad.returncode == 2 and "cell_size" in bad.stderr and not (tmp_path / "x.tif").exists()

@@ -45,7 +45,7 @@ def test_liverpool_overture_flat(liverpool_dir):
     assert roads["surface_source"]["provider"] == "Overture Maps Foundation"
     assert roads["class_triangle_counts"]["pavement"] > 1000
     rng = np.random.default_rng(0)
-    assert np.all(ground_hits(liverpool_dir, *rng.uniform(-249, 249, (2, 50_000))) == 1)
+    assert np.all(ground_hits(liverpool_dir, *rng.uniform(-249, 249, (2, 50_000)), under_buildings=True) == 1)
 
 
 def overpass_oracle_footprints() -> dict[str, Polygon]:

@@ -152,7 +152,7 @@ def test_rtin_is_conforming_and_within_tolerance(k, tolerance, seed):
     n = 2**k
     rng = np.random.default_rng(seed)
     heights = np.cumsum(np.cumsum(rng.normal(0, 0.3, (n + 1, n + 1)), 0), 1)
-    faces, codes = simplify(heights, tolerance, lambda col, row: (col + row > n).astype(int))
+    faces = simplify(heights, tolerance)
     xs, ys = np.meshgrid(np.arange(n + 1), np.arange(n + 1))
     mesh = Mesh(np.column_stack([xs.ravel(), ys.ravel(), heights.ravel()]).astype(float), faces)
     normals = mesh.face_normals()
@@ -169,13 +169,69 @@ def test_rtin_is_conforming_and_within_tolerance(k, tolerance, seed):
         inside = (wb >= -1e-9) & (wc >= -1e-9) & (wb + wc <= 1 + 1e-9)
         plane = a[2] + wb * (b[2] - a[2]) + wc * (c[2] - a[2])
         assert np.all(np.abs(plane - heights[py, px])[inside] <= tolerance + 1e-9)
-    # interior edges pair up (no T-junctions); codes never straddle the class border
+    # interior edges pair up (no T-junctions)
     assert open_edge_count(faces) == sum(
         1 for f in faces for i in range(3) if _on_boundary(mesh.vertices[f[i]], mesh.vertices[f[(i + 1) % 3]], n)
     )
-    centroid = mesh.vertices[faces].mean(1)
-    assert np.all((centroid[:, 0] + centroid[:, 1] > n) == (codes == 1))
 
 
-def _on_boundary(p, q, n):
-    return (p[0] == q[0] and p[0] in (0, n)) or (p[1] == q[1] and p[1] in (0, n))
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.05, 1.0))
+def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, tolerance):
+    from owrt.geometry.ground import error_bounded
+    from owrt.geometry.grid import Grid
+    from owrt.geometry.surfaces import classify
+
+    rng = np.random.default_rng(seed)
+    grid = Grid.spanning(32.0, 1.0, power_of_two=True)
+    grid.heights_m = np.cumsum(np.cumsum(rng.normal(0, 0.05, grid.heights_m.shape), 0), 1)
+    region = shapely.box(-32, -32, 32, 32)
+    blobs = [shapely.Point(*rng.uniform(-30, 30, 2)).buffer(rng.uniform(2, 12)) for _ in range(4)]
+    polygons = {"vegetation": blobs[0].intersection(region), "pavement": shapely.union(blobs[1], blobs[2]).intersection(region),
+                "water": blobs[3].intersection(region)}
+    sea = blobs[3].intersection(shapely.box(-32, -32, 32, 0))
+    footprints = shapely.box(*rng.uniform(-30, -5, 2), *rng.uniform(5, 30, 2)).difference(blobs[3])
+    east, north = grid.vertex_coordinates()
+    grid.heights_m[shapely.contains_xy(sea.buffer(1.5), east, north).reshape(grid.heights_m.shape)] = -7.0  # as compile does
+    ground = error_bounded(grid, tolerance, polygons, sea, footprints, lambda e, n: np.full(len(e), -7.0), region)
+    mesh = Mesh(ground.vertices, ground.faces)
+    area = mesh.face_normals()[:, 2] / 2
+    assert np.all(area > 0) and area.sum() == pytest.approx(64 * 64)
+    centroid = mesh.vertices[ground.faces].mean(1)
+    simplified = {k: shapely.simplify(g, grid.spacing_m / 2) for k, g in polygons.items()}
+    sea = shapely.simplify(sea, grid.spacing_m / 2)
+    borders = shapely.union_all([g.boundary for g in (*simplified.values(), sea, footprints)])
+    clear = shapely.distance(borders, shapely.points(centroid[:, :2])) > 1e-3  # lines are noded on a 1 mm grid
+    under = shapely.contains_xy(footprints, centroid[:, 0], centroid[:, 1])
+    assert np.array_equal(ground.under_buildings[clear], under[clear])
+    ground_classes = clear & ~under  # classes are not cut under buildings
+    assert np.array_equal(ground.codes[ground_classes], classify(*centroid[ground_classes, :2].T, simplified))
+    at_sea = clear & shapely.contains_xy(sea, centroid[:, 0], centroid[:, 1])
+    assert np.all(mesh.vertices[ground.faces[at_sea], 2] == -7.0)
+    # interior edges pair up across classes and footprints: no T-junctions
+    assert open_edge_count(ground.faces) == sum(
+        1 for f in ground.faces for i in range(3)
+        if _on_boundary(mesh.vertices[f[i]], mesh.vertices[f[(i + 1) % 3]], 32.0, origin=-32.0)
+    )
+    # away from the sea every grid vertex lies within the tolerance of the surface
+    land = ~shapely.contains_xy(sea.buffer(1.5), east, north)
+    assert np.all(np.abs(_surface_z(mesh, east, north) - grid.heights_m.ravel())[land] <= tolerance + 1e-9)
+
+
+def _surface_z(mesh: Mesh, east: np.ndarray, north: np.ndarray) -> np.ndarray:
+    """z of the (single-valued) triangulated surface at each point, found by barycentric search."""
+    z = np.full(len(east), np.nan)
+    a, b, c = (mesh.vertices[mesh.faces[:, i]] for i in range(3))
+    for k, (x, y) in enumerate(zip(east, north)):
+        d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        wb = ((x - a[:, 0]) * (c[:, 1] - a[:, 1]) - (y - a[:, 1]) * (c[:, 0] - a[:, 0])) / d
+        wc = ((b[:, 0] - a[:, 0]) * (y - a[:, 1]) - (b[:, 1] - a[:, 1]) * (x - a[:, 0])) / d
+        inside = np.nonzero((wb >= -1e-7) & (wc >= -1e-7) & (wb + wc <= 1 + 1e-7))[0]
+        f = inside[0]
+        z[k] = a[f, 2] + wb[f] * (b[f, 2] - a[f, 2]) + wc[f] * (c[f, 2] - a[f, 2])
+    return z
+
+
+def _on_boundary(p, q, n, origin=0.0):
+    """Whether the edge p-q runs along a side of the square [origin, n]^2."""
+    return (p[0] == q[0] and p[0] in (origin, n)) or (p[1] == q[1] and p[1] in (origin, n))

@@ -1,0 +1,107 @@
+"""The ground mesh: the full grid, or relief from an RTIN with class borders and outlines as edges.
+
+The error-bounded ground is the RTIN surface (every grid vertex within the tolerance of it),
+cut along the class borders (water, pavement, vegetation, simplified to half the grid spacing),
+the sea and the building footprints: all those lines are noded together on a 1 mm grid,
+the faces between them are triangulated without new vertices (constrained Delaunay), and each
+vertex takes its height from the RTIN triangle it lies in. Every face lies inside one RTIN
+triangle, so the surface is the RTIN's, and neighbours share every vertex on their common
+edges: no T-junctions, no cracks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from owrt.geometry import rtin
+from owrt.geometry.footprints import GRID_M
+from owrt.geometry.grid import Grid
+from owrt.geometry.surfaces import GROUND_CLASSES, classify
+
+MIN_AREA_M2 = 1e-9  # triangles flatter than this (collinear noded points) are left out
+
+
+@dataclasses.dataclass
+class GroundMesh:
+    """Vertices (N, 3), counter-clockwise faces (M, 3), a class code and an under-a-building flag per face."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    codes: np.ndarray
+    under_buildings: np.ndarray
+
+
+def full_grid(grid: Grid, polygons: dict[str, BaseGeometry]) -> GroundMesh:
+    """Two triangles per grid cell, each of the class at its centroid; the ground under buildings is kept."""
+    faces = grid.faces()
+    return GroundMesh(grid.mesh().vertices, faces, classify(*grid.face_centroids(), polygons), np.zeros(len(faces), bool))
+
+
+def error_bounded(
+    grid: Grid, tolerance_m: float, polygons: dict[str, BaseGeometry], sea: BaseGeometry,
+    footprints: BaseGeometry, sea_z, region: BaseGeometry,
+) -> GroundMesh:
+    """The RTIN of ``grid`` at ``tolerance_m``, cut along class borders, the sea and ``footprints``.
+
+    ``sea_z(east, north)`` is z of 0 m above sea level in the scene frame: vertices of faces at
+    sea are set to it. Faces inside ``footprints`` are flagged ``under_buildings``.
+    """
+    relief = rtin.simplify(grid.heights_m, tolerance_m)
+    xy = np.column_stack(grid.vertex_coordinates())
+    z = grid.heights_m.ravel()
+    simplified = {kind: shapely.simplify(g, grid.spacing_m / 2) for kind, g in polygons.items()}
+    sea = shapely.simplify(sea, grid.spacing_m / 2)
+    borders = [region, footprints, sea]
+    higher = shapely.Polygon()
+    for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
+        own = simplified.get(kind)
+        if own is not None and not own.is_empty:
+            borders.append(shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M))
+            higher = shapely.union(higher, own)
+    lines = [*_edges(xy, relief), *(g.intersection(region).boundary for g in borders if not g.is_empty)]
+    noded = shapely.unary_union(shapely.GeometryCollection(lines), grid_size=GRID_M)
+    cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    inner = shapely.point_on_surface(cells)
+    inner_xy = shapely.get_coordinates(inner)
+    host = shapely.STRtree(shapely.polygons(xy[relief])).query_nearest(inner, all_matches=False)[1]
+    cell_code = classify(inner_xy[:, 0], inner_xy[:, 1], simplified)
+    at_sea = shapely.contains_xy(sea, inner_xy[:, 0], inner_xy[:, 1]) if not sea.is_empty else np.zeros(len(cells), bool)
+    under = shapely.contains_xy(footprints, inner_xy[:, 0], inner_xy[:, 1]) if not footprints.is_empty \
+        else np.zeros(len(cells), bool)
+
+    triangles, cell = shapely.get_parts(shapely.constrained_delaunay_triangles(cells), return_index=True)
+    corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    cross = (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
+    keep = np.abs(cross) / 2 >= MIN_AREA_M2
+    corners, cell = corners[keep], cell[keep]
+    corners[cross[keep] < 0] = corners[cross[keep] < 0][:, [0, 2, 1]]
+    vertices_xy, inverse = np.unique(corners.reshape(-1, 2), axis=0, return_inverse=True)
+    faces = inverse.reshape(-1, 3)
+    first = np.full(len(vertices_xy), len(faces.ravel()))
+    np.minimum.at(first, faces.ravel(), np.arange(faces.size))
+    owner = cell[first // 3]  # the cell of the first face using each vertex gives its height
+    vz = _plane_z(xy, z, relief[host[owner]], vertices_xy)
+    sea_vertex = np.zeros(len(vertices_xy), bool)
+    sea_vertex[faces[at_sea[cell]].ravel()] = True
+    vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
+    return GroundMesh(np.column_stack([vertices_xy, vz]), faces, cell_code[cell], under[cell])
+
+
+def _edges(xy: np.ndarray, faces: np.ndarray):
+    """Each edge of ``faces`` once, as a line."""
+    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    return shapely.linestrings(xy[edges.ravel()].reshape(-1, 2, 2))
+
+
+def _plane_z(xy: np.ndarray, z: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """z at ``points`` on the plane through the grid vertices ``triangles`` (one triangle per point)."""
+    pa, pb, pc = (xy[triangles[:, i]] for i in range(3))
+    area = rtin.cross_2d(pb - pa, pc - pa)
+    wa = rtin.cross_2d(pb - points, pc - points) / area
+    wb = rtin.cross_2d(pc - points, pa - points) / area
+    return wa * z[triangles[:, 0]] + wb * z[triangles[:, 1]] + (1 - wa - wb) * z[triangles[:, 2]]
