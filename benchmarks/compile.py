@@ -66,6 +66,7 @@ def _measure(spec, repeat: int, compile_scene, rt) -> list[str]:
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     with tempfile.TemporaryDirectory() as cache:
         path = compile_scene(spec, cache_dir=cache).path
+        rt.load_scene(path)  # the first load in a process also starts Dr.Jit
         started = time.perf_counter()
         rt.load_scene(path)
         load_s = time.perf_counter() - started

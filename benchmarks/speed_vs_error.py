@@ -36,7 +36,7 @@ SCENES = {
         "tx": {"latitude": 37.7640, "longitude": -122.4640, "height_agl": 30.0, "power_dbm": 30.0},
     },
 }
-TOLERANCES_M = (0.1, 0.25, 0.5, 1.0, 2.0)
+TOLERANCES_M = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
 REFERENCE_SAMPLES = int(float(os.environ.get("OWRT_BENCH_REFERENCE_SAMPLES", "1e8")))
 SEEDS = (2, 3)
 LATTICE_STEP = 1.05  # N and 1.05 N rays: two different ray lattices of the same density

@@ -145,15 +145,12 @@ def _read_sources(spec: SceneSpec, bounds, network, fetcher) -> tuple[SourceResu
 
 
 def _terrain(spec: SceneSpec, surfaces: SourceResult, dem: Dem | None):
-    """The frame, the terrain grid with the DEM's heights, the class polygons, the sea, and facts.
-
-    The error-bounded terrain (``terrain_tolerance_m``) needs a grid of 2^k cells a side.
-    """
+    """The frame, the terrain grid with the DEM's heights, the class polygons, the sea, and facts."""
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     region = square(spec.radius_m)
     local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in surfaces.surfaces]
     polygons, counts, sea = class_polygons(local, region)
-    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m, power_of_two=spec.terrain_tolerance_m is not None)
+    grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m)
     facts = {"surface_counts": counts}
     frame = frame0
     if dem is not None:

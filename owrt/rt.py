@@ -260,11 +260,20 @@ def compute_radio_map(
     then gives bit-identical values. Several threads add ray contributions to a cell in a varying
     order, which changes the last bits (about 1e-6 relative) and costs reproducibility for
     about half the solve time on two cores. CUDA atomics are never ordered.
+
+    ``diffraction=True`` is refused: Sionna RT 2.2 evaluates diffraction only for planar radio
+    maps (tests/integration/test_diffraction.py watches for that to change).
     """
     import drjit as dr
     import sionna.rt
 
     check_frequency(scene, frequency_hz)
+    if solver_options.get("diffraction"):
+        raise InvalidSpecError(
+            "diffraction", "Sionna RT 2.2's RadioMapSolver adds no diffracted field on a terrain-following "
+            "(mesh) measurement surface, so a map with diffraction=True would silently lack it; "
+            "use sionna.rt.PathSolver(diffraction=True) for points"
+        )
     if not scene.transmitters:
         raise InvalidSpecError("transmitters", "the scene has no transmitter")
     for field, value, low in (("samples_per_tx", samples_per_tx, 1), ("max_depth", max_depth, 0), ("seed", seed, 0)):

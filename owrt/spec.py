@@ -12,12 +12,11 @@ from pathlib import Path
 
 from owrt import COMPILER_VERSION
 from owrt.errors import InvalidSpecError
-from owrt.geometry.grid import cells_spanning
 
 TERRAIN_MODES = ("elevation", "flat", "none")
 MATERIAL_PROFILES = ("itu", "uniform")
 LAYER_MODES = ("auto", "none")
-DEFAULT_TERRAIN_TOLERANCE_M = 0.1  # docs/speed-vs-error.md: 20x fewer triangles on Monaco, 0.13 dB from the grid
+DEFAULT_TERRAIN_TOLERANCE_M = 0.05  # docs/speed-vs-error.md: 20x fewer triangles, within the ray noise at 1e7
 DEFAULT_MAX_RADIUS_M = 5000.0
 DEFAULT_MAX_TERRAIN_CELLS = 4_000_000
 MIN_TERRAIN_RESOLUTION_M = 0.1
@@ -174,17 +173,13 @@ def make_spec(
     material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
     storey_height_m = _number("storey_height_m", storey_height_m, 1.0, 10.0)
     side_m = 2.0 * radius_m
-    power_of_two = terrain_tolerance_m is not None and terrain != "none"  # the error-bounded ground: 2^k cells a side
-    per_side = math.isqrt(max_terrain_cells)
-    if power_of_two:
-        per_side = 2 ** (per_side.bit_length() - 1)
-    finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / per_side)
+    finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / math.sqrt(max_terrain_cells))
     if terrain_resolution_m is None:
         terrain_resolution_m = max(1.0, finest_m)
     terrain_resolution_m = _number(
         "terrain_resolution_m", terrain_resolution_m, MIN_TERRAIN_RESOLUTION_M, MAX_TERRAIN_RESOLUTION_M
     )
-    if cells_spanning(radius_m, terrain_resolution_m, power_of_two) > per_side:
+    if (side_m / terrain_resolution_m) ** 2 > max_terrain_cells:
         raise InvalidSpecError(
             "terrain_resolution_m",
             f"{terrain_resolution_m:g} m gives more than {max_terrain_cells} cells for radius_m={radius_m:g}; "

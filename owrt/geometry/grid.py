@@ -10,12 +10,6 @@ import numpy as np
 from owrt.geometry.mesh import Mesh
 
 
-def cells_spanning(radius_m: float, resolution_m: float, power_of_two: bool = False) -> int:
-    """Cells a side of :meth:`Grid.spanning`."""
-    cells = max(1, math.ceil(round(2 * radius_m / resolution_m, 9)))
-    return 2 ** math.ceil(math.log2(cells)) if power_of_two else cells
-
-
 @dataclasses.dataclass
 class Grid:
     """``cells`` x ``cells`` squares of ``spacing_m`` from (``origin_m``, ``origin_m``), two triangles each.
@@ -31,10 +25,9 @@ class Grid:
     heights_m: np.ndarray
 
     @classmethod
-    def spanning(cls, radius_m: float, resolution_m: float, power_of_two: bool = False) -> "Grid":
-        """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``
-        (with ``power_of_two``, 2^k cells a side, as an RTIN needs)."""
-        cells = cells_spanning(radius_m, resolution_m, power_of_two)
+    def spanning(cls, radius_m: float, resolution_m: float) -> "Grid":
+        """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``."""
+        cells = max(1, math.ceil(round(2 * radius_m / resolution_m, 9)))
         return cls(-radius_m, 2 * radius_m / cells, cells, np.zeros((cells + 1, cells + 1)))
 
     @classmethod

@@ -150,16 +150,10 @@ def test_tiny_and_largest_radius(tmp_path):
     assert_valid(compile_scene(tiny, cache_dir=tmp_path).path)
     largest = make_spec(*CENTRE, 2000.0, max_radius_m=2000.0, max_terrain_cells=250_000, buildings="none",
                         surfaces="none", terrain_source=data_file("monaco/N43E007.hgt.zip"))
-    assert largest.terrain_resolution_m == pytest.approx(4000 / 256)  # the error-bounded ground needs 2^k cells
+    assert largest.terrain_resolution_m == pytest.approx(8.0)
     directory = compile_scene(largest, cache_dir=tmp_path).path
     assert_valid(directory)
-    assert json.loads((directory / "terrain" / "scene_info.json").read_text())["grid"]["cells"] == 256
-    full_grid = make_spec(*CENTRE, 2000.0, max_radius_m=2000.0, max_terrain_cells=250_000, buildings="none",
-                          surfaces="none", terrain_source=data_file("monaco/N43E007.hgt.zip"), terrain_tolerance_m=None)
-    assert full_grid.terrain_resolution_m == pytest.approx(8.0)
-    with pytest.raises(InvalidSpecError, match="terrain_resolution_m"):
-        make_spec(*CENTRE, 2000.0, max_radius_m=2000.0, max_terrain_cells=250_000, terrain_resolution_m=8.0,
-                  buildings="none", surfaces="none", terrain="flat")  # 512 cells a side: over the limit
+    assert json.loads((directory / "terrain" / "scene_info.json").read_text())["grid"]["cells"] == 500
     with pytest.raises(InvalidSpecError, match="radius_m"):
         make_spec(*CENTRE, 2000.5, max_radius_m=2000.0, buildings="none", terrain="flat")
 

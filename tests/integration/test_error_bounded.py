@@ -94,10 +94,10 @@ def test_no_cracks_and_nothing_outside_the_square(monaco_bounded_dir):
 
 
 def test_every_dem_sample_within_the_tolerance(monaco_bounded_dir):
-    """The mesh against the SRTM read independently, at every vertex of the terrain grid (2^9 cells a side)."""
+    """The mesh against the SRTM read independently, at every vertex of the 1 m terrain grid."""
     scene = rt.load_scene(monaco_bounded_dir)
     frame = rt.scene_frame(scene)
-    east, north = Grid.spanning(250.0, 1.0, power_of_two=True).vertex_coordinates()
+    east, north = Grid.spanning(250.0, 1.0).vertex_coordinates()
     lon, lat, h = frame.to_geographic(east, north, rt.terrain_elevation(scene, east, north))
     dem = srtm(lon, lat)
     error = np.abs(h - dem)[~near_sea(monaco_bounded_dir, east, north) & np.isfinite(dem)]

@@ -145,11 +145,10 @@ def test_unpaved_roads_stay_bare_ground():
 
 
 @settings(max_examples=20, deadline=None)
-@given(st.integers(2, 6), st.floats(0.05, 2.0), st.integers(0, 2**31 - 1))
-def test_rtin_is_conforming_and_within_tolerance(k, tolerance, seed):
-    from owrt.geometry.rtin import simplify
+@given(st.integers(2, 60), st.floats(0.05, 2.0), st.integers(0, 2**31 - 1))
+def test_tin_is_conforming_and_within_tolerance(n, tolerance, seed):
+    from owrt.geometry.tin import simplify
 
-    n = 2**k
     rng = np.random.default_rng(seed)
     heights = np.cumsum(np.cumsum(rng.normal(0, 0.3, (n + 1, n + 1)), 0), 1)
     faces = simplify(heights, tolerance)
@@ -183,7 +182,7 @@ def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, toleranc
     from owrt.geometry.surfaces import classify
 
     rng = np.random.default_rng(seed)
-    grid = Grid.spanning(32.0, 1.0, power_of_two=True)
+    grid = Grid.spanning(32.0, 1.0)
     grid.heights_m = np.cumsum(np.cumsum(rng.normal(0, 0.05, grid.heights_m.shape), 0), 1)
     region = shapely.box(-32, -32, 32, 32)
     blobs = [shapely.Point(*rng.uniform(-30, 30, 2)).buffer(rng.uniform(2, 12)) for _ in range(4)]
