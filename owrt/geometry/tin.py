@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
+from owrt.errors import GeometryError
+
 
 def simplify(heights_m: np.ndarray, tolerance_m: float) -> np.ndarray:
     """Faces as flat vertex indices of the (cells + 1)^2 grid, counter-clockwise from above."""
@@ -28,7 +30,7 @@ def simplify(heights_m: np.ndarray, tolerance_m: float) -> np.ndarray:
         faces = used[triangulation.simplices]
         host = triangulation.find_simplex(points, tol=1e-6)
         if (host < 0).any():
-            raise RuntimeError("a grid vertex lies outside the triangulation of the square")
+            raise GeometryError("a grid vertex lies outside the triangulation of the square")
         error = np.abs(plane_z(points, z, faces[host], points) - z)
         over = error > tolerance_m
         if not over.any():
