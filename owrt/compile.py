@@ -174,7 +174,9 @@ def _ground_mesh(spec: SceneSpec, frame: SceneFrame, grid: Grid, polygons, sea, 
     if spec.terrain_tolerance_m is None:
         return ground.full_grid(grid, polygons)
 
-    def sea_z(east, north):
+    def sea_z(east, north):  # 0 m above sea level: on elevation terrain it follows the Earth's curve
+        if spec.terrain == "flat":
+            return np.zeros(len(east))
         lon, lat, _ = frame.to_geographic(east, north)
         return np.asarray(frame.to_local(lon, lat, np.zeros(len(east)))[2])
 
@@ -231,7 +233,7 @@ def _buildings(spec: SceneSpec, records, frame: SceneFrame, grid: Grid | None):
             continue
         on_ground = heights.min_height_m == 0
         prisms = [bld.extrude(p, base_z, top_z, bottom=not (cut_ground and on_ground)) for p in polygons]
-        if on_ground:
+        if cut_ground and on_ground:
             grounded.extend(polygons)
         wall = Mesh.concat([Mesh(m.vertices, m.faces[~roof]) for m, roof in prisms])
         roof = Mesh.concat([Mesh(m.vertices, m.faces[roof]) for m, roof in prisms])

@@ -45,7 +45,7 @@ class SceneSpec:
     material_profile: str
     terrain_resolution_m: float
     storey_height_m: float
-    terrain_tolerance_m: float | None = None
+    terrain_tolerance_m: float | None = DEFAULT_TERRAIN_TOLERANCE_M
     source_ids: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def canonical(self) -> dict:

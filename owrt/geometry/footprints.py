@@ -37,7 +37,7 @@ def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
     snapped = shapely.remove_repeated_points(snapped, GRID_M)
     if not snapped.is_valid:
         snapped, changed = shapely.make_valid(snapped), True
-    polygons = _polygons(snapped)
+    polygons = polygon_parts(snapped)
     kept = [
         orient(p, 1.0)
         for p in polygons
@@ -47,12 +47,12 @@ def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
     return kept, changed
 
 
-def _polygons(geometry: BaseGeometry) -> list[Polygon]:
-    """The polygons inside any nesting of multi-geometries and collections."""
+def polygon_parts(geometry: BaseGeometry) -> list[Polygon]:
+    """The polygons inside any nesting of multi-geometries and collections (lines and points dropped)."""
     if isinstance(geometry, Polygon):
         return [geometry]
     if isinstance(geometry, (MultiPolygon, shapely.GeometryCollection)):
-        return [p for part in geometry.geoms for p in _polygons(part)]
+        return [p for part in geometry.geoms for p in polygon_parts(part)]
     return []
 
 

@@ -6,8 +6,8 @@ cut along the class borders (water, pavement, vegetation, simplified to half the
 the sea and the building footprints: all those lines are noded together on a 1 mm grid,
 the faces between them are triangulated without new vertices (constrained Delaunay), and each
 vertex takes its height from the TIN triangle it lies in. Every face lies inside one TIN
-triangle, so the surface is the TIN's, and neighbours share every vertex on their common
-edges: no T-junctions, no cracks.
+triangle, so the surface is the TIN's (but at the coast, where the sea's vertices are set to
+sea level), and neighbours share every vertex on their common edges: no T-junctions, no cracks.
 """
 
 from __future__ import annotations

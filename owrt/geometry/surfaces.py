@@ -10,6 +10,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from owrt.geometry.footprints import polygon_parts
 from owrt.sources import SurfaceRecord
 
 GROUND_CLASSES = ("ground", "vegetation", "pavement", "water")  # codes 0..3; later classes win
@@ -88,13 +89,19 @@ def class_polygons(
             shapes["pavement"].append(record.geometry.buffer(width / 2, cap_style="flat"))
         else:
             shapes[record.kind].append(record.geometry)
-    sea = shapely.union_all([sea_polygon(coastlines, region), *seas]).intersection(region)
+    sea = _areas(shapely.union_all([sea_polygon(coastlines, region), *seas]).intersection(region))
     counts["coastline_count"] = len(coastlines)
-    polygons = {
-        kind: shapely.unary_union([shapely.make_valid(g) for g in geoms] + ([sea] if kind == "water" else [])).intersection(region)
+    polygons = {  # make_valid may leave a spike as a line beside the polygon: only areas are ground
+        kind: _areas(shapely.unary_union([shapely.make_valid(g) for g in geoms] + ([sea] if kind == "water" else [])).intersection(region))
         for kind, geoms in shapes.items()
     }
     return polygons, {"sea_area_m2": round(sea.area, 1), **dict(sorted(counts.items()))}, sea
+
+
+def _areas(geometry: BaseGeometry) -> BaseGeometry:
+    """The polygonal part of ``geometry`` as one (Multi)Polygon, empty if it has none."""
+    parts = polygon_parts(geometry)
+    return shapely.union_all(parts) if parts else Polygon()
 
 
 def classify(east: np.ndarray, north: np.ndarray, polygons: dict[str, BaseGeometry]) -> np.ndarray:

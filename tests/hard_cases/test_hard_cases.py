@@ -137,6 +137,18 @@ def test_extreme_places_compile_flat(latitude, longitude, tmp_path):
     assert np.allclose(frame.to_local(lon, lat)[:2], (150.0, -150.0), atol=1e-3)
 
 
+def test_flat_coast_keeps_the_sea_on_the_plane(tmp_path):
+    """Flat terrain is the plane z = 0, the sea included (not 0 m above sea level, which curves away)."""
+    from owrt.writer import read_ply
+
+    spec = make_spec(*CENTRE, 250.0, buildings=data_file("monaco/monaco-latest.osm.pbf"), terrain="flat")
+    directory = compile_scene(spec, cache_dir=tmp_path).path
+    assert (directory / "meshes" / "terrain-water.ply").exists()
+    for name in ("ground", "vegetation", "pavement", "water"):
+        assert np.all(read_ply(directory / "meshes" / f"terrain-{name}.ply").vertices[:, 2] == 0.0), name
+    assert_valid(directory)
+
+
 def test_antimeridian_with_source_data_is_a_typed_error(tmp_path):
     spec = make_spec(10.0, 179.9995, 200.0, buildings=data_file("monaco/monaco-latest.osm.pbf"), terrain="flat")
     with pytest.raises(InvalidSpecError) as caught:

@@ -49,7 +49,7 @@ def p526_gain_db(rx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     d2 = np.hypot(rx[:, 0], EDGE_Z_M - rx[:, 2])
     line_z = TX[2] + (rx[:, 2] - TX[2]) * (0 - TX[0]) / (rx[:, 0] - TX[0])
     nu = np.sign(EDGE_Z_M - line_z) * np.sqrt(4 * (d1 + d2 - d) / WAVELENGTH_M)
-    c, s = fresnel(nu)
+    s, c = fresnel(nu)  # scipy returns (S, C)
     j_db = -20 * np.log10(np.sqrt((1 - c - s) ** 2 + (c - s) ** 2) / 2)
     return 20 * np.log10(WAVELENGTH_M / (4 * np.pi * d)) - j_db, nu
 

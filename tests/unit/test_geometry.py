@@ -10,7 +10,7 @@ from shapely.geometry import LineString, Polygon
 from owrt.geometry.buildings import extrude, resolve_heights
 from owrt.geometry.footprints import repair, square
 from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
-from owrt.geometry.surfaces import classify, road_width_m, sea_polygon
+from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify, road_width_m, sea_polygon
 from owrt.geometry.grid import Grid
 from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
 from owrt.sources.dem import fill_voids
@@ -134,8 +134,6 @@ def test_mesh_concat_keeps_meshes_apart():
 
 
 def test_unpaved_roads_stay_bare_ground():
-    from owrt.geometry.surfaces import class_polygons
-
     region = square(50.0)
     paved = SurfaceRecord("p", "road", LineString([(-60, 0), (60, 0)]), "residential", road_surface="asphalt")
     gravel = SurfaceRecord("g", "road", LineString([(0, -60), (0, 60)]), "track", road_surface="gravel")
@@ -174,6 +172,22 @@ def test_tin_is_conforming_and_within_tolerance(n, tolerance, seed):
     )
 
 
+def test_a_spike_left_by_make_valid_is_no_ground_class():
+    """make_valid turns a polygon with a spike into a polygon and a line: only the area is kept."""
+    from owrt.geometry.ground import error_bounded
+
+    region = square(16.0)
+    spiky = Polygon([(0, 0), (8, 0), (8, 8), (0, 8), (0, 4), (-6, 4), (0, 4)])
+    assert shapely.make_valid(spiky).geom_type == "GeometryCollection"
+    polygons, _, sea = class_polygons([SurfaceRecord("v", "vegetation", spiky)], region)
+    assert polygons["vegetation"].geom_type in ("Polygon", "MultiPolygon")
+    assert polygons["vegetation"].area == pytest.approx(64.0)
+    grid = Grid.spanning(16.0, 1.0)
+    ground = error_bounded(grid, 0.1, polygons, sea, shapely.Polygon(), lambda e, n: np.zeros(len(e)), region)
+    vegetation = ground.codes == GROUND_CLASSES.index("vegetation")
+    assert Mesh(ground.vertices, ground.faces[vegetation]).face_normals()[:, 2].sum() / 2 == pytest.approx(64.0)
+
+
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(0.05, 1.0))
 def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, tolerance):
@@ -191,7 +205,7 @@ def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, toleranc
     sea = blobs[3].intersection(shapely.box(-32, -32, 32, 0))
     footprints = shapely.box(*rng.uniform(-30, -5, 2), *rng.uniform(5, 30, 2)).difference(blobs[3])
     east, north = grid.vertex_coordinates()
-    grid.heights_m[shapely.contains_xy(sea.buffer(1.5), east, north).reshape(grid.heights_m.shape)] = -7.0  # as compile does
+    grid.heights_m[shapely.contains_xy(sea.buffer(1.5), east, north).reshape(grid.heights_m.shape)] = -7.0  # as compile sets the sea
     ground = error_bounded(grid, tolerance, polygons, sea, footprints, lambda e, n: np.full(len(e), -7.0), region)
     mesh = Mesh(ground.vertices, ground.faces)
     area = mesh.face_normals()[:, 2] / 2
