@@ -126,7 +126,7 @@ def test_sea_at_zero_and_classes_follow_the_full_grid(monaco_bounded_dir, monaco
     east, north = east[keep], north[keep]
     water = ground_hits_in(monaco_bounded_dir, "terrain-water", east, north)
     _, _, h = frame.to_geographic(east, north, rt.terrain_elevation(scene, east, north))
-    assert water.sum() > 100 and np.all(np.abs(h[water & (north < -150)]) < 0.01), "the harbour sits at 0 m"
+    assert water.sum() > 100 and np.all(np.abs(h[water]) < 0.01), "the harbour (the only water here) sits at 0 m"
     agree = np.mean([np.mean(ground_hits_in(monaco_bounded_dir, name, east, north) == ground_hits_in(monaco_dir, name, east, north))
                      for name in TERRAIN])
     # borders are exact here and 1 m staircases in the full grid: they differ within a cell of a border
