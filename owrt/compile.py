@@ -373,7 +373,7 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
             "release": surface_source.provenance.get("release"),
         },
         "class_triangle_counts": None if surface is None else {
-            name: int(((surface.codes == code) & ~surface.under_buildings).sum()) for code, name in enumerate(GROUND_CLASSES)
+            name: objects.get(f"terrain-{name}", {}).get("triangles", 0) for name in GROUND_CLASSES
         },
         "terrain_tolerance_m": spec.terrain_tolerance_m,
         "under_buildings": None if surface is None or not surface.under_buildings.any() else {
@@ -400,7 +400,7 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
             "default_building_height_m": bld.DEFAULT_HEIGHT_M, "wall_embedding_m": bld.EMBED_M,
             "terrain_tolerance_m": spec.terrain_tolerance_m,
             "class_border_simplification_m": None if grid is None or spec.terrain_tolerance_m is None
-            else grid.spacing_m / 2,
+            else ground.border_simplification_m(grid),
         },
         "software": _software_versions(),
     })

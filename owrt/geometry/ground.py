@@ -26,6 +26,11 @@ from owrt.geometry.surfaces import GROUND_CLASSES, classify
 MIN_AREA_M2 = 1e-9  # triangles flatter than this (collinear noded points) are left out
 
 
+def border_simplification_m(grid: Grid) -> float:
+    """How far class borders and the sea may move when simplified: half the grid spacing."""
+    return grid.spacing_m / 2
+
+
 @dataclasses.dataclass
 class GroundMesh:
     """Vertices (N, 3), counter-clockwise faces (M, 3), a class code and an under-a-building flag per face."""
@@ -54,13 +59,13 @@ def error_bounded(
     relief = tin.simplify(grid.heights_m, tolerance_m)
     xy = np.column_stack(grid.vertex_coordinates())
     z = grid.heights_m.ravel()
-    sea = shapely.set_precision(shapely.simplify(sea, grid.spacing_m / 2).intersection(region), GRID_M)
+    sea = shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M)
     footprints = shapely.set_precision(footprints.intersection(region), GRID_M)
     regions, higher = {}, shapely.Polygon()  # each class where it wins, outside footprints, on the 1 mm grid
     for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
         own = polygons.get(kind)
         if own is not None and not own.is_empty:
-            own = shapely.simplify(own, grid.spacing_m / 2).intersection(region)
+            own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
             regions[kind] = shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M)
             higher = shapely.union(higher, own)
     borders = [region, footprints, sea, *regions.values()]

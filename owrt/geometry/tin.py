@@ -83,11 +83,9 @@ def _worst_vertices(cells: int, z: np.ndarray, faces: np.ndarray) -> tuple[np.nd
         k = np.arange(len(face)) - (before[face] - before[start])
         at = np.column_stack([low[face, 0] + k % width[face], low[face, 1] + k // width[face]])
         vertex = at[:, 1] * side + at[:, 0]
-        a, b, c = (corners[face, i] for i in range(3))
-        area = cross_2d(b - a, c - a)
-        wa, wb = cross_2d(b - at, c - at) / area, cross_2d(c - at, a - at) / area
+        wa, wb = _barycentric(*(corners[face, i] for i in range(3)), at)
         inside = (wa >= -1e-9) & (wb >= -1e-9) & (1 - wa - wb >= -1e-9)
-        plane = wa * z[faces[face, 0]] + wb * z[faces[face, 1]] + (1 - wa - wb) * z[faces[face, 2]]
+        plane = _interpolate(z, faces[face], wa, wb)
         distance = np.where(inside, np.abs(plane - z[vertex]), -1.0)
         largest = np.maximum.reduceat(distance, before[part] - before[start])
         hit = np.flatnonzero(distance == largest[face - start])
@@ -99,10 +97,17 @@ def _worst_vertices(cells: int, z: np.ndarray, faces: np.ndarray) -> tuple[np.nd
 
 def plane_z(xy: np.ndarray, z: np.ndarray, triangles: np.ndarray, at: np.ndarray) -> np.ndarray:
     """z at ``at`` on the plane through the vertices ``triangles`` (one triangle per point)."""
-    pa, pb, pc = (xy[triangles[:, i]] for i in range(3))
-    area = cross_2d(pb - pa, pc - pa)
-    wa = cross_2d(pb - at, pc - at) / area
-    wb = cross_2d(pc - at, pa - at) / area
+    wa, wb = _barycentric(*(xy[triangles[:, i]] for i in range(3)), at)
+    return _interpolate(z, triangles, wa, wb)
+
+
+def _barycentric(a: np.ndarray, b: np.ndarray, c: np.ndarray, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weights of corners a and b at ``at`` (c's is 1 - both), per row."""
+    area = cross_2d(b - a, c - a)
+    return cross_2d(b - at, c - at) / area, cross_2d(c - at, a - at) / area
+
+
+def _interpolate(z: np.ndarray, triangles: np.ndarray, wa: np.ndarray, wb: np.ndarray) -> np.ndarray:
     return wa * z[triangles[:, 0]] + wb * z[triangles[:, 1]] + (1 - wa - wb) * z[triangles[:, 2]]
 
 
