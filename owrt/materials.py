@@ -17,6 +17,21 @@ PROFILES: dict[str, dict[str, str]] = {
     "uniform": dict.fromkeys(("ground", "vegetation", "pavement", "water", "wall", "roof"), "itu_concrete"),
 }
 THICKNESS_M = 0.2
+DATA_PROFILES = ("itu",)  # profiles that take walls and roofs from the data's materials
+# A source's material value (OSM building:material / roof:material, Overture facade_material / roof_material)
+# -> the closest ITU-R P.2040 material; a value not listed keeps the class default. Renders and claddings
+# (plaster, stucco, tar_paper) take the mass behind them; every natural stone (and slate) is marble, the
+# one stone P.2040 models; fired clay (tiles) is brick; solar panels are metal-backed.
+DATA_MATERIALS: dict[str, str] = {
+    **dict.fromkeys(("concrete", "reinforced_concrete", "cement_block", "concrete_block", "plaster", "stucco",
+                     "eternit", "asbestos", "tar_paper"), "itu_concrete"),
+    **dict.fromkeys(("brick", "clay", "roof_tiles", "tile", "tiles", "clay_tiles"), "itu_brick"),
+    **dict.fromkeys(("stone", "sandstone", "limestone", "granite", "marble", "slate"), "itu_marble"),
+    **dict.fromkeys(("glass", "mirror", "acrylic_glass"), "itu_glass"),
+    **dict.fromkeys(("wood", "timber", "timber_framing"), "itu_wood"),
+    **dict.fromkeys(("metal", "metal_sheet", "metal_plates", "steel", "aluminium", "aluminum", "copper", "zinc",
+                     "tin", "lead", "solar_panels"), "itu_metal"),
+}
 
 
 def material_for(profile: str, surface: str) -> str:
@@ -24,3 +39,9 @@ def material_for(profile: str, surface: str) -> str:
     if profile not in PROFILES:
         raise InvalidSpecError("material_profile", f"must be one of {', '.join(map(repr, PROFILES))}, got {profile!r}")
     return PROFILES[profile][surface]
+
+
+def building_material(profile: str, surface: str, value: str | None) -> tuple[str, str | None]:
+    """The ITU material of a building's ``surface`` (wall, roof), and the one ``value`` names (None if unknown)."""
+    named = DATA_MATERIALS.get(value or "")
+    return (named if named and profile in DATA_PROFILES else material_for(profile, surface)), named

@@ -13,6 +13,9 @@ from owrt.geometry.mesh import Mesh
 from owrt.sources import BuildingRecord
 
 EMBED_M = 0.5  # walls reach this far below the lowest ground under the footprint
+# A roof stands at least this far (one storey; the building's height if it is lower) above the highest
+# ground along its outline, so that on a slope the uphill terrain never buries it.
+ROOF_MIN_EXPOSED_M = 3.0
 DEFAULT_HEIGHT_M = 9.0
 CLASS_HEIGHT_M = {  # used when neither height nor levels are given
     "house": 6.0, "detached": 6.0, "semidetached_house": 6.0, "bungalow": 4.0, "terrace": 8.0,
@@ -47,6 +50,15 @@ def resolve_heights(record: BuildingRecord, storey_height_m: float) -> Heights:
     else:
         base, base_source = 0.0, "ground"
     return Heights(height, base, source, base_source)
+
+
+def roof_z(ground_z_m: float, uphill_z_m: float, height_m: float) -> float:
+    """The roof: ``height_m`` above the lowest outline ground, raised where the uphill ground needs it.
+
+    Heights are measured from the lowest ground (OSM Simple 3D Buildings), so that rule stands
+    unless it leaves less than ``ROOF_MIN_EXPOSED_M`` (or ``height_m``) above ``uphill_z_m``.
+    """
+    return max(ground_z_m + height_m, uphill_z_m + min(height_m, ROOF_MIN_EXPOSED_M))
 
 
 def extrude(polygon: Polygon, base_z: float, top_z: float, bottom: bool = True) -> tuple[Mesh, np.ndarray]:

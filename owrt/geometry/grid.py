@@ -68,6 +68,32 @@ class Grid:
         north = np.stack([north.ravel() + s / 3, north.ravel() + 2 * s / 3], 1).ravel()
         return east, north
 
+    def faces_in(self, geometry, block_cells: int = 16) -> np.ndarray:
+        """Boolean mask (face order) of the triangles whose centroid lies in ``geometry``.
+
+        Blocks of ``block_cells`` squared cells that lie wholly inside or outside are decided at
+        once; only the centroids of blocks that the border crosses are tested one by one.
+        """
+        import shapely
+
+        n, b = self.cells, block_cells
+        blocks = -(-n // b)
+        inside = np.zeros((blocks * b, blocks * b, 2), dtype=bool)  # [row, column, lower/upper triangle]
+        if not geometry.is_empty:
+            shapely.prepare(geometry)
+            edges = self.origin_m + np.arange(blocks + 1) * b * self.spacing_m
+            rows, cols = np.meshgrid(np.arange(blocks), np.arange(blocks), indexing="ij")
+            boxes = shapely.box(edges[cols], edges[rows], edges[cols + 1], edges[rows + 1])
+            whole = shapely.contains_properly(geometry, boxes)
+            inside[:] = np.repeat(np.repeat(whole, b, axis=0), b, axis=1)[:, :, None]
+            offsets = (np.arange(b) + np.array([[2 / 3], [1 / 3]])) * self.spacing_m  # [lower, upper] centroid offsets
+            for r, c in zip(*np.nonzero(shapely.intersects(geometry, boxes) & ~whole)):
+                east = edges[c] + offsets[:, None, :]   # (2, 1, b): along columns
+                north = edges[r] + offsets[::-1, :, None]  # (2, b, 1): lower triangles sit at 1/3, upper at 2/3
+                hit = shapely.contains_xy(geometry, *np.broadcast_arrays(east, north))
+                inside[r * b:(r + 1) * b, c * b:(c + 1) * b] = np.moveaxis(hit, 0, -1)
+        return inside[:n, :n].ravel()
+
     def mesh(self) -> Mesh:
         east, north = self.vertex_coordinates()
         return Mesh(np.column_stack([east, north, self.heights_m.ravel()]), self.faces())
@@ -85,17 +111,17 @@ class Grid:
         upper = z00 + fy * (z10 - z00) + fx * (z11 - z10)
         return np.where(fy <= fx, lower, upper)
 
-    def vertex_mask_near(self, polygon, distance_m: float) -> np.ndarray:
-        """Boolean mask (flattened) of vertices within ``distance_m`` of ``polygon``."""
+    def lowest_near(self, polygon, distance_m: float) -> float:
+        """The lowest z of the vertices within ``distance_m`` of ``polygon`` (inf if there are none).
+
+        Only the vertices under the polygon's grown bounding box are looked at.
+        """
         import shapely
 
         west, south, east, north = polygon.bounds
         axis = self.axis_m()
-        cols = np.nonzero((axis >= west - distance_m) & (axis <= east + distance_m))[0]
-        rows = np.nonzero((axis >= south - distance_m) & (axis <= north + distance_m))[0]
-        mask = np.zeros((self.cells + 1, self.cells + 1), dtype=bool)
-        if len(cols) and len(rows):
-            ee, nn = np.meshgrid(axis[cols], axis[rows])
-            grown = polygon.buffer(distance_m)
-            mask[np.ix_(rows, cols)] = shapely.contains_xy(grown, ee, nn)
-        return mask.ravel()
+        c0, r0 = np.searchsorted(axis, [west - distance_m, south - distance_m], side="left")
+        c1, r1 = np.searchsorted(axis, [east + distance_m, north + distance_m], side="right")
+        ee, nn = np.meshgrid(axis[c0:c1], axis[r0:r1])
+        near = shapely.contains_xy(polygon.buffer(distance_m), ee, nn)
+        return float(self.heights_m[r0:r1, c0:c1][near].min(initial=np.inf))

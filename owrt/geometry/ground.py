@@ -1,13 +1,17 @@
 """The ground mesh: the full grid, or an error-bounded TIN with class borders and outlines as edges.
 
-The error-bounded ground is the greedy Delaunay TIN of :mod:`owrt.geometry.tin` (every grid
-vertex within the tolerance of it),
-cut along the class borders (water, pavement, vegetation, simplified to half the grid spacing),
-the sea and the building footprints: all those lines are noded together on a 1 mm grid,
-the faces between them are triangulated without new vertices (constrained Delaunay), and each
-vertex takes its height from the TIN triangle it lies in. Every face lies inside one TIN
-triangle, so the surface is the TIN's (but at the coast, where the sea's vertices are set to
-sea level), and neighbours share every vertex on their common edges: no T-junctions, no cracks.
+The error-bounded ground is the TIN of :mod:`owrt.geometry.tin` (every grid vertex within the
+tolerance of it), its vertices on a 1 mm grid, cut along the class borders (water, pavement,
+vegetation, simplified to half the grid spacing), the sea and the building footprints. Only the
+TIN triangles within ``NEAR_M`` of those lines are cut: their edges and the lines are noded
+together on the 1 mm grid, the faces between them are triangulated without new vertices
+(constrained Delaunay), and each vertex takes its height from the TIN triangle it lies in. The
+other triangles are kept whole. Every face lies inside one TIN triangle, so the surface is the
+TIN's (but at the coast, where the sea's vertices are set to sea level), and neighbours share
+every vertex on their common edges: no T-junctions, no cracks. Snap rounding on the 1 mm grid
+puts a vertex only at a TIN vertex or within 0.71 mm of a line, and on an edge only where the
+edge passes within 0.71 mm of it: an edge of a triangle kept whole, over ``NEAR_M`` from every
+line, gains none.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from owrt.geometry.grid import Grid
 from owrt.geometry.surfaces import GROUND_CLASSES, classify
 
 MIN_AREA_M2 = 1e-9  # triangles flatter than this (collinear noded points) are left out
+NEAR_M = 2 * GRID_M  # TIN triangles this close to a line are cut: over twice the 1 mm pixel's half-diagonal
 
 
 def border_simplification_m(grid: Grid) -> float:
@@ -57,7 +62,7 @@ def error_bounded(
     sea are set to it. Faces inside ``footprints`` are flagged ``under_buildings``.
     """
     relief = tin.simplify(grid.heights_m, tolerance_m)
-    xy = np.column_stack(grid.vertex_coordinates())
+    xy = _on_grid(np.column_stack(grid.vertex_coordinates()))
     z = grid.heights_m.ravel()
     sea = shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M)
     footprints = shapely.set_precision(footprints.intersection(region), GRID_M)
@@ -68,41 +73,80 @@ def error_bounded(
             own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
             regions[kind] = shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M)
             higher = shapely.union(higher, own)
-    borders = [region, footprints, sea, *regions.values()]
-    lines = [*_edges(xy, relief), *(g.boundary for g in borders if not g.is_empty)]
-    noded = shapely.unary_union(shapely.GeometryCollection(lines), grid_size=GRID_M)
-    cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
-    # each cell lies in one region: its classes are read at an interior point, against the very
-    # geometries whose borders were noded (not the unsnapped ones, which differ by up to 0.5 mm)
-    east, north = shapely.get_coordinates(shapely.point_on_surface(cells)).T
-    host = shapely.STRtree(shapely.polygons(xy[relief])).query_nearest(shapely.points(east, north), all_matches=False)[1]
-    cell_code = np.zeros(len(cells), dtype=np.int8)
-    for kind, geometry in regions.items():
-        cell_code[shapely.contains_xy(geometry, east, north)] = GROUND_CLASSES.index(kind)
-    at_sea, under = (shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(cells), bool)
-                     for g in (sea, footprints))
+    borders = [g.boundary for g in (footprints, sea, *regions.values()) if not g.is_empty]
+    triangles = shapely.polygons(xy[relief])
+    tree = shapely.STRtree(triangles)
+    cut = np.zeros(len(relief), bool)
+    cut[tree.query(_segments(borders), predicate="dwithin", distance=NEAR_M)[1]] = True
+    cells, inner, cell_host = _cells(xy, relief, cut, tree, borders)
+    pieces, cell = shapely.get_parts(shapely.constrained_delaunay_triangles(cells), return_index=True)
 
-    triangles, cell = shapely.get_parts(shapely.constrained_delaunay_triangles(cells), return_index=True)
-    corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]
+    # a face not cut lies in one region (none is within NEAR_M of it): its classes are read at its
+    # centroid; a cell's at an interior point; both against the very geometries whose borders were
+    # noded (not the unsnapped ones, which differ by up to 0.5 mm)
+    whole = np.flatnonzero(~cut)
+    corners = np.concatenate([xy[relief[whole]], shapely.get_coordinates(pieces).reshape(-1, 4, 2)[:, :3]])
+    host = np.concatenate([whole, cell_host[cell]])
+    code, at_sea, under = _classes(*np.concatenate([xy[relief[whole]].mean(axis=1), inner]).T, regions, sea, footprints)
+    face_at = np.concatenate([np.arange(len(whole)), len(whole) + cell])  # where each face's classes were read
+
     a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     cross = tin.cross_2d(b - a, c - a)
     keep = np.abs(cross) / 2 >= MIN_AREA_M2
-    corners, cell = corners[keep], cell[keep]
+    corners, host, face_at = corners[keep], host[keep], face_at[keep]
     corners[cross[keep] < 0] = corners[cross[keep] < 0][:, [0, 2, 1]]
-    vertices_xy, inverse = np.unique(corners.reshape(-1, 2), axis=0, return_inverse=True)
-    faces = inverse.reshape(-1, 3)
+    corners = corners.reshape(-1, 2)
+    mm = np.round(corners * round(1 / GRID_M)).astype(np.int64)  # on the 1 mm grid: one key per xy
+    _, one, inverse = np.unique(mm[:, 0] << 32 | mm[:, 1] & 0xFFFFFFFF, return_index=True, return_inverse=True)
+    vertices_xy, faces = corners[one], inverse.reshape(-1, 3)
     first = np.full(len(vertices_xy), len(faces.ravel()))
     np.minimum.at(first, faces.ravel(), np.arange(faces.size))
-    owner = cell[first // 3]  # the cell of the first face using each vertex gives its height
-    vz = tin.plane_z(xy, z, relief[host[owner]], vertices_xy)
+    vz = tin.plane_z(xy, z, relief[host[first // 3]], vertices_xy)  # the TIN triangle of its first face
     sea_vertex = np.zeros(len(vertices_xy), bool)
-    sea_vertex[faces[at_sea[cell]].ravel()] = True
+    sea_vertex[faces[at_sea[face_at]].ravel()] = True
     vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
-    return GroundMesh(np.column_stack([vertices_xy, vz]), faces, cell_code[cell], under[cell])
+    return GroundMesh(np.column_stack([vertices_xy, vz]), faces, code[face_at], under[face_at])
+
+
+def _on_grid(xy: np.ndarray) -> np.ndarray:
+    """``xy`` rounded to ``GRID_M`` exactly as GEOS rounds at that grid size (a multiple times 1 / ``GRID_M``)."""
+    per_m = round(1 / GRID_M)
+    return np.round(xy * per_m) / per_m
+
+
+def _segments(lines: list[BaseGeometry]) -> np.ndarray:
+    """Every segment of ``lines`` as a two-point line."""
+    coordinates, part = shapely.get_coordinates(shapely.get_parts(lines), return_index=True)
+    joined = np.flatnonzero(part[1:] == part[:-1])
+    return shapely.linestrings(np.stack([coordinates[joined], coordinates[joined + 1]], axis=1))
+
+
+def _cells(xy: np.ndarray, faces: np.ndarray, cut: np.ndarray, tree: shapely.STRtree, borders: list[BaseGeometry]):
+    """The ``cut`` ``faces`` cut along ``borders``: the cells, an interior point of each, the face each lies in.
+
+    ``tree`` holds all faces. Only the cut ones are noded, so a hole in them (faces not cut,
+    inside a ring of cut ones) comes out as a cell too: it is left out.
+    """
+    lines = [*_edges(xy, faces[cut]), *borders]
+    noded = shapely.unary_union(shapely.GeometryCollection(lines), grid_size=GRID_M)
+    cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    inner = shapely.point_on_surface(cells)
+    cell, face = tree.query(inner, predicate="intersects")
+    cell, first = np.unique(cell[cut[face]], return_index=True)
+    return cells[cell], shapely.get_coordinates(inner[cell]), face[cut[face]][first]
+
+
+def _classes(east, north, regions, sea, footprints):
+    """Class code, at-sea and under-a-building flags at each point."""
+    code = np.zeros(len(east), dtype=np.int8)
+    for kind, geometry in regions.items():
+        code[shapely.contains_xy(geometry, east, north)] = GROUND_CLASSES.index(kind)
+    at_sea, under = (shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(east), bool)
+                     for g in (sea, footprints))
+    return code, at_sea, under
 
 
 def _edges(xy: np.ndarray, faces: np.ndarray):
     """Each edge of ``faces`` once, as a line."""
     edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
     return shapely.linestrings(xy[edges.ravel()].reshape(-1, 2, 2))
-

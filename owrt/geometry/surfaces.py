@@ -8,9 +8,9 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
-from shapely.geometry.polygon import orient
 
 from owrt.geometry.footprints import polygon_parts
+from owrt.geometry.sea import HeightSampler, sea_area
 from owrt.sources import SurfaceRecord
 
 GROUND_CLASSES = ("ground", "vegetation", "pavement", "water")  # codes 0..3; later classes win
@@ -35,43 +35,19 @@ def road_width_m(record: SurfaceRecord) -> tuple[float, str]:
     return ROAD_WIDTH_M.get(record.road_class or "", DEFAULT_ROAD_WIDTH_M), "class_default"
 
 
-def sea_polygon(coastlines: list[BaseGeometry], region: Polygon) -> BaseGeometry:
-    """The part of ``region`` to the right of the coastlines (OSM: land lies on the left)."""
-    lines = [g for g in (c.intersection(region) for c in coastlines) if not g.is_empty]
-    lines = [p for g in lines for p in shapely.get_parts(g) if p.geom_type == "LineString"]
-    if not lines:
-        return Polygon()
-    segments = np.concatenate([
-        np.stack([np.asarray(line.coords)[:-1], np.asarray(line.coords)[1:]], 1) for line in lines
-    ])
-    coast = shapely.MultiLineString(lines)
-    faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(shapely.unary_union([region.exterior, coast]))))
-    sea = []
-    for face in faces:
-        oriented = orient(face, 1.0)  # the face lies left of every edge of every ring
-        rings = [np.asarray(r.coords) for r in (oriented.exterior, *oriented.interiors)]
-        start = np.concatenate([r[:-1] for r in rings])
-        end = np.concatenate([r[1:] for r in rings])
-        middle = (start + end) / 2
-        on_coast = shapely.distance(shapely.points(middle), coast) < 1e-4
-        if not on_coast.any():
-            continue
-        votes = 0.0
-        for p, q, m in zip(start[on_coast], end[on_coast], middle[on_coast]):
-            a, b = segments[:, 0], segments[:, 1]
-            ab = b - a
-            t = np.clip(np.einsum("ij,ij->i", m - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
-            nearest = np.argmin(np.linalg.norm(a + t[:, None] * ab - m, axis=1))
-            votes += np.sign(np.dot(q - p, ab[nearest])) * np.linalg.norm(q - p)
-        if votes < 0:  # the face runs against the coastline: it lies on its right, the sea side
-            sea.append(face)
-    return shapely.unary_union(sea) if sea else Polygon()
+def sea_polygon(coastlines: list[BaseGeometry], region: Polygon, height_m: HeightSampler | None = None) -> BaseGeometry:
+    """The part of ``region`` behind the coastlines (OSM: land lies on the left); see ``sea.sea_area``."""
+    return sea_area(coastlines, [], region, height_m)[0]
 
 
 def class_polygons(
-    records: list[SurfaceRecord], region: Polygon
+    records: list[SurfaceRecord], region: Polygon, height_m: HeightSampler | None = None
 ) -> tuple[dict[str, BaseGeometry], dict, BaseGeometry]:
-    """Union per ground class clipped to ``region``, the counts of what was assumed, and the sea."""
+    """Union per ground class clipped to ``region``, the counts of what was assumed, and the sea.
+
+    ``height_m(east, north)`` is the DEM in metres above sea level (None: flat terrain); it
+    checks and completes the sea (``sea.sea_area``), whose facts join the counts.
+    """
     counts: collections.Counter = collections.Counter()
     shapes: dict[str, list[BaseGeometry]] = {"water": [], "vegetation": [], "pavement": []}
     coastlines, seas = [], []
@@ -79,7 +55,7 @@ def class_polygons(
         if record.kind == "coastline":
             coastlines.append(record.geometry)
         elif record.kind == "sea":
-            seas.append(shapely.make_valid(record.geometry))
+            seas.append(_areas(shapely.make_valid(record.geometry)))
         elif record.kind == "road":
             if record.road_surface in UNPAVED:
                 counts["unpaved_road_count"] += 1  # left as bare ground
@@ -89,13 +65,12 @@ def class_polygons(
             shapes["pavement"].append(record.geometry.buffer(width / 2, cap_style="flat"))
         else:
             shapes[record.kind].append(record.geometry)
-    sea = _areas(shapely.union_all([sea_polygon(coastlines, region), *seas]).intersection(region))
-    counts["coastline_count"] = len(coastlines)
+    sea, sea_facts = sea_area(coastlines, seas, region, height_m)
     polygons = {  # make_valid may leave a spike as a line beside the polygon: only areas are ground
         kind: _areas(shapely.unary_union([shapely.make_valid(g) for g in geoms] + ([sea] if kind == "water" else [])).intersection(region))
         for kind, geoms in shapes.items()
     }
-    return polygons, {"sea_area_m2": round(sea.area, 1), **dict(sorted(counts.items()))}, sea
+    return polygons, {**sea_facts, **dict(sorted(counts.items()))}, sea
 
 
 def _areas(geometry: BaseGeometry) -> BaseGeometry:

@@ -26,6 +26,9 @@ class BuildingRecord:
     building_class: str | None = None
     is_part: bool = False
     has_parts: bool = False
+    facade_material: str | None = None
+    roof_material: str | None = None
+    roof_shape: str | None = None
 
 
 @dataclasses.dataclass
@@ -60,6 +63,12 @@ def file_provenance(paths) -> list[dict]:
     return [{"path": str(p), "sha256": file_identity(str(p))} for p in paths]
 
 
+def clean_text(value) -> str | None:
+    """A source's free-text value lowercased and stripped; None if absent or blank."""
+    text = str(value).strip().lower() if value is not None else ""
+    return text or None
+
+
 def parse_length_m(value) -> float | None:
     """Parse an OSM length ('12', '12.5 m', '40 ft', "40'", '3,5') into metres; None if unusable."""
     if value is None:
@@ -82,14 +91,16 @@ def parse_length_m(value) -> float | None:
 
 def read_layer(field: str, paths: tuple[str, ...], bounds: tuple[float, float, float, float]) -> SourceResult:
     """Read building or surface files (OSM PBF/XML, Overpass JSON, Overture GeoParquet)."""
-    from owrt.sources import osm, overture
-
     results = []
     for path in paths:
         if path.lower().endswith(".parquet"):
-            results.append(overture.read_overture(field, path, bounds))
+            from owrt.sources.overture import read_overture  # pyarrow loads only for GeoParquet
+
+            results.append(read_overture(field, path, bounds))
         else:
-            results.append(osm.read_osm(field, path, bounds))
+            from owrt.sources.osm import read_osm
+
+            results.append(read_osm(field, path, bounds))
     return SourceResult(
         buildings=[b for r in results for b in r.buildings],
         surfaces=[s for r in results for s in r.surfaces],
@@ -101,7 +112,7 @@ def _merge_provenance(results: list[SourceResult]) -> dict:
     if len(results) == 1:
         return results[0].provenance
     first = results[0].provenance
-    return {
+    merged = {
         "provider": first["provider"] if all(r.provenance["provider"] == first["provider"] for r in results)
         else "+".join(r.provenance["provider"] for r in results),
         "release": first.get("release"),
@@ -110,3 +121,16 @@ def _merge_provenance(results: list[SourceResult]) -> dict:
         "files": [f for r in results for f in r.provenance["files"]],
         "parts": [r.provenance for r in results],
     }
+    skipped = _merge_skipped(results)
+    if skipped:
+        merged["skipped"] = skipped
+    return merged
+
+
+def _merge_skipped(results: list[SourceResult]) -> dict[str, int]:
+    """The ``skipped`` counts of several readings, summed per key."""
+    total: dict[str, int] = {}
+    for result in results:
+        for key, count in result.provenance.get("skipped", {}).items():
+            total[key] = total.get(key, 0) + count
+    return total

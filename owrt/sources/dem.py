@@ -1,17 +1,23 @@
-"""Elevation sources: GeoTIFF, SRTM .hgt/.hgt.zip (rasterio) and terrarium PNG tile directories."""
+"""Elevation sources: GeoTIFF (rasterio), SRTM .hgt/.hgt.zip (numpy) and terrarium tiles.
+
+Terrarium tiles come as PNG files (``{z}_{x}_{y}.png``, optionally prefixed), a directory of them,
+or a PMTiles archive of PNG or WebP tiles.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
 import re
 import zipfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import shapely
-from scipy import ndimage
 
 from owrt.errors import SourceDataError
 from owrt.sources import file_provenance
@@ -19,6 +25,13 @@ from owrt.sources import file_provenance
 EARTH_RADIUS_M = 6378137.0
 VOID_BELOW_M = -1000.0  # SRTM voids are -32768; real land never sits this low
 TERRARIUM_NAME = re.compile(r"(?:^|_)(\d+)_(\d+)_(\d+)\.png$")  # z_x_y.png, optionally prefixed
+HGT_NAME = re.compile(r"([NS])(\d{1,2})([EW])(\d{1,3})", re.IGNORECASE)  # the SW corner, N43E007
+AWS_TERRAIN_TILES_URL = "https://s3.amazonaws.com/elevation-tiles-prod/"
+AWS_TERRAIN_TILES = {
+    "provider": "AWS Terrain Tiles (Mapzen)",
+    "licence": "open data (see tilezen/joerd attribution)",
+    "attribution": "Terrain Tiles (Mapzen/AWS open data; see tilezen/joerd attribution)",
+}
 
 
 @dataclasses.dataclass
@@ -52,34 +65,118 @@ class Dem:
         return top * (1 - fr) + bottom * fr
 
 
+def _neighbourhood_sum(values: np.ndarray) -> np.ndarray:
+    """Sum over each cell's 3x3 neighbourhood (itself included), zero beyond the edges."""
+    padded = np.pad(values, 1)
+    rows, cols = values.shape
+    return sum(padded[r:r + rows, c:c + cols] for r in range(3) for c in range(3))
+
+
 def fill_voids(elevation_m: np.ndarray, void: np.ndarray) -> tuple[np.ndarray, int]:
     """Fill void cells with the mean of their valid 8-neighbours, growing inwards; returns count."""
     count = int(void.sum())
     if count == void.size:
         raise SourceDataError("terrain_source", "the elevation data has no valid cell in the scene square")
-    z = np.where(void, 0.0, elevation_m).astype(float)
+    z = np.where(void, 0.0, elevation_m).astype(float)  # voids stay 0 until filled
     valid = ~void
-    kernel = np.ones((3, 3))
     while not valid.all():
-        weight = ndimage.convolve(valid.astype(float), kernel, mode="constant")
-        total = ndimage.convolve(np.where(valid, z, 0.0), kernel, mode="constant")
+        weight = _neighbourhood_sum(valid.astype(float))
+        total = _neighbourhood_sum(z)
         grow = ~valid & (weight > 0)
         z[grow] = total[grow] / weight[grow]
         valid = valid | grow
     return z, count
 
 
+@contextlib.contextmanager
+def _open_hgt(path: str):
+    """A binary stream of the samples of a .hgt (or of the .hgt inside a .zip) and the samples per side."""
+    try:
+        with contextlib.ExitStack() as stack:
+            if path.lower().endswith(".zip"):
+                archive = stack.enter_context(zipfile.ZipFile(path))
+                member = next((m for m in archive.infolist() if m.filename.lower().endswith(".hgt")), None)
+                if member is None:
+                    raise SourceDataError("terrain_source", f"{path} holds no .hgt file")
+                handle, size = stack.enter_context(archive.open(member)), member.file_size
+            else:
+                handle = stack.enter_context(open(path, "rb"))
+                size = os.fstat(handle.fileno()).st_size
+            side = math.isqrt(size // 2)
+            if side < 2 or 2 * side * side != size:
+                raise SourceDataError("terrain_source", f"{path} is not a square grid of 16-bit samples (SRTM .hgt)")
+            yield handle, side
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise SourceDataError("terrain_source", f"cannot read elevation file {path}: {exc}") from exc
+
+
+def _hgt_corner(path: str) -> tuple[int, int]:
+    """(west, north) in degrees of a tile's first sample, from its SW corner in the name (N43E007)."""
+    match = HGT_NAME.search(Path(path).name)
+    if not match:
+        raise SourceDataError("terrain_source", f"{path}: an .hgt file is named by its SW corner, like N43E007.hgt")
+    ns, lat, ew, lon = match.groups()
+    return int(lon) * (1 if ew.upper() == "E" else -1), int(lat) * (1 if ns.upper() == "N" else -1) + 1
+
+
+def _read_hgt(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
+    """SRTM tiles (pixel-is-point samples 1/(n-1) degree apart), the window over ``bounds`` plus a margin."""
+    corners = [_hgt_corner(p) for p in paths]
+    with _open_hgt(paths[0]) as (_, side):
+        per_deg = side - 1
+    half = 0.5 / per_deg
+    covered = shapely.union_all([shapely.box(w - half, n - 1 - half, w + 1 + half, n + half) for w, n in corners])
+    if not covered.contains(shapely.box(*bounds)):
+        raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")
+    # rows and columns on the first tile's samples: those whose cells (half a step each side) meet bounds
+    west0, north0 = corners[0]
+    west, south, east, north = bounds
+    r0 = math.floor((north0 - north) * per_deg + 0.5) - margin_px
+    r1 = math.ceil((north0 - south) * per_deg + 0.5) + margin_px
+    c0 = math.floor((west - west0) * per_deg + 0.5) - margin_px
+    c1 = math.ceil((east - west0) * per_deg + 0.5) + margin_px
+    z = np.full((r1 - r0, c1 - c0), np.nan)
+    for path, (tile_west, tile_north) in zip(paths, corners):
+        dr, dc = (north0 - tile_north) * per_deg, (tile_west - west0) * per_deg
+        a0, a1 = max(r0 - dr, 0), min(r1 - dr, side)
+        b0, b1 = max(c0 - dc, 0), min(c1 - dc, side)
+        if a0 >= a1 or b0 >= b1:
+            continue
+        with _open_hgt(path) as (handle, tile_side):
+            if tile_side != side:
+                raise SourceDataError("terrain_source", f"{path}: .hgt tiles of one scene must be of one resolution")
+            handle.seek(2 * side * a0)
+            block = np.frombuffer(handle.read(2 * side * (a1 - a0)), ">i2").reshape(a1 - a0, side)[:, b0:b1]
+        block = np.where(block < VOID_BELOW_M, np.nan, block)
+        target = z[a0 + dr - r0:a1 + dr - r0, b0 + dc - c0:b1 + dc - c0]
+        np.copyto(target, block, where=np.isnan(target))  # the first tile wins where tiles share an edge
+    z, voids = fill_voids(z, np.isnan(z))
+
+    def to_pixel(lon, lat):
+        return (north0 - np.asarray(lat)) * per_deg - r0, (np.asarray(lon) - west0) * per_deg - c0
+
+    mid_lat = math.radians((bounds[1] + bounds[3]) / 2)
+    resolution = math.radians(1.0 / per_deg) * EARTH_RADIUS_M * math.cos(mid_lat)
+    provenance = {
+        "provider": "SRTM", "format": "hgt", "reader": f"owrt (numpy {np.__version__})",
+        "licence": "public domain", "attribution": "SRTM: NASA / USGS",
+        "crs": "EPSG:4326", "source_resolution_m": resolution, "files": file_provenance(paths),
+    }
+    return Dem(z, to_pixel, voids, resolution, provenance)
+
+
 def _rasterio_path(path: str) -> str:
     if path.lower().endswith(".zip"):
         with zipfile.ZipFile(path) as archive:
-            members = [n for n in archive.namelist() if n.lower().endswith((".hgt", ".tif", ".tiff"))]
+            members = [n for n in archive.namelist() if n.lower().endswith((".tif", ".tiff"))]
         if not members:
-            raise SourceDataError("terrain_source", f"{path} holds no .hgt or .tif file")
+            raise SourceDataError("terrain_source", f"{path} holds no .tif file")
         return f"/vsizip/{path}/{members[0]}"
     return path
 
 
 def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
+    """GeoTIFF files, merged over ``bounds`` plus a margin on their own pixel grid."""
     import rasterio
     from rasterio.errors import RasterioIOError
     from rasterio.merge import merge
@@ -134,12 +231,9 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         resolution = min(resolution, math.radians(dx) * EARTH_RADIUS_M * math.cos(mid_lat))
     else:
         resolution = min(dx, dy)
-    srtm = any(".hgt" in p.lower() for p in paths)
     provenance = {
-        "provider": "SRTM" if srtm else "GeoTIFF",
-        "format": "hgt" if srtm else "geotiff",
-        "licence": "public domain" if srtm else None,
-        "attribution": "SRTM: NASA / USGS" if srtm else None,
+        "provider": "GeoTIFF", "format": "geotiff", "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}",
+        "licence": None, "attribution": None,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,
         "files": file_provenance(paths),
@@ -165,7 +259,7 @@ def terrarium_tiles(bounds, zoom: int) -> list[tuple[int, int]]:
 
 
 def decode_terrarium(data: bytes, label: str) -> np.ndarray:
-    """Elevation in metres of one terrarium PNG (R * 256 + G + B / 256 - 32768)."""
+    """Elevation in metres of one terrarium PNG or WebP tile (R * 256 + G + B / 256 - 32768)."""
     import io
 
     from PIL import Image, UnidentifiedImageError
@@ -174,14 +268,20 @@ def decode_terrarium(data: bytes, label: str) -> np.ndarray:
         with Image.open(io.BytesIO(data)) as image:
             rgb = np.asarray(image.convert("RGB"), dtype=float)
     except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise SourceDataError("terrain_source", f"{label} is not a readable PNG tile: {exc}") from exc
+        raise SourceDataError("terrain_source", f"{label} is not a readable PNG or WebP tile: {exc}") from exc
     if rgb.ndim != 3 or rgb.shape[0] != rgb.shape[1] or rgb.shape[0] < 2:
         raise SourceDataError("terrain_source", f"{label} is {rgb.shape[1]}x{rgb.shape[0]} px, not a square tile")
     return rgb[..., 0] * 256 + rgb[..., 1] + rgb[..., 2] / 256 - 32768
 
 
 def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenance: dict) -> Dem:
-    """Mosaic decoded tiles of one zoom into a :class:`Dem` (Web-Mercator pixel centres)."""
+    """Mosaic decoded tiles of one zoom into a :class:`Dem` (Web-Mercator pixel centres).
+
+    ``provenance`` names the provider; without one it is "unknown", except for tiles fetched
+    from the AWS Terrain Tiles bucket (``url_template``), which are credited to Mapzen/AWS.
+    """
+    import PIL
+
     xs, ys = [x for x, _ in tiles], [y for _, y in tiles]
     tx0, ty0 = min(xs), min(ys)
     tile_px = next(iter(tiles.values())).shape[0]
@@ -198,12 +298,11 @@ def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenanc
     lat_mid = _mercator_latitude((ty0 + (max(ys) + 1)) / 2, zoom)
     resolution = 2 * math.pi * EARTH_RADIUS_M / (tile_px * 2**zoom) * math.cos(math.radians(lat_mid))
     z, voids = fill_voids(mosaic, mosaic < VOID_BELOW_M)
+    aws = provenance.get("url_template", "").startswith(AWS_TERRAIN_TILES_URL)
     provenance = {
-        "provider": "terrarium tiles", "format": "terrarium-png", "zoom": zoom, "tile_px": tile_px,
+        "provider": "unknown", "format": "terrarium-png", "reader": f"Pillow {PIL.__version__}", "zoom": zoom, "tile_px": tile_px,
         "tiles": [f"{zoom}/{x}/{y}" for x, y in sorted(tiles)], "source_resolution_m": resolution,
-        "licence": "open data (see tilezen/joerd attribution)",
-        "attribution": "Terrain Tiles (Mapzen/AWS open data; see tilezen/joerd attribution)",
-        **provenance,
+        "licence": None, "attribution": None, **(AWS_TERRAIN_TILES if aws else {}), **provenance,
     }
     return Dem(z, to_pixel, voids, resolution, provenance)
 
@@ -213,31 +312,100 @@ def _mercator_latitude(tile_y: float, zoom: int) -> float:
     return math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * tile_y / 2**zoom))))
 
 
-def _read_terrarium(directory: str, bounds) -> Dem:
+def _covering_tiles(zooms, get: Callable, bounds, label: str):
+    """(zoom, tile keys, what ``get(zoom, x, y)`` gave) at the finest of ``zooms`` with every tile over ``bounds``."""
+    for zoom in sorted(zooms, reverse=True):
+        needed = terrarium_tiles(bounds, zoom)
+        found = [get(zoom, x, y) for x, y in needed]
+        if all(f is not None for f in found):
+            return zoom, needed, found
+    raise SourceDataError("terrain_source", f"no zoom level in {label} has every tile covering the scene")
+
+
+def _tile_files(paths, directory: str | None = None) -> dict[int, dict[tuple[int, int], Path]]:
+    """``{zoom: {(x, y): path}}`` of terrarium PNGs named [prefix_]z_x_y.png, or z/x/y.png under ``directory``.
+
+    Given files must be so named; other files under ``directory`` are skipped.
+    """
     found: dict[int, dict[tuple[int, int], Path]] = {}
-    for child in Path(directory).rglob("*.png"):
-        parts = child.relative_to(directory).with_suffix("").parts
-        match = TERRARIUM_NAME.search(child.name) if len(parts) == 1 else None
+    for path in map(Path, paths):
+        parts = path.relative_to(directory).with_suffix("").parts if directory else (path.stem,)
+        match = TERRARIUM_NAME.search(path.name) if len(parts) == 1 else None
         if match:
             z, x, y = map(int, match.groups())
         elif len(parts) == 3 and all(p.isdigit() for p in parts):
             z, x, y = map(int, parts)
-        else:
+        elif directory:
             continue
-        found.setdefault(z, {})[(x, y)] = child
-    for zoom in sorted(found, reverse=True):
-        needed = terrarium_tiles(bounds, zoom)
-        if all(key in found[zoom] for key in needed):
-            break
-    else:
-        raise SourceDataError("terrain_source", f"no zoom level in {directory} has every tile covering the scene")
-    paths = [found[zoom][key] for key in needed]
+        else:
+            raise SourceDataError("terrain_source", f"{path}: a terrarium tile file is named z_x_y.png")
+        found.setdefault(z, {})[(x, y)] = path
+    return found
+
+
+def _read_tile_files(found: dict[int, dict[tuple[int, int], Path]], bounds, label: str) -> Dem:
+    """A mosaic of terrarium PNG files at the finest zoom covering ``bounds``."""
+    zoom, needed, paths = _covering_tiles(found, lambda z, x, y: found[z].get((x, y)), bounds, label)
     tiles = {key: decode_terrarium(path.read_bytes(), str(path)) for key, path in zip(needed, paths)}
     return terrarium_dem(zoom, tiles, {"files": file_provenance(paths)})
 
 
+def _read_pmtiles(path: str, bounds) -> Dem:
+    """A mosaic of the terrarium tiles (PNG or WebP) of a PMTiles v3 archive at the finest zoom covering ``bounds``.
+
+    The provider, attribution, name and description are the archive's own metadata.
+    """
+    from pmtiles.reader import MmapSource, Reader
+    from pmtiles.tile import MagicNumberNotFound, SpecVersionUnsupported, TileType
+
+    try:
+        with open(path, "rb") as handle:
+            reader = Reader(MmapSource(handle))
+            header, metadata = reader.header(), reader.metadata()
+            if header["tile_type"] not in (TileType.PNG, TileType.WEBP):
+                raise SourceDataError("terrain_source", f"{path} holds {header['tile_type'].name} tiles, not PNG or WebP")
+            zooms = range(header["min_zoom"], header["max_zoom"] + 1)
+            zoom, needed, blobs = _covering_tiles(zooms, reader.get, bounds, path)
+    except SourceDataError:
+        raise
+    except (OSError, ValueError, EOFError, MagicNumberNotFound, SpecVersionUnsupported) as exc:
+        raise SourceDataError("terrain_source", f"{path} is not a readable PMTiles v3 archive: {exc!r}") from exc
+    tiles = {(x, y): decode_terrarium(blob, f"{path} tile {zoom}/{x}/{y}") for (x, y), blob in zip(needed, blobs)}
+    attribution = metadata.get("attribution")
+    return terrarium_dem(zoom, tiles, {
+        "provider": metadata.get("name") or (re.sub(r"<[^>]*>", "", attribution).strip() if attribution else "unknown"),
+        "format": f"terrarium-{header['tile_type'].name.lower()}-pmtiles", "attribution": attribution,
+        "name": metadata.get("name"), "description": metadata.get("description"), "files": file_provenance([path]),
+    })
+
+
+def _file_kind(path: str) -> str:
+    """Which reader a file goes to, from its name."""
+    name = Path(path).name.lower()
+    if name.endswith(".pmtiles"):
+        return "PMTiles"
+    if name.endswith(".png"):
+        return "terrarium PNG"
+    return ".hgt" if ".hgt" in name else "GeoTIFF"
+
+
 def read_dem(paths: tuple[str, ...], bounds: tuple[float, float, float, float]) -> Dem:
-    """Elevation over ``bounds`` (lon/lat) from raster files or one terrarium tile directory."""
+    """Elevation over ``bounds`` (lon/lat) from files of one kind.
+
+    GeoTIFF, SRTM .hgt (or .hgt.zip), terrarium PNG tiles (or one directory of them), or one
+    PMTiles archive of terrarium tiles.
+    """
     if len(paths) == 1 and Path(paths[0]).is_dir():
-        return _read_terrarium(paths[0], bounds)
-    return _read_rasters(paths, bounds)
+        return _read_tile_files(_tile_files(Path(paths[0]).rglob("*.png"), paths[0]), bounds, paths[0])
+    kinds = {_file_kind(p) for p in paths}
+    if len(kinds) > 1:
+        mixed = ", ".join(sorted(kinds))
+        raise SourceDataError("terrain_source", f"elevation files of one scene must be of one kind, not {mixed}")
+    kind = kinds.pop()
+    if kind == "PMTiles":
+        if len(paths) > 1:
+            raise SourceDataError("terrain_source", "give one PMTiles archive, not several")
+        return _read_pmtiles(paths[0], bounds)
+    if kind == "terrarium PNG":
+        return _read_tile_files(_tile_files(paths), bounds, ", ".join(paths))
+    return _read_hgt(paths, bounds) if kind == ".hgt" else _read_rasters(paths, bounds)

@@ -9,6 +9,7 @@ import email.utils
 import hashlib
 import logging
 import random
+import socket
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -88,6 +89,8 @@ class Fetcher:
                     self.progress(f"{source}: {method} {url}" + (f" (retry {attempt})" if attempt else ""))
                 response = self.client.request(method, url, content=data)
             except httpx.TransportError as exc:  # timeouts, refused connections, truncated bodies
+                if _unresolvable(exc):  # no name service (no network): trying again will not help
+                    raise SourceUnavailableError(source, f"{method} {url}: host not found ({exc})", retryable=True) from exc
                 last = exc
                 log.info("%s: %s %s failed: %s", source, method, url, exc)
                 continue
@@ -120,6 +123,15 @@ class Fetcher:
         if isinstance(last, _RetryAfter) and last.seconds is not None:
             delay = max(delay, min(last.seconds, self.max_backoff_s))
         return delay
+
+
+def _unresolvable(exc: BaseException | None) -> bool:
+    """Whether a transport error comes from a failed host name lookup."""
+    while exc is not None:
+        if isinstance(exc, socket.gaierror):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 class _RetryAfter(Exception):

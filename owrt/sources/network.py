@@ -12,13 +12,15 @@ import hashlib
 import json
 import logging
 import math
+from typing import TYPE_CHECKING
 
 from owrt.errors import InvalidSpecError, SourceDataError, SourceUnavailableError
 from owrt.sources import SourceResult
 from owrt.sources.dem import EARTH_RADIUS_M, Dem, decode_terrarium, terrarium_dem, terrarium_tiles
-from owrt.sources.http import Fetcher
 from owrt.sources.osm import parse_overpass, read_osm_input
-from owrt.sources.overture import read_overture
+
+if TYPE_CHECKING:
+    from owrt.sources.http import Fetcher
 
 log = logging.getLogger(__name__)
 OVERTURE_TYPES = {
@@ -107,6 +109,11 @@ def read_overture_layer(field: str, bounds, sources: NetworkSources, release: st
     """Every Overture type of a layer that the root holds for ``release``, clipped to ``bounds``."""
     import pyarrow.fs
 
+    from owrt.sources.overture import read_overture
+
+    if sources.offline and "://" in sources.overture_root:
+        raise SourceUnavailableError(field, f"offline: Overture at {sources.overture_root} is read from object storage, "
+                                            "never from the HTTP cache")
     results = []
     for theme, kind in OVERTURE_TYPES[field]:
         filesystem, path = _overture_location(sources, release, theme, kind)

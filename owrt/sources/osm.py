@@ -8,6 +8,7 @@ import logging
 from xml.sax.saxutils import quoteattr
 
 import osmium
+import osmium.version
 import shapely
 from shapely import wkb
 
@@ -18,6 +19,7 @@ from owrt.sources import (
     BuildingRecord,
     SourceResult,
     SurfaceRecord,
+    clean_text,
     file_provenance,
     parse_length_m,
 )
@@ -43,6 +45,9 @@ PAVEMENT_TAGS = {
     "man_made": {"pier"},
 }
 NOT_GROUND = {"tunnel", "bridge", "covered"}
+# the only keys that make a record: objects without any are dropped by osmium before Python sees them
+KEYS = sorted({"building", "building:part", "highway", "natural"} | set(WATER_TAGS) | set(VEGETATION_TAGS)
+              | set(PAVEMENT_TAGS))
 
 
 def _matches(tags: dict, table: dict) -> bool:
@@ -73,22 +78,10 @@ def _building(oid: str, tags: dict, geometry) -> BuildingRecord | None:
         min_level=parse_length_m(tags.get("building:min_level")),
         building_class=tags.get("building") if not is_part else tags.get("building:part"),
         is_part=is_part,
+        facade_material=clean_text(tags.get("building:material")),
+        roof_material=clean_text(tags.get("roof:material")),
+        roof_shape=clean_text(tags.get("roof:shape")),
     )
-
-
-def _way_building(oid: str, tags: dict, way) -> BuildingRecord | None:
-    """A building from a closed way, its ring taken as drawn (repaired later if invalid)."""
-    if not way.is_closed():
-        return None
-    record = _building(oid, tags, None)
-    if record is None:
-        return None
-    try:
-        ring = [(n.location.lon, n.location.lat) for n in way.nodes]
-    except osmium.InvalidLocationError:
-        return None
-    record.footprint = shapely.Polygon(ring) if len(ring) >= 4 else shapely.LineString(ring)
-    return record
 
 
 def _area_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
@@ -185,8 +178,11 @@ def parse_overpass(field: str, raw: bytes, label: str):
         raise SourceDataError(field, f"{label} has no 'elements': not an Overpass JSON answer")
     if payload.get("remark"):
         raise SourceUnavailableError(field, f"{label}: Overpass reported an error: {payload['remark']}", retryable=True)
-    timestamp = (payload.get("osm3s") or {}).get("timestamp_osm_base")
-    return osmium.io.FileBuffer(_overpass_to_xml(payload), "osm"), timestamp
+    try:
+        timestamp = (payload.get("osm3s") or {}).get("timestamp_osm_base")
+        return osmium.io.FileBuffer(_overpass_to_xml(payload), "osm"), timestamp
+    except Exception as exc:
+        raise SourceDataError(field, f"{label} has malformed Overpass elements: {exc!r}") from exc
 
 
 def _open(field: str, path: str):
@@ -194,7 +190,7 @@ def _open(field: str, path: str):
     if path.lower().endswith((".json", ".json.gz")):
         try:
             raw = gzip.open(path).read() if path.lower().endswith(".gz") else open(path, "rb").read()
-        except OSError as exc:
+        except Exception as exc:  # also EOFError and zlib.error from a truncated or corrupt gzip
             raise SourceDataError(field, f"{path} is not a readable Overpass JSON file: {exc}") from exc
         try:
             return parse_overpass(field, raw, path)
@@ -205,7 +201,7 @@ def _open(field: str, path: str):
         header = reader.header()
         timestamp = header.get("osmosis_replication_timestamp") or header.get("timestamp") or None
         reader.close()
-    except RuntimeError as exc:
+    except Exception as exc:
         raise SourceDataError(field, f"{path} is not a readable OSM file: {exc}") from exc
     return path, timestamp
 
@@ -217,55 +213,147 @@ def read_osm(field: str, path: str, bounds: tuple[float, float, float, float]) -
 
 
 def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], label: str) -> SourceResult:
-    """The records of a pyosmium input (a path or a FileBuffer) intersecting ``bounds``."""
-    box = shapely.box(*bounds)
-    factory = osmium.geom.WKBFactory()
-    buildings: list[BuildingRecord] = []
-    surfaces: list[SurfaceRecord] = []
+    """The records of a pyosmium input (a path or a FileBuffer) intersecting ``bounds``.
+
+    ``provenance["skipped"]`` counts the objects the extract cannot give whole, each only where
+    its known nodes overlap ``bounds``: ``ways_missing_nodes`` (ways read as buildings, roads,
+    coastlines or surface areas that reference a node absent from the file) and
+    ``relations_missing_members`` (building and surface multipolygons left unassembled because a
+    member way, or a node of one, is absent). Any failure is a ``SourceDataError`` naming ``label``.
+    """
     try:
-        processor = osmium.FileProcessor(source).with_locations().with_areas()
-        for obj in processor:
-            if not obj.tags:
-                continue
-            is_area = isinstance(obj, osmium.osm.Area)
-            if not is_area and not isinstance(obj, osmium.osm.Way):
-                continue
-            tags = dict(obj.tags)
-            if is_area:
-                oid = ("w" if obj.from_way() else "r") + str(obj.orig_id())
-                # building ways are read as ways below: the area assembler drops invalid rings silently
-                candidates = (None if obj.from_way() else _building(oid, tags, None), _area_surface(oid, tags, None))
-            else:
-                oid = "w" + str(obj.id)
-                candidates = (_way_surface(oid, tags, None), _way_building(oid, tags, obj))
-            records = [c for c in candidates if c is not None]
-            if not records:
-                continue
-            try:
-                geometry = wkb.loads(
-                    factory.create_multipolygon(obj) if is_area else factory.create_linestring(obj), hex=True
-                )
-            except (RuntimeError, shapely.errors.GEOSException) as exc:
-                if is_area or not any(isinstance(r, BuildingRecord) for r in records):
-                    log.debug("skipping %s: %s", oid, exc)
-                    continue
-                geometry = None
-            for record in records:
-                if isinstance(record, BuildingRecord):
-                    if record.footprint is None:
-                        record.footprint = geometry
-                    if record.footprint.intersects(box):
-                        buildings.append(record)
-                elif geometry is not None and geometry.intersects(box):
-                    record.geometry = geometry
-                    surfaces.append(record)
-    except RuntimeError as exc:
+        buildings, surfaces, skipped = _read_records(source, bounds)
+    except Exception as exc:
         raise SourceDataError(field, f"{label} could not be read: {exc}") from exc
     provenance = {
         "provider": "OpenStreetMap",
+        "reader": f"pyosmium {osmium.version.pyosmium_release}",
         "release": timestamp,
         "licence": ODBL,
         "attribution": OSM_ATTRIBUTION,
         "files": files,
+        "skipped": skipped,
     }
     return SourceResult(buildings, surfaces, provenance)
+
+
+class _Multipolygons:
+    """An area pre-filter keeping the building and surface multipolygons, with their member ways."""
+
+    def __init__(self):
+        self.members: dict[int, list[int]] = {}
+
+    def relation(self, relation) -> bool:
+        tags = relation.tags
+        oid = "r" + str(relation.id)
+        if tags.get("type") not in ("multipolygon", "boundary") or not (
+            _building(oid, tags, None) or _area_surface(oid, tags, None)
+        ):
+            return True  # dropped: never assembled
+        self.members[relation.id] = [m.ref for m in relation.members if m.type == "w"]
+        return False
+
+
+def _overlaps(coords: list[tuple[float, float]], bounds) -> bool:
+    """Whether the bounding box of lon/lat ``coords`` overlaps ``bounds``."""
+    if not coords:
+        return False
+    west, south, east, north = bounds
+    lons, lats = zip(*coords)
+    return min(lons) <= east and max(lons) >= west and min(lats) <= north and max(lats) >= south
+
+
+def _known_coords(nodes) -> list[tuple[float, float]]:
+    return [(n.lon, n.lat) for n in nodes if n.location.valid()]
+
+
+def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord], dict[str, int]]:
+    """Buildings, surfaces and skipped counts; only objects with a key in ``KEYS`` reach Python,
+    and only those whose nodes' bounding box overlaps ``bounds`` get a geometry."""
+    box = shapely.box(*bounds)
+    factory = osmium.geom.WKBFactory()
+    multipolygons = _Multipolygons()
+    processor = (
+        osmium.FileProcessor(source).with_locations()
+        .with_areas(osmium.filter.KeyFilter(*KEYS), multipolygons)
+        .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY | osmium.osm.AREA))
+        .with_filter(osmium.filter.KeyFilter(*KEYS))
+    )
+    buildings: list[BuildingRecord] = []
+    surfaces: list[SurfaceRecord] = []
+    assembled: set[int] = set()
+    ways_missing_nodes = 0
+    for obj in processor:
+        tags = obj.tags  # looked up in C++: copying every object's tags to a dict costs more than the rest
+        if isinstance(obj, osmium.osm.Area):
+            oid = ("w" if obj.from_way() else "r") + str(obj.orig_id())
+            if not obj.from_way():
+                assembled.add(obj.orig_id())
+            # building ways are read as ways below: the area assembler drops invalid rings silently
+            building = None if obj.from_way() else _building(oid, tags, None)
+            records = [r for r in (building, _area_surface(oid, tags, None)) if r]
+            if not records or not _overlaps([(n.lon, n.lat) for ring in obj.outer_rings() for n in ring], bounds):
+                continue
+            try:
+                geometry = wkb.loads(factory.create_multipolygon(obj), hex=True)
+            except (RuntimeError, shapely.errors.GEOSException) as exc:
+                log.debug("skipping %s: %s", oid, exc)
+                continue
+            for record in records:
+                if isinstance(record, BuildingRecord):
+                    record.footprint = geometry
+                    if geometry.intersects(box):
+                        buildings.append(record)
+                elif geometry.intersects(box):
+                    record.geometry = geometry
+                    surfaces.append(record)
+            continue
+        oid = "w" + str(obj.id)
+        closed = obj.is_closed() and len(obj.nodes) > 1
+        building = _building(oid, tags, None) if closed else None
+        surface = _way_surface(oid, tags, None)
+        if not (building or surface or (closed and _area_surface(oid, tags, None))):
+            continue
+        try:
+            coords = [(n.lon, n.lat) for n in obj.nodes]
+        except osmium.InvalidLocationError:
+            ways_missing_nodes += _overlaps(_known_coords(obj.nodes), bounds)
+            continue
+        if not (building or surface) or not _overlaps(coords, bounds):
+            continue
+        if building is not None:  # the ring as drawn, repaired later if invalid
+            building.footprint = shapely.Polygon(coords) if len(coords) >= 4 else shapely.LineString(coords)
+            if building.footprint.intersects(box):
+                buildings.append(building)
+        if surface is not None:
+            try:
+                surface.geometry = wkb.loads(factory.create_linestring(obj), hex=True)
+            except (RuntimeError, shapely.errors.GEOSException) as exc:
+                log.debug("skipping %s: %s", oid, exc)
+                continue
+            if surface.geometry.intersects(box):
+                surfaces.append(surface)
+    unassembled = {rid: refs for rid, refs in multipolygons.members.items() if rid not in assembled}
+    skipped = {
+        "ways_missing_nodes": ways_missing_nodes,
+        "relations_missing_members": _count_incomplete(source, unassembled, bounds) if unassembled else 0,
+    }
+    return buildings, surfaces, skipped
+
+
+def _count_incomplete(source, members: dict[int, list[int]], bounds) -> int:
+    """How many relations (``members``: their way ids) lack a way or a node of one, counting only
+    those whose known nodes overlap ``bounds``."""
+    wanted = {ref for refs in members.values() for ref in refs}
+    processor = (
+        osmium.FileProcessor(source, osmium.osm.NODE | osmium.osm.WAY).with_locations()
+        .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY))
+        .with_filter(osmium.filter.IdFilter(wanted))
+    )
+    ways = {way.id: (_known_coords(way.nodes), len(way.nodes)) for way in processor}
+    count = 0
+    for refs in members.values():
+        complete = all(ref in ways and len(ways[ref][0]) == ways[ref][1] for ref in refs)
+        known = [c for ref in refs if ref in ways for c in ways[ref][0]]
+        count += not complete and _overlaps(known, bounds)
+    return count

@@ -10,7 +10,15 @@ import shapely
 from shapely.ops import substring
 
 from owrt.errors import SourceDataError
-from owrt.sources import ODBL, OVERTURE_ATTRIBUTION, BuildingRecord, SourceResult, SurfaceRecord, file_provenance
+from owrt.sources import (
+    ODBL,
+    OVERTURE_ATTRIBUTION,
+    BuildingRecord,
+    SourceResult,
+    SurfaceRecord,
+    clean_text,
+    file_provenance,
+)
 
 SEA_SUBTYPES = {"ocean", "sea"}  # their surface sits at 0 m, whatever the DEM's bathymetry says
 WATER_SUBTYPES = {"ocean", "lake", "pond", "reservoir", "river", "stream", "canal", "water", "lagoon", "wastewater"}
@@ -79,9 +87,27 @@ def _kind(row: dict, geometry, path: str) -> str | None:
 def read_overture(field: str, path: str, bounds, filesystem=None, files: list[dict] | None = None) -> SourceResult:
     """Records intersecting ``bounds`` (lon/lat) from an Overture GeoParquet file or directory.
 
-    Only row groups whose ``bbox`` column statistics overlap ``bounds`` are read.
+    Only row groups whose ``bbox`` column statistics overlap ``bounds`` are read. Any failure is a
+    ``SourceDataError`` naming ``path``.
     """
     table = _read(field, path, bounds, filesystem)
+    try:
+        buildings, surfaces = _records(table, path, bounds)
+    except Exception as exc:
+        raise SourceDataError(field, f"{path} has rows that are not Overture features: {exc}") from exc
+    provenance = {
+        "provider": "Overture Maps Foundation",
+        "reader": f"pyarrow {pa.__version__}",
+        "release": _release(path),
+        "licence": ODBL,
+        "attribution": OVERTURE_ATTRIBUTION,
+        "files": files if files is not None else file_provenance([path]),
+    }
+    return SourceResult(buildings, surfaces, provenance)
+
+
+def _records(table: pa.Table, path: str, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord]]:
+    """The buildings and surfaces of ``table`` intersecting ``bounds``."""
     box = shapely.box(*bounds)
     geometries = shapely.from_wkb(table.column("geometry").to_numpy(zero_copy_only=False))
     rows = table.drop_columns(["geometry"]).to_pylist()
@@ -99,6 +125,8 @@ def read_overture(field: str, path: str, bounds, filesystem=None, files: list[di
                 id=oid, footprint=geometry, height_m=row.get("height"), min_height_m=row.get("min_height"),
                 levels=row.get("num_floors"), min_level=row.get("min_floor"), building_class=row.get("class"),
                 is_part=kind == "building_part", has_parts=bool(row.get("has_parts")),
+                facade_material=clean_text(row.get("facade_material")),
+                roof_material=clean_text(row.get("roof_material")), roof_shape=clean_text(row.get("roof_shape")),
             ))
         elif kind == "segment":
             if row.get("subtype") != "road":
@@ -119,11 +147,4 @@ def read_overture(field: str, path: str, bounds, filesystem=None, files: list[di
                 surfaces.append(SurfaceRecord(oid, "pavement", geometry))
             elif subtype in VEGETATION_SUBTYPES or cls in VEGETATION_SUBTYPES:
                 surfaces.append(SurfaceRecord(oid, "vegetation", geometry))
-    provenance = {
-        "provider": "Overture Maps Foundation",
-        "release": _release(path),
-        "licence": ODBL,
-        "attribution": OVERTURE_ATTRIBUTION,
-        "files": files if files is not None else file_provenance([path]),
-    }
-    return SourceResult(buildings, surfaces, provenance)
+    return buildings, surfaces

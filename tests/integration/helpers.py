@@ -23,12 +23,13 @@ def buildings(directory: Path) -> list[dict]:
 
 def building_meshes(directory: Path):
     """(feature, mesh of its walls and roof with shared vertices merged, capped below if open there) per building."""
-    if not (directory / "meshes" / "buildings-wall.ply").exists():
-        return
-    wall = read_ply(directory / "meshes" / "buildings-wall.ply")
-    roof = read_ply(directory / "meshes" / "buildings-roof.ply")
+    meshes = {}
     for feature in buildings(directory):
         props = feature["properties"]
+        for name in (props["wall_object"], props["roof_object"]):
+            if name not in meshes:
+                meshes[name] = read_ply(directory / "meshes" / f"{name}.ply")
+        wall, roof = meshes[props["wall_object"]], meshes[props["roof_object"]]
         w0, w1 = props["wall_faces"]
         r0, r1 = props["roof_faces"]
         vertices = np.concatenate([wall.vertices, roof.vertices])

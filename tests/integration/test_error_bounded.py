@@ -4,15 +4,17 @@ import json
 import zipfile
 
 import numpy as np
+import pytest
 import rasterio
 import shapely
 
 from owrt import rt
+from owrt.geometry import tin
 from owrt.geometry.footprints import to_local
 from owrt.geometry.grid import Grid
 from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M as TOLERANCE_M
 from owrt.writer import read_ply
-from tests.conftest import data_file
+from tests.conftest import data_file, monaco_options
 from tests.integration.helpers import TERRAIN, buildings, ground_hits, info
 from tests.integration.test_monaco import ground_hits_in
 
@@ -151,3 +153,27 @@ def test_walls_reach_below_the_ground_and_bottoms_are_left_out(monaco_bounded_di
         assert np.all(np.abs(normals[:, 2]) < 1e-6 * np.linalg.norm(normals, axis=1)), "walls only, no bottom cap"
         checked += 1
     assert checked > 200
+
+
+def test_cut_and_whole_tin_triangles_share_every_vertex_off_the_millimetre_grid(tmp_path, monkeypatch):
+    """Monaco at 1.3 m, a spacing of 500 / 385 m: the TIN's vertices are snapped to the 1 mm grid the cuts use."""
+    from owrt.compile import compile_scene
+    from owrt.geometry import ground
+    from owrt.spec import make_spec
+
+    made, error_bounded = [], ground.error_bounded
+    monkeypatch.setattr(ground, "error_bounded", lambda grid, *args: made.append((grid, error_bounded(grid, *args))) or made[-1][1])
+    compile_scene(make_spec(**{**monaco_options(), "terrain_resolution_m": 1.3}), cache_dir=tmp_path)
+    (grid, mesh), = made
+    assert grid.spacing_m * 1000 % 1 > 1e-3, "a spacing that is no whole number of millimetres"
+    vertices, faces = mesh.vertices, mesh.faces
+    assert len(np.unique(vertices[:, :2], axis=0)) == len(vertices), "one vertex (one z) per xy"
+    area = tin.cross_2d(*(vertices[faces[:, i], :2] - vertices[faces[:, 0], :2] for i in (1, 2))) / 2
+    assert area.min() > 0 and area.sum() == pytest.approx(500.0**2)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key, back = edges @ [len(vertices), 1], edges[:, ::-1] @ [len(vertices), 1]
+    assert len(np.unique(key)) == len(key), "no edge is used twice in one direction (no overlaps)"
+    a, b = (vertices[edges[~np.isin(key, back), i], :2] for i in (0, 1))
+    on_side = ((np.abs(a[:, 0]) == 250.0) & (a[:, 0] == b[:, 0])) | ((np.abs(a[:, 1]) == 250.0) & (a[:, 1] == b[:, 1]))
+    assert on_side.all(), "every edge but the square's border is shared by two faces: no T-junctions, no cracks"
+    assert len(np.unique(mesh.codes)) == 4 and mesh.under_buildings.any()

@@ -124,7 +124,7 @@ def test_building_bases_never_float(monaco_dir, monaco_scene):
         east, north, _ = frame.to_local(lon, lat)
         ground = rt.terrain_elevation(monaco_scene, np.clip(east, -250, 250), np.clip(north, -250, 250))
         assert props["base_z_m"] < ground.min(), props["id"]
-        assert props["top_z_m"] == pytest.approx(props["ground_z_m"] + props["height_m"], abs=1e-3)
+        assert props["top_z_m"] == pytest.approx(props["ground_z_m"] + props["height_m"] + props["roof_raise_m"], abs=1e-3)
 
 
 def test_frame_and_position_agree_with_the_terrain(monaco_scene):

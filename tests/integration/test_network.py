@@ -3,6 +3,7 @@
 import gzip
 import json
 import shutil
+import socket
 import time
 
 import diskcache
@@ -216,3 +217,26 @@ def test_user_agent_names_owrt(server, tmp_path):
     Fetcher(httpx.Client(transport=Recording())).fetch("test", f"{server.url}/stac/catalog.json", validate=lambda b: None)
     assert seen and seen[0].startswith("owrt/")
     assert np.all([s == seen[0] for s in seen])
+
+
+def test_auto_layers_without_network_name_the_option_and_what_to_pass(tmp_path):
+    """Non-OSM buildings leave surfaces "auto" to the network: a failed lookup is not retried and says what to pass."""
+    calls = []
+
+    class NoNameService(httpx.BaseTransport):
+        def handle_request(self, request):
+            calls.append(str(request.url))
+            raise httpx.ConnectError("[Errno -2] Name or service not known", request=request) from socket.gaierror(-2, "Name or service not known")
+
+    spec = make_spec(**LIVERPOOL, buildings=data_file("liverpool/overture_buildings_liverpool.parquet"), terrain="flat")
+    assert spec.surfaces == "auto"
+    with pytest.raises(SourceUnavailableError) as caught:
+        compile_scene(spec, cache_dir=tmp_path / "s", client=httpx.Client(transport=NoNameService()),
+                      network=NetworkSources(http_backoff_s=0.0))
+    assert len(calls) == 1 and caught.value.source == "overture_release"
+    assert 'surfaces is "auto"' in str(caught.value) and 'surfaces="none"' in str(caught.value)
+    assert "buildings is" not in str(caught.value)
+    with pytest.raises(SourceUnavailableError, match='offline: Overture at s3://.*surfaces="none"'):
+        compile_scene(spec, cache_dir=tmp_path / "s", client=httpx.Client(transport=NoNameService()),
+                      network=NetworkSources(overture_release=RELEASE, offline=True))
+    assert len(calls) == 1 and not list((tmp_path / "s").glob("scene_*"))

@@ -53,3 +53,20 @@ def test_centre_is_origin_and_bounds_enclose_the_square():
     assert south <= corners[1].min() and north >= corners[1].max()
     # one degree of latitude is about 111.1 km here: 500 m is about 0.0045 degrees
     assert abs((north - south) - 500 / 111_100) < 1e-4
+
+
+@settings(max_examples=30, deadline=None)
+@given(centres, st.sampled_from([(250.0, 1.0), (1000.0, 1.0), (2000.0, 2.0), (5000.0, 5.0)]))
+def test_lattice_transform_matches_pyproj_at_every_vertex(centre, size):
+    """The interpolated lattice against pyproj at every vertex: within 1 mm, and up exactly linear in height."""
+    radius_m, spacing_m = size
+    frame = SceneFrame(*centre, radius_m=radius_m)
+    axis = np.linspace(-radius_m, radius_m, int(2 * radius_m / spacing_m) + 1)[::7]  # a sparser lattice, same shape of error
+    lon, lat, up_0, up_per_m = frame.lattice_to_geographic(axis, step=3)
+    east, north = (a.ravel() for a in np.meshgrid(axis, axis))
+    exact_lon, exact_lat, _ = frame.to_geographic(east, north)
+    metres = np.radians(1.0) * 6_371_000.0
+    assert np.abs((lon - exact_lon + 180) % 360 - 180).max() * metres * np.cos(np.radians(lat)).max() < 1e-3
+    assert np.abs(lat - exact_lat).max() * metres < 1e-3
+    h = np.random.default_rng(0).uniform(-100, 3000, len(east))
+    assert np.abs(up_0 + up_per_m * h - frame.to_local(exact_lon, exact_lat, h)[2]).max() < 1e-3

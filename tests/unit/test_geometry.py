@@ -248,3 +248,15 @@ def _surface_z(mesh: Mesh, east: np.ndarray, north: np.ndarray) -> np.ndarray:
 def _on_boundary(p, q, n, origin=0.0):
     """Whether the edge p-q runs along a side of the square [origin, n]^2."""
     return (p[0] == q[0] and p[0] in (origin, n)) or (p[1] == q[1] and p[1] in (origin, n))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(3, 90), st.floats(0.3, 3.0), st.integers(1, 9), st.integers(0, 2**16))
+def test_faces_in_equals_testing_every_centroid(cells, spacing_m, block_cells, seed):
+    """Block culling gives exactly the centroid test, for any block size, holes and parts included."""
+    rng = np.random.default_rng(seed)
+    grid = Grid(-cells * spacing_m / 2, spacing_m, cells, np.zeros((cells + 1, cells + 1)))
+    half = cells * spacing_m / 2
+    blobs = [shapely.Point(*rng.uniform(-half, half, 2)).buffer(rng.uniform(0.1, 0.6) * half) for _ in range(3)]
+    geometry = shapely.union_all(blobs[:2]).difference(blobs[2])
+    assert np.array_equal(grid.faces_in(geometry, block_cells), shapely.contains_xy(geometry, *grid.face_centroids()))
