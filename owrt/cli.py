@@ -29,7 +29,8 @@ def _parser() -> argparse.ArgumentParser:
                           help="'auto' (the OSM building files), 'none', or OSM / Overture files")
     compile_.add_argument("--terrain", default="elevation", help="elevation | flat | none")
     compile_.add_argument("--terrain-source", nargs="+", default=["auto"],
-                          help="'auto', GeoTIFF / .hgt / .hgt.zip files, or a directory of terrarium tiles")
+                          help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
+                               "(z_x_y.png files or a directory), or a PMTiles archive of them")
     compile_.add_argument("--terrain-resolution", type=float, default=None, help="terrain grid spacing, metres")
     compile_.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULT_TERRAIN_TOLERANCE_M,
                           help="largest vertical error of the ground against the grid, metres, or 'full' for "

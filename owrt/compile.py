@@ -202,7 +202,9 @@ def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:
     if spec.terrain == "none":
         return Terrain(frame0, None, {}, shapely.Polygon(), {})
     region = square(spec.radius_m)
-    local = [dataclasses.replace(r, geometry=to_local(r.geometry, frame0)) for r in layers.surfaces.surfaces]
+    records = layers.surfaces.surfaces
+    local = [dataclasses.replace(r, geometry=g)
+             for r, g in zip(records, to_local(np.array([r.geometry for r in records], dtype=object), frame0))]
     frame, dem = frame0, layers.dem
 
     def height_m(east, north):  # the DEM above sea level: checks and completes the sea
@@ -215,9 +217,9 @@ def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:
         lon, lat, up_0, up_per_m = frame0.lattice_to_geographic(grid.axis_m())
         h = dem.sample(lon, lat)
         if not sea.is_empty:
-            at_sea = np.unique(grid.faces()[grid.faces_in(sea)])
+            at_sea = grid.face_vertices(grid.faces_in(sea))
             h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain
-            facts["sea_vertex_count"] = int(len(at_sea))
+            facts["sea_vertex_count"] = int(at_sea.sum())
         centre_h = float(dataclasses.replace(grid, heights_m=h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
         frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
         grid.heights_m = (up_0 + up_per_m * h - centre_h).reshape(grid.heights_m.shape)  # the frame's up at the DEM's heights
@@ -319,7 +321,7 @@ def _write(spec: SceneSpec, out: Path, stage: Progress, layers: Layers, terrain:
     sources = {"buildings": building_prov, "surfaces": layers.surfaces.provenance}
     if dem is not None:
         sources["terrain"] = dem.provenance
-    write_json(out / "buildings.geojson", {"type": "FeatureCollection", "features": placed.features})
+    write_json(out / "buildings.geojson", {"type": "FeatureCollection", "features": placed.features}, indent=None)
     simplification_m = None if grid is None or spec.terrain_tolerance_m is None else ground.border_simplification_m(grid)
     materials = {**provenance.surface_materials(spec.material_profile),
                  **{name: material for name, (material, _) in placed.objects.items() if name in objects}}

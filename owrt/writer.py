@@ -10,7 +10,7 @@ import tempfile
 import uuid
 from collections.abc import Callable
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
+from html import escape
 
 import numpy as np
 
@@ -56,22 +56,25 @@ def scene_xml(objects: dict[str, dict]) -> str:
     materials = sorted({o["material"] for o in objects.values()})
     lines = ['<scene version="2.1.0">']
     for name in materials:
-        lines.append(f'    <bsdf type="itu-radio-material" id={quoteattr(name)}>')
-        lines.append(f'        <string name="type" value={quoteattr(name.removeprefix("itu_"))}/>')
+        lines.append(f'    <bsdf type="itu-radio-material" id="{escape(name)}">')
+        lines.append(f'        <string name="type" value="{escape(name.removeprefix("itu_"))}"/>')
         lines.append(f'        <float name="thickness" value="{THICKNESS_M}"/>')
         lines.append("    </bsdf>")
     for name, obj in objects.items():
-        lines.append(f'    <shape type="ply" id={quoteattr("mesh-" + name)}>')
-        lines.append(f'        <string name="filename" value={quoteattr(obj["file"])}/>')
+        lines.append(f'    <shape type="ply" id="{escape("mesh-" + name)}">')
+        lines.append(f'        <string name="filename" value="{escape(obj["file"])}"/>')
         lines.append('        <boolean name="face_normals" value="true"/>')
-        lines.append(f'        <ref id={quoteattr(obj["material"])} name="bsdf"/>')
+        lines.append(f'        <ref id="{escape(obj["material"])}" name="bsdf"/>')
         lines.append("    </shape>")
     lines.append("</scene>")
     return "\n".join(lines) + "\n"
 
 
-def write_json(path: Path, data) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n", encoding="utf-8")
+def write_json(path: Path, data, indent: int | None = 2) -> None:
+    """Sorted-key UTF-8 JSON; ``indent=None`` writes it compactly (json's C encoder: for large files)."""
+    separators = None if indent else (",", ":")
+    text = json.dumps(data, indent=indent, sort_keys=True, ensure_ascii=False, separators=separators)
+    path.write_text(text + "\n", encoding="utf-8")
 
 
 def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:

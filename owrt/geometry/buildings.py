@@ -66,38 +66,64 @@ def extrude(polygon: Polygon, base_z: float, top_z: float, bottom: bool = True) 
 
     Returns the mesh and a boolean per face that is True for the roof (the top cap).
     """
-    if not top_z > base_z:
-        raise GeometryError(f"top {top_z:.3f} m is not above base {base_z:.3f} m")
-    rings = [np.asarray(polygon.exterior.coords)[:-1]] + [np.asarray(r.coords)[:-1] for r in polygon.interiors]
-    xy = np.concatenate(rings)
-    count = len(xy)
-    index = {(x, y): i for i, (x, y) in enumerate(map(tuple, xy))}
-    if len(index) != count:
+    mesh, roof, _, _ = extrude_all([polygon], [base_z], [top_z], [bottom])
+    return mesh, roof
+
+
+def extrude_all(polygons, base_z, top_z, bottom) -> tuple[Mesh, np.ndarray, np.ndarray, np.ndarray]:
+    """The prisms of :func:`extrude` over ``polygons`` (a base, top and bottom flag each), one after another.
+
+    Each prism has its outline at the base, then at the top, and the faces roof, bottom, walls.
+    Returns the mesh, the roof flag of each face, and the polygon of each face and of each vertex.
+    """
+    polygons = np.asarray(polygons, dtype=object)
+    base_z, top_z, bottom = np.asarray(base_z, float), np.asarray(top_z, float), np.asarray(bottom, bool)
+    if not (top_z > base_z).all():
+        k = np.flatnonzero(~(top_z > base_z))[0]
+        raise GeometryError(f"top {top_z[k]:.3f} m is not above base {base_z[k]:.3f} m")
+    rings, ring_polygon = shapely.get_rings(polygons, return_index=True)
+    xy, ring = shapely.get_coordinates(rings, return_index=True)
+    closing = np.diff(ring, append=len(rings)) != 0  # each ring's last point repeats its first
+    xy, ring = xy[~closing], ring[~closing]
+    owner = ring_polygon[ring]
+    count = np.bincount(owner, minlength=len(polygons))
+    low = np.arange(len(xy)) + (np.cumsum(count) - count)[owner]  # each prism: its outline at the base, then the top
+    high = low + count[owner]
+    vertices = np.empty((2 * len(xy), 3))
+    vertices[low] = np.column_stack([xy, base_z[owner]])
+    vertices[high] = np.column_stack([xy, top_z[owner]])
+    triangles, cap_polygon = shapely.get_parts(shapely.constrained_delaunay_triangles(polygons), return_index=True)
+    corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]
+    cap = _vertex_of(xy, owner, corners.reshape(-1, 2), np.repeat(cap_polygon, 3)).reshape(-1, 3)
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    clockwise = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) < 0
+    cap[clockwise] = cap[clockwise][:, [0, 2, 1]]
+    last, first = np.diff(ring, append=len(rings)) != 0, np.diff(ring, prepend=-1) != 0
+    i = np.arange(len(xy))
+    j = np.where(last, np.flatnonzero(first)[np.cumsum(first) - 1], i + 1)  # the next vertex along the ring
+    under = bottom[cap_polygon]
+    faces = np.concatenate([high[cap], low[cap[under, ::-1]],
+                            np.column_stack([low[i], low[j], high[j]]), np.column_stack([low[i], high[j], high[i]])])
+    polygon = np.concatenate([cap_polygon, cap_polygon[under], owner, owner])
+    kind = np.repeat([0, 1, 2, 2], [len(cap), under.sum(), len(xy), len(xy)])
+    wall = np.concatenate([np.zeros(len(cap) + under.sum(), int), 2 * ring, 2 * ring + 1])  # each ring's walls in two runs
+    order = np.lexsort((wall, kind, polygon))
+    vertex_polygon = np.repeat(np.arange(len(polygons)), 2 * count)
+    return Mesh(vertices, faces[order]), kind[order] == 0, polygon[order], vertex_polygon
+
+
+def _vertex_of(xy: np.ndarray, owner: np.ndarray, points: np.ndarray, point_owner: np.ndarray) -> np.ndarray:
+    """For each of ``points``, the index of the vertex in ``xy`` of the same polygon (``owner``) at the same place."""
+    polygon, coordinates = np.concatenate([owner, point_owner]), np.concatenate([xy, points])
+    is_point = np.arange(len(polygon)) >= len(xy)
+    order = np.lexsort((is_point, coordinates[:, 1], coordinates[:, 0], polygon))  # vertices first among equals
+    p, q = polygon[order], coordinates[order]
+    new = np.ones(len(order), bool)
+    new[1:] = (p[1:] != p[:-1]) | (q[1:] != q[:-1]).any(axis=1)
+    same = np.empty(len(order), np.int64)
+    same[order] = order[new][np.cumsum(new) - 1]  # the first of its equals
+    if (same[: len(xy)] != np.arange(len(xy))).any():
         raise GeometryError("footprint repeats a vertex")
-    vertices = np.concatenate([np.column_stack([xy, np.full(count, base_z)]), np.column_stack([xy, np.full(count, top_z)])])
-    triangles = shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))
-    cap = []
-    for triangle in triangles:
-        corners = np.asarray(triangle.exterior.coords)[:3]
-        try:
-            ids = [index[(x, y)] for x, y in map(tuple, corners)]
-        except KeyError:
-            raise GeometryError("triangulation introduced a vertex") from None
-        a, b, c = corners
-        if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) < 0:
-            ids = [ids[0], ids[2], ids[1]]
-        cap.append(ids)
-    cap = np.asarray(cap, dtype=np.int64).reshape(-1, 3)
-    walls = []
-    offset = 0
-    for ring in rings:
-        n = len(ring)
-        i = offset + np.arange(n)
-        j = offset + (np.arange(n) + 1) % n
-        walls.append(np.stack([i, j, j + count], 1))
-        walls.append(np.stack([i, j + count, i + count], 1))
-        offset += n
-    faces = np.concatenate([cap + count] + ([cap[:, ::-1]] if bottom else []) + walls)
-    roof = np.zeros(len(faces), dtype=bool)
-    roof[: len(cap)] = True
-    return Mesh(vertices, faces), roof
+    if (same[len(xy):] >= len(xy)).any():
+        raise GeometryError("triangulation introduced a vertex")
+    return same[len(xy):]

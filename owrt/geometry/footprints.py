@@ -6,7 +6,6 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
-from shapely.geometry.polygon import orient
 
 from owrt.frame import SceneFrame
 
@@ -26,25 +25,36 @@ def to_local(geometry: BaseGeometry, frame: SceneFrame) -> BaseGeometry:
 
 
 def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
-    """Valid, counter-clockwise polygons (holes clockwise) and whether anything had to change.
+    """Valid, counter-clockwise polygons (holes clockwise) and whether anything had to change: see :func:`repair_all`."""
+    [polygons], changed = repair_all([geometry])
+    return polygons, bool(changed[0])
+
+
+def repair_all(geometries) -> tuple[list[list[Polygon]], np.ndarray]:
+    """Per geometry, valid counter-clockwise polygons (holes clockwise); and whether anything had to change.
 
     Self-intersections are resolved with ``make_valid``, duplicate points removed, and parts
     smaller than ``MIN_AREA_M2`` or thinner than ``MIN_WIDTH_M`` (slivers) dropped.
     """
-    changed = not geometry.is_valid
-    fixed = shapely.make_valid(geometry) if changed else geometry
-    snapped = shapely.set_precision(fixed, GRID_M)
-    snapped = shapely.remove_repeated_points(snapped, GRID_M)
-    if not snapped.is_valid:
-        snapped, changed = shapely.make_valid(snapped), True
-    polygons = polygon_parts(snapped)
-    kept = [
-        orient(p, 1.0)
-        for p in polygons
-        if p.area >= MIN_AREA_M2 and not p.buffer(-MIN_WIDTH_M / 2).is_empty
-    ]
-    changed = changed or len(kept) != len(polygons) or sum(map(shapely.get_num_coordinates, kept)) != shapely.get_num_coordinates(geometry)
-    return kept, changed
+    geometries = np.asarray(geometries, dtype=object)
+    changed = ~shapely.is_valid(geometries)
+    fixed = geometries.copy()
+    fixed[changed] = shapely.make_valid(geometries[changed])
+    snapped = shapely.remove_repeated_points(shapely.set_precision(fixed, GRID_M), GRID_M)
+    invalid = ~shapely.is_valid(snapped)
+    snapped[invalid] = shapely.make_valid(snapped[invalid])
+    parts = [polygon_parts(g) for g in snapped]
+    owner = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+    polygons = np.array([p for ps in parts for p in ps], dtype=object)
+    thick = ~shapely.is_empty(shapely.buffer(polygons, -MIN_WIDTH_M / 2, quad_segs=16))
+    keep = (shapely.area(polygons) >= MIN_AREA_M2) & thick
+    kept = shapely.orient_polygons(polygons[keep])
+    count = len(geometries)
+    coordinates = np.bincount(owner[keep], shapely.get_num_coordinates(kept), count)
+    changed |= invalid | (np.bincount(owner[keep], minlength=count) != np.bincount(owner, minlength=count))
+    changed |= coordinates != shapely.get_num_coordinates(geometries)
+    starts = np.searchsorted(owner[keep], np.arange(count + 1))
+    return [list(kept[a:b]) for a, b in zip(starts[:-1], starts[1:])], changed
 
 
 def polygon_parts(geometry: BaseGeometry) -> list[Polygon]:

@@ -94,6 +94,18 @@ class Grid:
                 inside[r * b:(r + 1) * b, c * b:(c + 1) * b] = np.moveaxis(hit, 0, -1)
         return inside[:n, :n].ravel()
 
+    def face_vertices(self, faces: np.ndarray) -> np.ndarray:
+        """Boolean mask (flattened) of the vertices of the triangles ``faces`` marks (a mask in face order)."""
+        n = self.cells
+        lower, upper = faces.reshape(n, n, 2).transpose(2, 0, 1)
+        either = lower | upper
+        vertices = np.zeros((n + 1, n + 1), dtype=bool)
+        vertices[:-1, :-1] |= either  # v00 of both triangles
+        vertices[1:, 1:] |= either  # v11 of both
+        vertices[:-1, 1:] |= lower  # v01
+        vertices[1:, :-1] |= upper  # v10
+        return vertices.ravel()
+
     def mesh(self) -> Mesh:
         east, north = self.vertex_coordinates()
         return Mesh(np.column_stack([east, north, self.heights_m.ravel()]), self.faces())
@@ -111,17 +123,30 @@ class Grid:
         upper = z00 + fy * (z10 - z00) + fx * (z11 - z10)
         return np.where(fy <= fx, lower, upper)
 
-    def lowest_near(self, polygon, distance_m: float) -> float:
-        """The lowest z of the vertices within ``distance_m`` of ``polygon`` (inf if there are none).
+    def lowest_near(self, polygons, distance_m: float, ceiling) -> np.ndarray:
+        """Per polygon, the lowest z of the vertices within ``distance_m`` of it, or its ``ceiling`` where that is lower.
 
-        Only the vertices under the polygon's grown bounding box are looked at.
+        Only the vertices under the polygon's grown bounding box and below its ceiling are looked at.
         """
         import shapely
 
-        west, south, east, north = polygon.bounds
+        polygons, ceiling = np.asarray(polygons, dtype=object), np.asarray(ceiling, float)
+        bounds = shapely.bounds(polygons).reshape(-1, 4)
         axis = self.axis_m()
-        c0, r0 = np.searchsorted(axis, [west - distance_m, south - distance_m], side="left")
-        c1, r1 = np.searchsorted(axis, [east + distance_m, north + distance_m], side="right")
-        ee, nn = np.meshgrid(axis[c0:c1], axis[r0:r1])
-        near = shapely.contains_xy(polygon.buffer(distance_m), ee, nn)
-        return float(self.heights_m[r0:r1, c0:c1][near].min(initial=np.inf))
+        c0, r0 = np.searchsorted(axis, bounds[:, :2] - distance_m, side="left").T
+        c1, r1 = np.searchsorted(axis, bounds[:, 2:] + distance_m, side="right").T
+        width = np.maximum(c1 - c0, 0)
+        sizes = width * np.maximum(r1 - r0, 0)
+        owner = np.repeat(np.arange(len(polygons)), sizes)  # each vertex of each box, row by row
+        k = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        rows, cols = r0[owner] + k // width[owner], c0[owner] + k % width[owner]
+        low = self.heights_m[rows, cols] < ceiling[owner]
+        owner, rows, cols = owner[low], rows[low], cols[low]
+        grown, need = np.empty(len(polygons), dtype=object), np.zeros(len(polygons), bool)
+        need[owner] = True
+        grown[need] = shapely.buffer(polygons[need], distance_m, quad_segs=16)
+        shapely.prepare(grown[need])
+        near = shapely.contains_xy(grown[owner], axis[cols], axis[rows])
+        lowest = ceiling.copy()
+        np.minimum.at(lowest, owner[near], self.heights_m[rows[near], cols[near]])
+        return lowest

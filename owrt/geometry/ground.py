@@ -62,30 +62,25 @@ def error_bounded(
     sea are set to it. Faces inside ``footprints`` are flagged ``under_buildings``.
     """
     relief = tin.simplify(grid.heights_m, tolerance_m)
-    xy = _on_grid(np.column_stack(grid.vertex_coordinates()))
-    z = grid.heights_m.ravel()
-    sea = shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M)
-    footprints = shapely.set_precision(footprints.intersection(region), GRID_M)
-    regions, higher = {}, shapely.Polygon()  # each class where it wins, outside footprints, on the 1 mm grid
-    for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
-        own = polygons.get(kind)
-        if own is not None and not own.is_empty:
-            own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
-            regions[kind] = shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M)
-            higher = shapely.union(higher, own)
+    sea, footprints, regions = _regions(grid, polygons, sea, footprints, region)
+    used, relief = np.unique(relief, return_inverse=True)  # only the TIN's vertices, numbered anew
+    relief = relief.reshape(-1, 3)
+    axis, side = _on_grid(grid.axis_m()), grid.cells + 1
+    xy, z = np.column_stack([axis[used % side], axis[used // side]]), grid.heights_m.ravel()[used]
     borders = [g.boundary for g in (footprints, sea, *regions.values()) if not g.is_empty]
     triangles = shapely.polygons(xy[relief])
     tree = shapely.STRtree(triangles)
     cut = np.zeros(len(relief), bool)
     cut[tree.query(_segments(borders), predicate="dwithin", distance=NEAR_M)[1]] = True
     cells, inner, cell_host = _cells(xy, relief, cut, tree, borders)
-    pieces, cell = shapely.get_parts(shapely.constrained_delaunay_triangles(cells), return_index=True)
+    piece_corners, cell = shapely.get_coordinates(shapely.constrained_delaunay_triangles(cells), return_index=True)
+    piece_corners, cell = piece_corners.reshape(-1, 4, 2)[:, :3], cell[::4]  # closed triangles: 4 points each
 
     # a face not cut lies in one region (none is within NEAR_M of it): its classes are read at its
     # centroid; a cell's at an interior point; both against the very geometries whose borders were
     # noded (not the unsnapped ones, which differ by up to 0.5 mm)
     whole = np.flatnonzero(~cut)
-    corners = np.concatenate([xy[relief[whole]], shapely.get_coordinates(pieces).reshape(-1, 4, 2)[:, :3]])
+    corners = np.concatenate([xy[relief[whole]], piece_corners])
     host = np.concatenate([whole, cell_host[cell]])
     code, at_sea, under = _classes(*np.concatenate([xy[relief[whole]].mean(axis=1), inner]).T, regions, sea, footprints)
     face_at = np.concatenate([np.arange(len(whole)), len(whole) + cell])  # where each face's classes were read
@@ -106,6 +101,21 @@ def error_bounded(
     sea_vertex[faces[at_sea[face_at]].ravel()] = True
     vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
     return GroundMesh(np.column_stack([vertices_xy, vz]), faces, code[face_at], under[face_at])
+
+
+def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry,
+             region: BaseGeometry) -> tuple[BaseGeometry, BaseGeometry, dict[str, BaseGeometry]]:
+    """The sea, the footprints and each class where it wins (outside footprints), simplified, clipped, on the 1 mm grid."""
+    sea = shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M)
+    footprints = shapely.set_precision(footprints.intersection(region), GRID_M)
+    regions, higher = {}, shapely.Polygon()
+    for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
+        own = polygons.get(kind)
+        if own is not None and not own.is_empty:
+            own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
+            regions[kind] = shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M)
+            higher = shapely.union(higher, own)
+    return sea, footprints, regions
 
 
 def _on_grid(xy: np.ndarray) -> np.ndarray:
@@ -129,7 +139,7 @@ def _cells(xy: np.ndarray, faces: np.ndarray, cut: np.ndarray, tree: shapely.STR
     """
     lines = [*_edges(xy, faces[cut]), *borders]
     noded = shapely.unary_union(shapely.GeometryCollection(lines), grid_size=GRID_M)
-    cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    cells = shapely.get_parts(shapely.polygonize([noded]))
     inner = shapely.point_on_surface(cells)
     cell, face = tree.query(inner, predicate="intersects")
     cell, first = np.unique(cell[cut[face]], return_index=True)
@@ -148,5 +158,6 @@ def _classes(east, north, regions, sea, footprints):
 
 def _edges(xy: np.ndarray, faces: np.ndarray):
     """Each edge of ``faces`` once, as a line."""
-    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
-    return shapely.linestrings(xy[edges.ravel()].reshape(-1, 2, 2))
+    pairs = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
+    _, one = np.unique(pairs[:, 0] << 32 | pairs[:, 1], return_index=True)
+    return shapely.linestrings(xy[pairs[one].ravel()].reshape(-1, 2, 2))

@@ -6,7 +6,7 @@ import collections
 
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
+from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from owrt.geometry.footprints import polygon_parts
@@ -50,7 +50,7 @@ def class_polygons(
     """
     counts: collections.Counter = collections.Counter()
     shapes: dict[str, list[BaseGeometry]] = {"water": [], "vegetation": [], "pavement": []}
-    coastlines, seas = [], []
+    coastlines, seas, roads, half_widths = [], [], [], []
     for record in records:
         if record.kind == "coastline":
             coastlines.append(record.geometry)
@@ -62,15 +62,25 @@ def class_polygons(
                 continue
             width, origin = road_width_m(record)
             counts[f"road_width_from_{origin}"] += 1
-            shapes["pavement"].append(record.geometry.buffer(width / 2, cap_style="flat"))
+            roads.append(record.geometry)
+            half_widths.append(width / 2)
         else:
             shapes[record.kind].append(record.geometry)
+    # quad_segs=16 as BaseGeometry.buffer
+    shapes["pavement"] += list(shapely.buffer(roads, half_widths, quad_segs=16, cap_style="flat")) if roads else []
     sea, sea_facts = sea_area(coastlines, seas, region, height_m)
-    polygons = {  # make_valid may leave a spike as a line beside the polygon: only areas are ground
-        kind: _areas(shapely.unary_union([shapely.make_valid(g) for g in geoms] + ([sea] if kind == "water" else [])).intersection(region))
-        for kind, geoms in shapes.items()
-    }
+    polygons = {kind: _clipped_union(geoms + ([sea] if kind == "water" else []), region) for kind, geoms in shapes.items()}
     return polygons, {**sea_facts, **dict(sorted(counts.items()))}, sea
+
+
+def _clipped_union(geometries: list[BaseGeometry], region: Polygon) -> BaseGeometry:
+    """The union of the areas of ``geometries`` inside ``region``, invalid ones repaired first."""
+    geometries = np.array(geometries, dtype=object)
+    invalid = ~shapely.is_valid(geometries)
+    geometries[invalid] = shapely.make_valid(geometries[invalid])
+    clipped = shapely.union_all(geometries).intersection(region)
+    # make_valid may leave a spike as a line beside the polygon: only areas are ground
+    return clipped if isinstance(clipped, (Polygon, MultiPolygon)) else _areas(clipped)
 
 
 def _areas(geometry: BaseGeometry) -> BaseGeometry:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import gzip
 import json
 import logging
-from xml.sax.saxutils import quoteattr
+from html import escape
 
+import numpy as np
 import osmium
 import osmium.version
 import shapely
-from shapely import wkb
 
 from owrt.errors import SourceDataError, SourceUnavailableError
 from owrt.sources import (
@@ -51,12 +51,17 @@ KEYS = sorted({"building", "building:part", "highway", "natural"} | set(WATER_TA
 
 
 def _matches(tags: dict, table: dict) -> bool:
-    return any(key in tags and (values is None or tags[key] in values) for key, values in table.items())
+    for key, values in table.items():  # a loop, and one lookup a key: this runs for every object
+        value = tags.get(key)
+        if value is not None and (values is None or value in values):
+            return True
+    return False
 
 
 def _is_raised_or_buried(tags: dict) -> bool:
-    if any(tags.get(key, "no") != "no" for key in NOT_GROUND):
-        return True
+    for key in NOT_GROUND:
+        if tags.get(key, "no") != "no":
+            return True
     try:
         return float(tags.get("layer", "0")) < 0
     except ValueError:
@@ -64,10 +69,9 @@ def _is_raised_or_buried(tags: dict) -> bool:
 
 
 def _building(oid: str, tags: dict, geometry) -> BuildingRecord | None:
-    is_part = tags.get("building:part", "no") != "no"
-    if not is_part and tags.get("building", "no") == "no":
-        return None
-    if tags.get("location") == "underground" or tags.get("building") == "underground":
+    part, building = tags.get("building:part", "no"), tags.get("building", "no")
+    is_part = part != "no"
+    if not is_part and building == "no" or building == "underground" or tags.get("location") == "underground":
         return None
     return BuildingRecord(
         id=oid,
@@ -76,7 +80,7 @@ def _building(oid: str, tags: dict, geometry) -> BuildingRecord | None:
         min_height_m=parse_length_m(tags.get("min_height") or tags.get("building:min_height")),
         levels=parse_length_m(tags.get("building:levels")),
         min_level=parse_length_m(tags.get("building:min_level")),
-        building_class=tags.get("building") if not is_part else tags.get("building:part"),
+        building_class=part if is_part else building,
         is_part=is_part,
         facade_material=clean_text(tags.get("building:material")),
         roof_material=clean_text(tags.get("roof:material")),
@@ -85,17 +89,17 @@ def _building(oid: str, tags: dict, geometry) -> BuildingRecord | None:
 
 
 def _area_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
-    if _is_raised_or_buried(tags):
-        return None
     if _matches(tags, WATER_TAGS):
-        return SurfaceRecord(oid, "water", geometry)
-    if tags.get("highway") and tags.get("area") != "yes":
+        kind = "water"
+    elif tags.get("highway") and tags.get("area") != "yes":
         return None  # a closed road line (a roundabout) is a road, handled as a way
-    if _matches(tags, PAVEMENT_TAGS):
-        return SurfaceRecord(oid, "pavement", geometry)
-    if _matches(tags, VEGETATION_TAGS):
-        return SurfaceRecord(oid, "vegetation", geometry)
-    return None
+    elif _matches(tags, PAVEMENT_TAGS):
+        kind = "pavement"
+    elif _matches(tags, VEGETATION_TAGS):
+        kind = "vegetation"
+    else:
+        return None
+    return None if _is_raised_or_buried(tags) else SurfaceRecord(oid, kind, geometry)
 
 
 def _way_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
@@ -147,7 +151,7 @@ def _overpass_to_xml(payload: dict) -> bytes:
                     seen_ways.add(member["ref"])
 
     def tag_xml(tags: dict) -> str:
-        return "".join(f"<tag k={quoteattr(k)} v={quoteattr(str(v))}/>" for k, v in tags.items())
+        return "".join(f'<tag k="{escape(k)}" v="{escape(str(v))}"/>' for k, v in tags.items())
 
     parts = ['<?xml version="1.0" encoding="UTF-8"?><osm version="0.6">']
     for nid in sorted(nodes):
@@ -157,7 +161,7 @@ def _overpass_to_xml(payload: dict) -> bytes:
         parts.append(f'<way id="{wid}" version="1">' + "".join(f'<nd ref="{r}"/>' for r in refs) + tag_xml(tags) + "</way>")
     for rel in sorted(relations, key=lambda r: r["id"]):
         members = "".join(
-            f'<member type="{m["type"]}" ref="{m["ref"]}" role={quoteattr(m.get("role", ""))}/>' for m in rel.get("members", [])
+            f'<member type="{m["type"]}" ref="{m["ref"]}" role="{escape(m.get("role", ""))}"/>' for m in rel.get("members", [])
         )
         parts.append(f'<relation id="{rel["id"]}" version="1">{members}{tag_xml(rel.get("tags", {}))}</relation>')
     parts.append("</osm>")
@@ -269,8 +273,7 @@ def _known_coords(nodes) -> list[tuple[float, float]]:
 
 def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord], dict[str, int]]:
     """Buildings, surfaces and skipped counts; only objects with a key in ``KEYS`` reach Python,
-    and only those whose nodes' bounding box overlaps ``bounds`` get a geometry."""
-    box = shapely.box(*bounds)
+    and their geometries are built and tested against ``bounds`` together after the pass."""
     factory = osmium.geom.WKBFactory()
     multipolygons = _Multipolygons()
     processor = (
@@ -279,66 +282,70 @@ def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRec
         .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY | osmium.osm.AREA))
         .with_filter(osmium.filter.KeyFilter(*KEYS))
     )
-    buildings: list[BuildingRecord] = []
-    surfaces: list[SurfaceRecord] = []
+    found: list[tuple[BuildingRecord | SurfaceRecord, str]] = []  # in file order, with their hex WKB
+    rings: list[int] = []  # where in found the way buildings are, their WKB the nodes as a line
     assembled: set[int] = set()
     ways_missing_nodes = 0
     for obj in processor:
         tags = obj.tags  # looked up in C++: copying every object's tags to a dict costs more than the rest
         if isinstance(obj, osmium.osm.Area):
-            oid = ("w" if obj.from_way() else "r") + str(obj.orig_id())
-            if not obj.from_way():
-                assembled.add(obj.orig_id())
+            from_way, orig_id = obj.from_way(), obj.orig_id()
+            oid = ("w" if from_way else "r") + str(orig_id)
+            if not from_way:
+                assembled.add(orig_id)
             # building ways are read as ways below: the area assembler drops invalid rings silently
-            building = None if obj.from_way() else _building(oid, tags, None)
+            building = None if from_way else _building(oid, tags, None)
             records = [r for r in (building, _area_surface(oid, tags, None)) if r]
-            if not records or not _overlaps([(n.lon, n.lat) for ring in obj.outer_rings() for n in ring], bounds):
-                continue
-            try:
-                geometry = wkb.loads(factory.create_multipolygon(obj), hex=True)
-            except (RuntimeError, shapely.errors.GEOSException) as exc:
-                log.debug("skipping %s: %s", oid, exc)
-                continue
-            for record in records:
-                if isinstance(record, BuildingRecord):
-                    record.footprint = geometry
-                    if geometry.intersects(box):
-                        buildings.append(record)
-                elif geometry.intersects(box):
-                    record.geometry = geometry
-                    surfaces.append(record)
+            if records and (geometry := _wkb(factory.create_multipolygon, obj, oid)):
+                found += [(record, geometry) for record in records]
+            continue
+        if len(obj.nodes) < 2:  # no line, nor a node of one that counts as missing
             continue
         oid = "w" + str(obj.id)
-        closed = obj.is_closed() and len(obj.nodes) > 1
+        closed = obj.is_closed()
         building = _building(oid, tags, None) if closed else None
         surface = _way_surface(oid, tags, None)
-        if not (building or surface or (closed and _area_surface(oid, tags, None))):
-            continue
         try:
-            coords = [(n.lon, n.lat) for n in obj.nodes]
+            nodes = factory.create_linestring(obj, osmium.geom.use_nodes.ALL)  # raises on any missing node
         except osmium.InvalidLocationError:
-            ways_missing_nodes += _overlaps(_known_coords(obj.nodes), bounds)
-            continue
-        if not (building or surface) or not _overlaps(coords, bounds):
+            if building or surface or (closed and _area_surface(oid, tags, None)):
+                ways_missing_nodes += _overlaps(_known_coords(obj.nodes), bounds)
             continue
         if building is not None:  # the ring as drawn, repaired later if invalid
-            building.footprint = shapely.Polygon(coords) if len(coords) >= 4 else shapely.LineString(coords)
-            if building.footprint.intersects(box):
-                buildings.append(building)
-        if surface is not None:
-            try:
-                surface.geometry = wkb.loads(factory.create_linestring(obj), hex=True)
-            except (RuntimeError, shapely.errors.GEOSException) as exc:
-                log.debug("skipping %s: %s", oid, exc)
-                continue
-            if surface.geometry.intersects(box):
-                surfaces.append(surface)
+            rings.append(len(found))
+            found.append((building, nodes))
+        if surface is not None and (line := _wkb(factory.create_linestring, obj, oid)):
+            found.append((surface, line))
+    geometries = shapely.from_wkb([bytes.fromhex(hex_wkb) for _, hex_wkb in found], on_invalid="ignore")
+    polygons = np.array(rings, dtype=int)[shapely.get_num_coordinates(geometries[rings]) >= 4]
+    coords, index = shapely.get_coordinates(geometries[polygons], return_index=True)
+    geometries[polygons] = shapely.polygons(shapely.linearrings(coords, indices=index))
+    buildings: list[BuildingRecord] = []
+    surfaces: list[SurfaceRecord] = []
+    for (record, _), geometry, inside in zip(found, geometries, shapely.intersects(geometries, shapely.box(*bounds))):
+        if geometry is None:
+            log.debug("skipping %s: invalid WKB", record.id)
+        elif inside and isinstance(record, BuildingRecord):
+            record.footprint = geometry
+            buildings.append(record)
+        elif inside:
+            record.geometry = geometry
+            surfaces.append(record)
     unassembled = {rid: refs for rid, refs in multipolygons.members.items() if rid not in assembled}
     skipped = {
         "ways_missing_nodes": ways_missing_nodes,
         "relations_missing_members": _count_incomplete(source, unassembled, bounds) if unassembled else 0,
     }
     return buildings, surfaces, skipped
+
+
+def _wkb(create, obj, oid: str) -> str | None:
+    """``create(obj)``, the hex WKB of an object's geometry, or None (logged) where it has none."""
+    try:
+        return create(obj)
+    except RuntimeError as exc:
+        log.debug("skipping %s: %s", oid, exc)
+        return None
 
 
 def _count_incomplete(source, members: dict[int, list[int]], bounds) -> int:

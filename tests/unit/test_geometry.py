@@ -260,3 +260,13 @@ def test_faces_in_equals_testing_every_centroid(cells, spacing_m, block_cells, s
     blobs = [shapely.Point(*rng.uniform(-half, half, 2)).buffer(rng.uniform(0.1, 0.6) * half) for _ in range(3)]
     geometry = shapely.union_all(blobs[:2]).difference(blobs[2])
     assert np.array_equal(grid.faces_in(geometry, block_cells), shapely.contains_xy(geometry, *grid.face_centroids()))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 40), st.floats(0.0, 1.0), st.integers(0, 2**16))
+def test_face_vertices_are_the_vertices_of_the_marked_faces(cells, fraction, seed):
+    grid = Grid.spanning(cells / 2, 1.0)
+    marked = np.random.default_rng(seed).random(2 * cells * cells) < fraction
+    expected = np.zeros((cells + 1) ** 2, bool)
+    expected[grid.faces()[marked].ravel()] = True
+    assert np.array_equal(grid.face_vertices(marked), expected)
