@@ -27,7 +27,7 @@ PLACES = {  # name -> (latitude, longitude, CLI source arguments)
     "monaco": (43.7360, 7.4190, ["--buildings", "monaco/monaco-latest.osm.pbf", "--terrain-source", "monaco/N43E007.hgt.zip"]),
     "piedmont": (37.8226, -122.2300, ["--buildings", "sf/piedmont_buildings.osm.pbf",
                                       "--terrain-source", "sf/N37W123_sfbay_srtm1_crop.tif"]),
-    "andorra": (42.5078, 1.5211, ["--buildings", "andorra/andorra.osm.pbf", "--terrain-source", "andorra/N42E001.hgt.zip"]),
+    "andorra": (42.5340, 1.5800, ["--buildings", "andorra/andorra.osm.pbf", "--terrain-source", "andorra/N42E001.hgt.zip"]),
     "sf-parnassus": (37.76375, -122.46305, ["--buildings", "sf/overpass_sf_parnassus_buildings.json.gz",
                                             "--terrain-source", "sf/N37W123_sfbay_srtm1_crop.tif"]),
     "grand-canyon": (36.10, -112.24, ["--buildings", "none", "--surfaces", "none",

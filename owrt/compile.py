@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import json
@@ -210,12 +211,15 @@ def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:
     def height_m(east, north):  # the DEM above sea level: checks and completes the sea
         return dem.sample(*frame0.to_geographic(east, north)[:2])
 
-    polygons, counts, sea = class_polygons(local, region, height_m if dem is not None else None)
     grid = Grid.spanning(spec.radius_m, spec.terrain_resolution_m)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:  # GEOS and NumPy release the GIL: two cores
+        classes = pool.submit(class_polygons, local, region, height_m if dem is not None else None)
+        if dem is not None:
+            lon, lat, up_0, up_per_m = frame0.lattice_to_geographic(grid.axis_m())
+            h = dem.sample(lon, lat)
+        polygons, counts, sea = classes.result()
     facts = {"surface_counts": counts}
     if dem is not None:
-        lon, lat, up_0, up_per_m = frame0.lattice_to_geographic(grid.axis_m())
-        h = dem.sample(lon, lat)
         if not sea.is_empty:
             at_sea = grid.face_vertices(grid.faces_in(sea))
             h[at_sea] = 0.0  # the sea surface sits at 0 m; bathymetry is not terrain

@@ -16,6 +16,7 @@ line, gains none.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 
 import numpy as np
@@ -61,8 +62,10 @@ def error_bounded(
     ``sea_z(east, north)`` is z of 0 m above sea level in the scene frame: vertices of faces at
     sea are set to it. Faces inside ``footprints`` are flagged ``under_buildings``.
     """
-    relief = tin.simplify(grid.heights_m, tolerance_m)
-    sea, footprints, regions = _regions(grid, polygons, sea, footprints, region)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:  # GEOS cuts the regions while pydelatin runs
+        relief_job = pool.submit(tin.simplify, grid.heights_m, tolerance_m)
+        sea, footprints, regions = _regions(grid, polygons, sea, footprints, region)
+        relief = relief_job.result()
     used, relief = np.unique(relief, return_inverse=True)  # only the TIN's vertices, numbered anew
     relief = relief.reshape(-1, 3)
     axis, side = _on_grid(grid.axis_m()), grid.cells + 1

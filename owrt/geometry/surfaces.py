@@ -35,11 +35,6 @@ def road_width_m(record: SurfaceRecord) -> tuple[float, str]:
     return ROAD_WIDTH_M.get(record.road_class or "", DEFAULT_ROAD_WIDTH_M), "class_default"
 
 
-def sea_polygon(coastlines: list[BaseGeometry], region: Polygon, height_m: HeightSampler | None = None) -> BaseGeometry:
-    """The part of ``region`` behind the coastlines (OSM: land lies on the left); see ``sea.sea_area``."""
-    return sea_area(coastlines, [], region, height_m)[0]
-
-
 def class_polygons(
     records: list[SurfaceRecord], region: Polygon, height_m: HeightSampler | None = None
 ) -> tuple[dict[str, BaseGeometry], dict, BaseGeometry]:

@@ -204,6 +204,8 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
             datasets, bounds=(west, south, east, north), res=(dx, dy),
             nodata=nodata if nodata is not None else -32768, dtype="float64",
         )
+    except SourceDataError:
+        raise
     except (rasterio.errors.RasterioError, ValueError) as exc:
         raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}") from exc
     finally:

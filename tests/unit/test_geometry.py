@@ -10,7 +10,8 @@ from shapely.geometry import LineString, Polygon
 from owrt.geometry.buildings import extrude, resolve_heights
 from owrt.geometry.footprints import repair, square
 from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
-from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify, road_width_m, sea_polygon
+from owrt.geometry.sea import sea_area
+from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify, road_width_m
 from owrt.geometry.grid import Grid
 from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
 from owrt.sources.dem import fill_voids
@@ -96,15 +97,15 @@ def test_sea_lies_right_of_the_coastline():
     region = square(100.0)
     # walking north along x = 20: land (left) is west, sea (right) is east
     coast = LineString([(20, -150), (20, 150)])
-    sea = sea_polygon([coast], region)
+    sea, _ = sea_area([coast], [], region)
     assert sea.area == pytest.approx(80 * 200)
     assert sea.contains(shapely.Point(60, 0)) and not sea.contains(shapely.Point(-60, 0))
-    reversed_sea = sea_polygon([LineString(coast.coords[::-1])], region)
+    reversed_sea, _ = sea_area([LineString(coast.coords[::-1])], [], region)
     assert reversed_sea.area == pytest.approx(120 * 200)
     island = LineString([(0, 0), (0, 30), (-30, 30), (-30, 0), (0, 0)])  # counter-clockwise: land inside
-    assert sea_polygon([island], region).area == pytest.approx(200 * 200 - 900)
+    assert sea_area([island], [], region)[0].area == pytest.approx(200 * 200 - 900)
     lagoon = LineString(island.coords[::-1])  # clockwise: the sea is inside
-    assert sea_polygon([lagoon], region).area == pytest.approx(900)
+    assert sea_area([lagoon], [], region)[0].area == pytest.approx(900)
 
 
 def test_road_width_sources_and_class_priority():
