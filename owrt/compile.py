@@ -113,6 +113,8 @@ def _naming_auto_layers(spec: SceneSpec):
         yield
     except SourceUnavailableError as exc:
         auto = [name for name in AUTO_INSTEAD if getattr(spec, name) == "auto"]
+        if not auto:
+            raise
         hint = "; ".join(f'{name} is "auto", which reads the network: pass {AUTO_INSTEAD[name]}' for name in auto)
         message = str(exc).removeprefix(f"{exc.source}: ")
         raise SourceUnavailableError(exc.source, f"{message} ({hint})", retryable=exc.retryable) from exc
@@ -294,15 +296,7 @@ def _write(spec: SceneSpec, out: Path, stage: Progress, layers: Layers, terrain:
         "terrain": spec.terrain,
         "material_profile": spec.material_profile,
         "objects": objects,
-        "provenance": {
-            "building_provider": building_prov["provider"],
-            "building_release": building_prov.get("release"),
-            "exported_building_count": counts["exported_building_count"],
-            "exported_part_count": counts["exported_part_count"],
-            "boundary_excluded_building_count": counts["boundary_excluded_building_count"],
-            "counts": dict(sorted(counts.items())),
-            "warnings": provenance.warnings(counts, terrain.facts, dem, building_prov, layers.surfaces.provenance),
-        },
+        "provenance": provenance.summary(counts, terrain.facts, dem, building_prov, layers.surfaces.provenance),
     })
     write_json(out / "terrain" / "scene_info.json", {
         "terrain": spec.terrain,

@@ -35,6 +35,19 @@ VERSIONS = {"numpy": ("numpy", "__version__"), "shapely": ("shapely", "__version
             "proj": ("pyproj", "proj_version_str")}
 
 
+def summary(counts, ground_facts: dict, dem, building_provenance: dict, surface_provenance: dict) -> dict:
+    """scene_info.json's provenance block: the building provider and release, every count, the warnings."""
+    return {
+        "building_provider": building_provenance["provider"],
+        "building_release": building_provenance.get("release"),
+        "exported_building_count": counts["exported_building_count"],
+        "exported_part_count": counts["exported_part_count"],
+        "boundary_excluded_building_count": counts["boundary_excluded_building_count"],
+        "counts": dict(sorted(counts.items())),
+        "warnings": warnings(counts, ground_facts, dem, building_provenance, surface_provenance),
+    }
+
+
 def warnings(counts, ground_facts: dict, dem, building_provenance: dict, surface_provenance: dict) -> list[str]:
     """One sentence per assumption, repair or loss a user should know of."""
     notes = []
