@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import shapely
 
 from owrt.geometry.mesh import Mesh
 
@@ -74,8 +75,6 @@ class Grid:
         Blocks of ``block_cells`` squared cells that lie wholly inside or outside are decided at
         once; only the centroids of blocks that the border crosses are tested one by one.
         """
-        import shapely
-
         n, b = self.cells, block_cells
         blocks = -(-n // b)
         inside = np.zeros((blocks * b, blocks * b, 2), dtype=bool)  # [row, column, lower/upper triangle]
@@ -128,8 +127,6 @@ class Grid:
 
         Only the vertices under the polygon's grown bounding box and below its ceiling are looked at.
         """
-        import shapely
-
         polygons, ceiling = np.asarray(polygons, dtype=object), np.asarray(ceiling, float)
         bounds = shapely.bounds(polygons).reshape(-1, 4)
         axis = self.axis_m()
