@@ -117,9 +117,7 @@ def _bilinear(fields: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndar
 
 
 def _lerp(fields: np.ndarray, index: np.ndarray, axis: int) -> np.ndarray:
-    """Linear interpolation of ``fields`` at the fractional ``index`` along ``axis``."""
-    if fields.shape[axis] == 1:
-        return np.repeat(fields, len(index), axis=axis)
+    """Linear interpolation of ``fields`` (at least two samples along ``axis``) at the fractional ``index``."""
     i0 = np.clip(np.floor(index).astype(int), 0, fields.shape[axis] - 2)
     shape = [1] * fields.ndim
     shape[axis] = len(index)

@@ -151,9 +151,7 @@ def _cells(xy: np.ndarray, faces: np.ndarray, cut: np.ndarray, tree: shapely.STR
 
 def _classes(east, north, regions, sea, footprints):
     """Class code, at-sea and under-a-building flags at each point."""
-    code = np.zeros(len(east), dtype=np.int8)
-    for kind, geometry in regions.items():
-        code[shapely.contains_xy(geometry, east, north)] = GROUND_CLASSES.index(kind)
+    code = classify(east, north, regions)
     at_sea, under = (shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(east), bool)
                      for g in (sea, footprints))
     return code, at_sea, under
