@@ -40,6 +40,7 @@ TOLERANCES_M = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
 REFERENCE_SAMPLES = int(float(os.environ.get("OWRT_BENCH_REFERENCE_SAMPLES", "1e8")))
 SEEDS = (2, 3)
 LATTICE_STEP = 1.05  # N and 1.05 N rays: two different ray lattices of the same density
+MARKER = "<!-- below: benchmarks/diffraction.py -->"
 
 
 def main() -> None:
@@ -64,7 +65,8 @@ def main() -> None:
         rt.add_transmitter(loaded, "tx", **SCENES[scene]["tx"])
         started = time.perf_counter()
         radio_map = rt.compute_radio_map(loaded, frequency_hz=3.5e9, cell_size=cell, samples_per_tx=samples,
-                                         max_depth=3, seed=seed, deterministic=False)
+                                         max_depth=3, seed=seed, deterministic=False,
+                                         diffraction=False, lattices=1)
         seconds = time.perf_counter() - started
         return radiomap.raster(loaded, radio_map).values_db[0], seconds
 
@@ -162,7 +164,9 @@ def _write(results) -> None:
     fig.tight_layout()
     fig.savefig(ROOT / "docs" / "speed-vs-error.png", dpi=110)
     text = "\n".join(lines)
-    (ROOT / "docs" / "speed-vs-error.md").write_text(text)
+    path = ROOT / "docs" / "speed-vs-error.md"
+    kept = path.read_text().partition(MARKER)[1:] if path.exists() else ("", "")
+    path.write_text(text + ("\n" + "".join(kept) if kept[0] else ""))  # benchmarks/diffraction.py's section stays
     print(text)
 
 

@@ -5,10 +5,14 @@
 # preview, place a transmitter, solve a terrain-following radio map, look at its CDF and its map,
 # compare four environments cell by cell, and put the result back on the globe.
 #
-# The fidelity knobs are variables. The defaults are tutorial fidelity (a GPU makes 1e8 rays per
-# transmitter quick); the test suite runs this same file with `OWRT_TUTORIAL_SAMPLES=1e5` and
-# `OWRT_TUTORIAL_CELL_SIZE=10`. Scenes are cached under `OWRT_SCENE_CACHE_ROOT` (default
-# `.cache/scenes`).
+# The fidelity knobs are variables near the top (rays per transmitter, cell size, ray-tracing depth,
+# diffraction), each also set by an environment variable: `OWRT_TUTORIAL_SAMPLES`,
+# `OWRT_TUTORIAL_CELL_SIZE`, `OWRT_TUTORIAL_MAX_DEPTH` and `OWRT_TUTORIAL_DIFFRACTION` (0 or 1). The defaults
+# are tutorial fidelity (a GPU makes 1e8 rays per transmitter quick); the test suite runs this same
+# file with 1e5 rays and 10 m cells. The real data is found through `OWRT_TEST_DATA` (else
+# `../shared/data` or `../../shared/data`). Scenes are cached under `OWRT_SCENE_CACHE_ROOT`
+# (default `.cache/scenes`). In Jupyter the figures show inline; `python docs/tutorial.py` only
+# writes them to `OWRT_TUTORIAL_OUT` (default `tutorial-output`).
 
 # %%
 import json
@@ -17,7 +21,14 @@ from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")
+try:
+    from IPython import get_ipython
+
+    INLINE = get_ipython() is not None  # in Jupyter the figures also show inline
+except ImportError:
+    INLINE = False
+if not INLINE:
+    matplotlib.use("Agg")  # `python docs/tutorial.py`: headless, the figures go to files only
 import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
@@ -26,11 +37,16 @@ from owrt import radiomap, rt
 
 SAMPLES_PER_TX = int(float(os.environ.get("OWRT_TUTORIAL_SAMPLES", "1e7")))
 CELL_SIZE_M = float(os.environ.get("OWRT_TUTORIAL_CELL_SIZE", "2"))
+MAX_DEPTH = int(os.environ.get("OWRT_TUTORIAL_MAX_DEPTH", "3"))
+DIFFRACTION = os.environ.get("OWRT_TUTORIAL_DIFFRACTION", "1") == "1"  # first-order diffraction, as owrt defaults
 DEVICE = os.environ.get("OWRT_TUTORIAL_DEVICE", "auto")
 OUT = Path(os.environ.get("OWRT_TUTORIAL_OUT", "tutorial-output"))
-DATA = Path(os.environ.get("OWRT_TEST_DATA") or next(
-    p for p in (Path("../shared/data"), Path("../../shared/data")) if p.exists()
-))
+LOOK_IN = [Path(os.environ["OWRT_TEST_DATA"])] if os.environ.get("OWRT_TEST_DATA") else [
+    Path("../shared/data"), Path("../../shared/data")]
+DATA = next((p for p in LOOK_IN if p.exists()), None)
+if DATA is None:
+    raise FileNotFoundError("the tutorial's data was not found: set OWRT_TEST_DATA to the shared data "
+                            f"folder (looked in {', '.join(str(p.resolve()) for p in LOOK_IN)})")
 OUT.mkdir(parents=True, exist_ok=True)
 PLACE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0}
 SOURCES = {
@@ -40,7 +56,15 @@ SOURCES = {
 }
 TX = {"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}
 SOLVER = {"frequency_hz": 3.5e9, "cell_size": CELL_SIZE_M, "height": 1.5,
-          "samples_per_tx": SAMPLES_PER_TX, "max_depth": 3, "seed": 1}
+          "samples_per_tx": SAMPLES_PER_TX, "max_depth": MAX_DEPTH, "diffraction": DIFFRACTION, "seed": 1}
+
+
+def show(name):
+    """In Jupyter, show the figure written to OUT / name inline; a script run keeps only the file."""
+    if INLINE:
+        from IPython.display import Image, display
+
+        display(Image(filename=str(OUT / name)))
 
 # %% [markdown]
 # ## 1. Load the scene
@@ -75,6 +99,7 @@ import sionna.rt
 
 camera = sionna.rt.Camera(position=[-350, -450, 350], look_at=[0, 0, 0])
 scene.render_to_file(camera=camera, filename=str(OUT / "preview.png"), resolution=(480, 360), num_samples=16)
+show("preview.png")
 
 # %% [markdown]
 # ## 4. A transmitter by latitude, longitude and height above the ground
@@ -110,7 +135,9 @@ ax.grid(True, alpha=0.3)
 fig.tight_layout()
 fig.savefig(OUT / "cdf.png")
 plt.close(fig)
+show("cdf.png")
 radiomap.write_png(scene, radio_map, OUT / "map.png")
+show("map.png")
 
 # %% [markdown]
 # ## 8. Four environments and 9. their per-cell differences
@@ -152,6 +179,7 @@ for ax, (label, data) in zip(axes, rasters.items()):
 fig.tight_layout()
 fig.savefig(OUT / "environments.png")
 plt.close(fig)
+show("environments.png")
 
 # %% [markdown]
 # ## 10. Back on the map: the strongest cell and the raster's bounds

@@ -79,6 +79,10 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--samples", type=float, default=1e6, help="rays per transmitter")
     radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     radio.add_argument("--seed", type=int, default=42)
+    radio.add_argument("--no-diffraction", action="store_true",
+                       help="leave out first-order diffraction (about 3x faster; street shadows stay empty)")
+    radio.add_argument("--lattices", type=int, default=8,
+                       help="split the rays over this many ray lattices: the per-cell uncertainty band (1: none)")
     radio.add_argument("--fast", action="store_true",
                        help="solve on all CPU threads: faster, but the last bits vary from run to run")
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
@@ -154,10 +158,12 @@ def _radiomap(args) -> int:
         rt.add_transmitter(scene, f"tx{i}", latitude=args.tx_lat[i], longitude=args.tx_lon[i],
                            height_agl=args.tx_height_agl[i], power_dbm=powers[i if len(powers) > 1 else 0],
                            polarization=args.polarization)
-    step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each, depth {args.max_depth}")
+    step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each over {args.lattices} lattice(s), depth "
+         f"{args.max_depth}, diffraction {'off' if args.no_diffraction else 'on'}")
     radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,
                                      height=args.rx_height, samples_per_tx=int(args.samples),
-                                     max_depth=args.max_depth, seed=args.seed, deterministic=not args.fast)
+                                     max_depth=args.max_depth, seed=args.seed, deterministic=not args.fast,
+                                     diffraction=not args.no_diffraction, lattices=args.lattices)
     step(f"writing {args.output}")
     radiomap.write_geotiff(scene, radio_map, args.output, metric=args.metric, crs=args.crs)
     if args.png:

@@ -36,3 +36,7 @@ class GeometryError(OwrtError, RuntimeError):
 
 class SolverError(OwrtError, RuntimeError):
     """The renderer or radio solver failed or was configured inconsistently."""
+
+
+class OwrtWarning(UserWarning):
+    """A result that is computed but needs the user's attention (too few rays, data caveats)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,9 @@ LAYOUT = (
     "corner of cell 0 is at (origin_m, origin_m) in the scene frame"
 )
 MAX_CELLS = 4_000_000
+CELL_TOLERANCE = 1e-6  # relative: a cell size this close to side / cells is taken as that
+RAY_OFFSET = 1500 * 2.0**-24  # Mitsuba starts a ray leaving a surface (1 + max |coordinate|) times this off it
+UNDERGROUND_CELLS = 0.01
 
 
 @dataclasses.dataclass
@@ -65,32 +69,83 @@ class SurfaceLayout:
 
 
 def validate(radius_m: float, cell_size_m, height_agl_m) -> tuple[float, float]:
-    """Check the measurement grid arguments; errors name the field and its range."""
+    """Check the measurement grid arguments; errors name the field and its range.
+
+    The cell size must divide the square's side into whole cells (to ``CELL_TOLERANCE``
+    relative), so that the raster covers the scene exactly; it is returned as side / cells.
+    """
     try:
         cell, height = float(cell_size_m), float(height_agl_m)
     except (TypeError, ValueError):
         raise InvalidSpecError("cell_size", "cell_size and height must be numbers") from None
-    finest = 2 * radius_m / np.sqrt(MAX_CELLS)
-    if not np.isfinite(cell) or not finest <= cell <= 2 * radius_m:
-        raise InvalidSpecError("cell_size", f"must be in [{finest:.3g}, {2 * radius_m:g}] m for radius {radius_m:g} m, got {cell_size_m!r}")
-    if not np.isfinite(height) or not 0.0 <= height <= 1000.0:
-        raise InvalidSpecError("height", f"must be in [0, 1000] m above ground, got {height_agl_m!r}")
-    return cell, height
+    side = 2 * radius_m
+    finest = side / np.sqrt(MAX_CELLS)
+    if not np.isfinite(cell) or not finest <= cell <= side:
+        raise InvalidSpecError("cell_size", f"must be in [{finest:.3g}, {side:g}] m for radius {radius_m:g} m, got {cell_size_m!r}")
+    cells = side / cell
+    if abs(cells - round(cells)) > CELL_TOLERANCE * round(cells):
+        nearest = " or ".join(f"{side / k:.9g} m ({k} cells)" for k in (math.floor(cells), math.ceil(cells)))
+        raise InvalidSpecError(
+            "cell_size", f"must divide the square's side of {side:g} m into whole cells, so that the raster covers "
+            f"the scene exactly; the nearest such sizes are {nearest}, got {cell_size_m!r}"
+        )
+    if not np.isfinite(height) or not 0 < height <= 1000.0:
+        raise InvalidSpecError("height", f"must be in (0, 1000] m above ground, got {height_agl_m!r}")
+    return side / round(cells), height
+
+
+def lowest_height(extent_m: float, rise_m: np.ndarray) -> float:
+    """The lowest receiver height of a surface draped over the ground sampled at the cell vertices, in whole cm.
+
+    Twice Mitsuba's ray offset at the scene's largest coordinate ``extent_m``: rays reflected off
+    the ground start that far from it, so a surface nearer to it misses them (on flat ground, at
+    radius 250 m, 1 cm is 0.7 dB below two-ray). And at least the height by which the ground
+    between the vertices rises above the surface's own ground (``rise_m``, at the cell centres
+    outside buildings) in ``UNDERGROUND_CELLS`` of the cells: lower, more receivers lie underground.
+    """
+    rise = float(np.quantile(rise_m, 1 - UNDERGROUND_CELLS)) if rise_m.size else 0.0
+    return math.ceil(100 * max(2 * RAY_OFFSET * (1 + extent_m), rise)) / 100
+
+
+def building_volumes(directory: Path, frame: SceneFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(footprints in the scene frame, base_z_m, top_z_m) of the exported buildings, one entry each."""
+    features = json.loads((directory / "buildings.geojson").read_text())["features"]
+    footprints = np.array([to_local(shapely.geometry.shape(f["geometry"]), frame) for f in features], dtype=object)
+    base, top = (np.array([f["properties"][k] for f in features], dtype=float) for k in ("base_z_m", "top_z_m"))
+    return footprints, base, top
 
 
 def building_footprints(directory: Path, frame: SceneFrame):
     """The union of the exported footprints in the scene frame (empty when there are none)."""
-    features = json.loads((directory / "buildings.geojson").read_text())["features"]
-    shapes = [to_local(shapely.geometry.shape(f["geometry"]), frame) for f in features]
-    return shapely.union_all(shapes) if shapes else shapely.Polygon()
+    footprints, _, _ = building_volumes(directory, frame)
+    return shapely.union_all(footprints) if len(footprints) else shapely.Polygon()
 
 
-def in_building_cells(grid: Grid, footprints) -> np.ndarray:
-    """True for each cell whose centre lies inside a building footprint."""
-    if footprints.is_empty:
-        return np.zeros(grid.cells**2, dtype=bool)
+def in_building_cells(grid: Grid, receiver_z_m: np.ndarray, buildings) -> np.ndarray:
+    """True for each cell whose receiver point (its centre, at ``receiver_z_m``) lies inside a building.
+
+    ``buildings`` is :func:`building_volumes`: inside means within a footprint and between its
+    base_z_m and top_z_m. Each footprint is tested only at the centres in its bounding box.
+    """
+    footprints, base, top = buildings
+    n = grid.cells
+    axis = grid.axis_m()[:-1] + grid.spacing_m / 2
+    bounds = shapely.bounds(footprints).reshape(-1, 4)
+    c0, r0 = np.searchsorted(axis, bounds[:, :2]).T
+    c1, r1 = np.searchsorted(axis, bounds[:, 2:], side="right").T
+    width = np.maximum(c1 - c0, 0)
+    sizes = width * np.maximum(r1 - r0, 0)
+    owner = np.repeat(np.arange(len(footprints)), sizes)  # each centre of each box, row by row
+    k = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    rows, cols = r0[owner] + k // width[owner], c0[owner] + k % width[owner]
+    z = receiver_z_m[rows * n + cols]
+    between = (base[owner] < z) & (z < top[owner])
+    owner, rows, cols = owner[between], rows[between], cols[between]
     shapely.prepare(footprints)
-    return shapely.contains_xy(footprints, *grid.cell_centres())
+    inside = shapely.contains_xy(footprints[owner], axis[cols], axis[rows])
+    result = np.zeros(n * n, dtype=bool)
+    result[rows[inside] * n + cols[inside]] = True
+    return result
 
 
 def store(directory: Path, layout: SurfaceLayout, mesh: Mesh) -> Path:

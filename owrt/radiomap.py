@@ -16,16 +16,23 @@ from pyproj import CRS, Transformer
 
 import owrt
 from owrt import measurement, rt
+from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.writer import replace_atomically
 
 UNITS = {"path_gain": "dB", "rss": "dBm", "sinr": "dB"}
+MAX_PIXELS_PER_CELL = 16  # reprojected: about 4 pixels a cell at any rotation; more means a torn or distorted square
+REPROJECT_ROWS = 256
 PERCENTILES = (5, 25, 50, 75, 95)
 
 
 @dataclasses.dataclass
 class Raster:
-    """Bands (one per transmitter, then the strongest) x rows (south to north) x columns."""
+    """Bands (one per transmitter, then the strongest) x rows (south to north) x columns.
+
+    ``sigma_db`` holds, band for band, the uncertainty of each value in dB (ray-lattice noise:
+    :func:`owrt.rt.radio_map_sigma` by the delta method), or None for a map of one lattice.
+    """
 
     values_db: np.ndarray
     band_names: list[str]
@@ -33,6 +40,7 @@ class Raster:
     layout: measurement.SurfaceLayout
     frame: SceneFrame
     tags: dict
+    sigma_db: np.ndarray | None = None
 
     @property
     def units(self) -> str:
@@ -55,8 +63,12 @@ def scene_crs(frame: SceneFrame) -> CRS:
 
 
 def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
-    """The radio map of ``scene`` as a :class:`Raster` of ``metric`` in dB (dBm for RSS)."""
+    """The radio map of ``scene`` as a :class:`Raster` of ``metric`` in dB (dBm for RSS).
+
+    The standard error in dB is that of the path gain (for SINR: of the serving signal alone).
+    """
     values = rt.radio_map_values(radio_map, metric)
+    gain, gain_sigma = rt.radio_map_values(radio_map, "path_gain"), rt.radio_map_sigma(radio_map)
     directory = rt.scene_path(scene)
     layout, mesh = measurement.load(directory, rt.surface_name(radio_map))
     area = np.linalg.norm(mesh.face_normals(), axis=1) / 2
@@ -67,6 +79,16 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         db = 10 * np.log10(np.where(bands > 0, bands, np.nan)) + (30.0 if metric == "rss" else 0.0)
     db[:, layout.in_building] = np.nan
     cells = layout.cells
+    sigma = None
+    if gain_sigma is not None:
+        cell_gain = (gain[:, 0::2] * a0 + gain[:, 1::2] * a1) / (a0 + a1)
+        cell_sigma = np.hypot(gain_sigma[:, 0::2] * a0, gain_sigma[:, 1::2] * a1) / (a0 + a1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            relative = np.where(cell_gain > 0, cell_sigma / cell_gain, np.nan)
+        strongest = np.take_along_axis(relative, np.argmax(per_cell, axis=0)[None], 0)
+        sigma = 10 / np.log(10) * np.concatenate([relative, strongest])
+        sigma[np.isnan(db)] = np.nan
+        sigma = sigma.reshape(len(bands), cells, cells).astype(np.float32)
     txs = rt.transmitters(scene)
     info = rt.scene_info(scene)
     tags = {
@@ -74,12 +96,14 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         "transmitters": json.dumps(txs, sort_keys=True), **rt.radio_map_run(radio_map),
     }
     return Raster(db.reshape(len(bands), cells, cells).astype(np.float32), [t["name"] for t in txs] + ["strongest"],
-                  metric, layout, rt.scene_frame(scene), tags)
+                  metric, layout, rt.scene_frame(scene), tags, sigma)
 
 
 def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | None = None) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
-    transmitter plus the strongest, in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326").
+    transmitter plus the strongest, then (for a map of several lattices) the same bands' sigma in
+    dB named "<band> sigma", in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326", by
+    nearest neighbour with every cell keeping at least one pixel: see :func:`_reproject`).
     """
     import rasterio
     import rasterio.shutil
@@ -89,11 +113,16 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
     data = raster(scene, radio_map, metric)
     west, south, east, north = data.bounds_m
     cell = data.layout.cell_size_m
-    array = data.values_db[:, ::-1, :]  # rows north to south
+    names, units = data.band_names, [data.units] * len(data.band_names)
+    array = data.values_db
+    if data.sigma_db is not None:
+        names, units = names + [f"{n} sigma" for n in names], units + ["dB"] * len(names)
+        array = np.concatenate([array, data.sigma_db])
+    array = array[:, ::-1, :]  # rows north to south
     source_crs = rasterio.crs.CRS.from_wkt(scene_crs(data.frame).to_wkt())
     transform = from_origin(west, north, cell, cell)
     if crs is not None:
-        array, transform, source_crs = _reproject(array, transform, source_crs, data.bounds_m, crs)
+        array, transform, source_crs = _reproject(array, data.layout, data.frame, crs)
     profile = {
         "driver": "GTiff", "width": array.shape[2], "height": array.shape[1], "count": array.shape[0],
         "dtype": "float32", "crs": source_crs, "transform": transform, "nodata": float("nan"),
@@ -104,32 +133,59 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
             with memory.open(**profile) as dataset:
                 dataset.write(array)
                 dataset.update_tags(**{k: str(v) for k, v in sorted(data.tags.items())})
-                for band, name in enumerate(data.band_names, start=1):
+                for band, (name, unit) in enumerate(zip(names, units), start=1):
                     dataset.set_band_description(band, name)
-                    dataset.set_band_unit(band, data.units)
+                    dataset.set_band_unit(band, unit)
             with memory.open() as dataset:
                 rasterio.shutil.copy(dataset, str(target), driver="COG", COMPRESS="DEFLATE", PREDICTOR="3", BLOCKSIZE=256)
 
     return replace_atomically(Path(path), write)
 
 
-def _reproject(array, transform, source_crs, bounds_m, crs: str):
-    import rasterio
-    from rasterio.warp import Resampling, calculate_default_transform, reproject
+def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: SceneFrame, crs: str):
+    """``array`` (bands x rows north to south) onto a north-up grid in ``crs`` by nearest neighbour.
 
-    target = rasterio.crs.CRS.from_user_input(crs)
-    new_transform, width, height = calculate_default_transform(
-        source_crs, target, array.shape[2], array.shape[1], *bounds_m
-    )
-    out = np.full((array.shape[0], height, width), np.nan, dtype=np.float32)
-    for band in range(array.shape[0]):
-        reproject(array[band], out[band], src_transform=transform, src_crs=source_crs, src_nodata=np.nan,
-                  dst_transform=new_transform, dst_crs=target, dst_nodata=np.nan, resampling=Resampling.nearest)
-    return out, new_transform, target
+    Each pixel copies the value of the cell its centre falls in (NaN outside the square). Pixels
+    are half the smallest extent of a cell along each axis of ``crs``: a square, however rotated,
+    holds an axis-aligned square of half its bounding box, so every cell keeps a pixel centre.
+    A square that does not map onto one such grid (across the antimeridian) is refused.
+    """
+    import rasterio
+    from rasterio.errors import CRSError
+    from rasterio.transform import from_origin
+
+    try:
+        target = rasterio.crs.CRS.from_user_input(crs)
+    except CRSError as error:
+        raise InvalidSpecError("crs", f"{crs!r} is not a CRS that PROJ knows: {error}") from None
+    scene, destination = scene_crs(frame), CRS.from_wkt(target.to_wkt())
+    grid, n = layout.grid(), layout.cells
+    x, y = Transformer.from_crs(scene, destination, always_xy=True).transform(*np.meshgrid(grid.axis_m(), grid.axis_m()))
+    pixel_x, pixel_y = (np.ptp([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], axis=0).min() / 2 for a in (x, y))
+    west, north = x.min(), y.max()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        width, height = np.ceil((x.max() - west) / pixel_x), np.ceil((north - y.min()) / pixel_y)
+    if not np.isfinite(width * height) or width * height > MAX_PIXELS_PER_CELL * n * n:
+        raise InvalidSpecError(
+            "crs", f"the scene square does not map onto one north-up grid in {crs} (it crosses the antimeridian or "
+            "an edge of that CRS, or is too distorted there); write the GeoTIFF in the scene CRS (crs=None)"
+        )
+    width, height = int(width), int(height)
+    to_scene = Transformer.from_crs(destination, scene, always_xy=True)
+    out = np.full((len(array), height, width), np.nan, dtype=np.float32)
+    columns = west + (np.arange(width) + 0.5) * pixel_x
+    for top in range(0, height, REPROJECT_ROWS):
+        rows = north - (np.arange(top, min(top + REPROJECT_ROWS, height)) + 0.5) * pixel_y
+        east, northing = to_scene.transform(*np.meshgrid(columns, rows))
+        j = np.floor((east - grid.origin_m) / grid.spacing_m)
+        i = n - 1 - np.floor((northing - grid.origin_m) / grid.spacing_m)  # array rows run north to south
+        inside = (0 <= i) & (i < n) & (0 <= j) & (j < n)
+        out[:, top:top + len(rows)][:, inside] = array[:, i[inside].astype(int), j[inside].astype(int)]
+    return out, from_origin(west, north, pixel_x, pixel_y), target
 
 
 def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
-    """(west, south, east, north) in degrees enclosing the raster."""
+    """(west, south, east, north) in degrees enclosing the raster; across the antimeridian west > east (as a GeoJSON bbox)."""
     data_layout, _ = measurement.load(rt.scene_path(scene), rt.surface_name(radio_map))
     grid = data_layout.grid()
     edge = grid.axis_m()
@@ -137,7 +193,9 @@ def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
     xs = np.concatenate([edge, np.full_like(edge, edge[-1]), edge, np.full_like(edge, edge[0])])
     ys = np.concatenate([np.full_like(edge, edge[0]), edge, np.full_like(edge, edge[-1]), edge])
     lon, lat, _ = frame.to_geographic(xs, ys)
-    return float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())
+    lon = (lon - frame.longitude + 180) % 360 - 180  # from the centre: continuous across the antimeridian
+    west, east = ((frame.longitude + a + 180) % 360 - 180 for a in (lon.min(), lon.max()))
+    return float(west), float(lat.min()), float(east), float(lat.max())
 
 
 def statistics(scene, radio_map, metric: str = "path_gain") -> dict:

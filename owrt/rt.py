@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 import weakref
 from pathlib import Path
 
 import numpy as np
 
 from owrt.compile import Progress, compile_scene
-from owrt.errors import GeometryError, InvalidSpecError, SolverError
+from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
 from owrt.spec import make_spec
 
+LATTICES = 8
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
@@ -192,8 +194,10 @@ def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
     """A ``mi.Mesh`` draped ``height`` metres above the modelled ground, for RadioMapSolver.
 
     The layout is that of :mod:`owrt.measurement` (rows south to north, cell k owns triangles
-    2k and 2k + 1); the mesh and a JSON sidecar stating the layout and the cells inside
-    building footprints are stored in the scene's ``measurement/`` folder.
+    2k and 2k + 1); the mesh and a JSON sidecar stating the layout and the cells whose receiver
+    point (the centre, ``height`` above the ground there) lies inside a building are stored in
+    the scene's ``measurement/`` folder. A height below :func:`owrt.measurement.lowest_height`
+    for this scene and cell size is refused.
     """
     from owrt import measurement
 
@@ -204,11 +208,21 @@ def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
     east, north = grid.vertex_coordinates()
     limit = frame.radius_m
     ground = terrain_elevation(scene, np.clip(east, -limit, limit), np.clip(north, -limit, limit))
-    grid.heights_m = (ground + height).reshape(grid.heights_m.shape)
-    layout = measurement.SurfaceLayout(
-        frame.radius_m, cell_size, height,
-        measurement.in_building_cells(grid, measurement.building_footprints(directory, frame)),
-    )
+    grid.heights_m = ground.reshape(grid.heights_m.shape)
+    centres = grid.cell_centres()
+    centre_ground = terrain_elevation(scene, *centres)
+    in_building = measurement.in_building_cells(grid, centre_ground + height, measurement.building_volumes(directory, frame))
+    extent = max(limit, float(np.abs(ground).max()))
+    lowest = measurement.lowest_height(extent, (centre_ground - grid.height_at(*centres))[~in_building])
+    if height < lowest:
+        raise InvalidSpecError(
+            "height", f"must be in [{lowest:g}, 1000] m above the ground for this scene at cell_size {cell_size:g} m, "
+            f"got {height:g}: lower, the surface misses the rays reflected off the ground (Mitsuba's ray offset) "
+            f"or the ground between the cell vertices rises above more than "
+            f"{measurement.UNDERGROUND_CELLS:.0%} of the receivers (a smaller cell_size follows it closer)"
+        )
+    grid.heights_m = grid.heights_m + height
+    layout = measurement.SurfaceLayout(frame.radius_m, cell_size, height, in_building)
     mesh = grid.mesh()
     measurement.store(directory, layout, mesh)
     return _mitsuba_mesh(MEASUREMENT_PREFIX + layout.name, mesh)
@@ -249,64 +263,147 @@ def check_frequency(scene, frequency_hz: float) -> None:
 def compute_radio_map(
     scene, *, frequency_hz: float, cell_size: float, height: float = 1.5,
     samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, deterministic: bool = True,
-    **solver_options,
+    diffraction: bool = True, lattices: int = LATTICES, **solver_options,
 ):
     """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
 
     Checks the frequency against every material first, sets ``scene.frequency``, and records
-    the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``.
+    the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``,
+    holding the mean path gain.
+
+    The ``samples_per_tx`` rays are split over ``lattices`` ray lattices of different sizes
+    (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
+    their ray-weighted mean and :func:`radio_map_sigma` gives its uncertainty per cell.
+    A warning states the expected direct rays per cell when the median outdoor cell gets fewer
+    than one (such cells are missed or over-counted).
+
+    ``diffraction`` (first order, on by default) uses :mod:`owrt.mesh_diffraction`'s
+    corrected solver; where the installed sionna-rt is not the code it was checked against,
+    diffraction is refused.
 
     With ``deterministic`` (the default) the LLVM variant solves on one thread: the same seed
     then gives bit-identical values. Several threads add ray contributions to a cell in a varying
-    order, which changes the last bits (about 1e-6 relative) and costs reproducibility for
-    about half the solve time on two cores. CUDA atomics are never ordered.
-
-    ``diffraction=True`` is refused: Sionna RT 2.2 evaluates diffraction only for planar radio
-    maps (tests/integration/test_diffraction.py watches for that to change).
+    order, which changes the last bits (about 1e-6 relative) and, with diffraction, which wedges
+    Sionna's first-bounce hash table keeps (whole dB in places); they take about half the solve
+    time on two cores. CUDA atomics are never ordered.
     """
     import drjit as dr
     import sionna.rt
 
+    from owrt import measurement, mesh_diffraction
+
     check_frequency(scene, frequency_hz)
-    if solver_options.get("diffraction"):
+    if not isinstance(diffraction, bool):
+        raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
+    solver = mesh_diffraction.solver() if diffraction else sionna.rt.RadioMapSolver()
+    if solver is None:
         raise InvalidSpecError(
-            "diffraction", "Sionna RT 2.2's RadioMapSolver adds no diffracted field on a terrain-following "
-            "(mesh) measurement surface, so a map with diffraction=True would silently lack it; "
-            "use sionna.rt.PathSolver(diffraction=True) for points"
+            "diffraction", f"sionna-rt {_sionna_version()} is not the version whose mesh-surface diffraction owrt "
+            "checked and corrects (owrt.mesh_diffraction.CHECKED_SOURCES); pass diffraction=False"
         )
     if not scene.transmitters:
         raise InvalidSpecError("transmitters", "the scene has no transmitter")
-    for field, value, low in (("samples_per_tx", samples_per_tx, 1), ("max_depth", max_depth, 0), ("seed", seed, 0)):
-        if not isinstance(value, (int, np.integer)) or value < low:
+    for field, value, low in (("samples_per_tx", samples_per_tx, 1), ("max_depth", max_depth, 0), ("seed", seed, 0),
+                              ("lattices", lattices, 1)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
+    rays = lattice_sizes(int(samples_per_tx), int(lattices))
+    cell_size, _ = measurement.validate(scene_frame(scene).radius_m, cell_size, height)  # side / cells, as stored
     scene.frequency = float(frequency_hz)
     surface = measurement_surface(scene, cell_size=cell_size, height=height)
+    expected = _expected_direct_rays(scene, surface, int(samples_per_tx))
+    if expected["median"] < 1:
+        warnings.warn(
+            f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {expected['median']:.2g} direct rays "
+            f"(the farthest {expected['min']:.2g}); below one a cell is missed or over-counted by the inverse. "
+            f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(expected['median'], 1e-12)))} or a larger cell_size",
+            OwrtWarning, stacklevel=2,
+        )
+    gains = []
     threads = dr.thread_count()
     try:
         if deterministic:
             dr.set_thread_count(1)
-        radio_map = sionna.rt.RadioMapSolver()(
-            scene, measurement_surface=surface, samples_per_tx=int(samples_per_tx), max_depth=int(max_depth),
-            seed=int(seed), **solver_options,
-        )
-        path_gain = np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True)
+        for k, n in enumerate(rays):
+            radio_map = solver(
+                scene, measurement_surface=surface, samples_per_tx=n, max_depth=int(max_depth),
+                seed=int(seed) + k, diffraction=diffraction, **solver_options,
+            )
+            gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
     finally:
         dr.set_thread_count(threads)
+    weights = np.array(rays, float)[:, None, None] / sum(rays)
+    path_gain = np.sum(weights * np.array(gains), axis=0)
+    sigma = None
+    if len(rays) > 1:  # each lattice's variance ~ c / n_k: c from the spread, the mean's variance c / N
+        from scipy.stats import t
+
+        spread = np.sum(np.array(rays, float)[:, None, None] * (np.array(gains) - path_gain) ** 2, axis=0)
+        widening = t.ppf(0.975, len(rays) - 1) / t.ppf(0.975, np.inf)  # +-2 sigma: 95 % with K lattices
+        sigma = np.sqrt(spread / (len(rays) - 1) / sum(rays)) * widening
+        radio_map._pathgain_map = mi_tensor(path_gain)  # Sionna's own view holds the mean too
     _radio_map_runs[radio_map] = {
         "settings": {
             "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
             "seed": int(seed), "cell_size_m": float(cell_size), "height_agl_m": float(height),
-            "deterministic": bool(deterministic),
+            "deterministic": bool(deterministic), "diffraction": diffraction, "lattices": len(rays),
+            "lattice_rays": json.dumps(rays), "expected_direct_rays_median_cell": round(expected["median"], 3),
+            "mesh_diffraction_fix": mesh_diffraction.source_sha256()[:16] if diffraction else "none",
             **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
         },
         # Snapshots taken now: Sionna's own scene.render(rm_metric="rss") scales the stored path
         # gain in place when a transmitter has 30 dBm (RSS = path gain x 1 W aliases the buffer).
         "path_gain": path_gain,
+        "path_gain_sigma": sigma,
         "tx_power_w": np.array([10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10)
                                 for tx in scene.transmitters.values()]),
         "noise_w": float(np.asarray(scene.thermal_noise_power).ravel()[0]),
     }
     return radio_map
+
+
+def lattice_sizes(samples_per_tx: int, lattices: int) -> list[int]:
+    """Ray counts of ``lattices`` distinct lattices, 5 % apart, summing to ``samples_per_tx``."""
+    steps = 1 + 0.05 * (np.arange(lattices) - (lattices - 1) / 2)
+    sizes = np.maximum(np.round(samples_per_tx / lattices * steps), 1).astype(int)
+    sizes[-1] += samples_per_tx - sizes.sum()
+    if len(set(sizes.tolist())) < lattices or sizes.min() < 1:
+        raise InvalidSpecError("lattices", f"{lattices} distinct lattices need more than {samples_per_tx} rays "
+                                           f"(at least {40 * lattices})")
+    return sizes.tolist()
+
+
+def _expected_direct_rays(scene, surface, samples_per_tx: int) -> dict:
+    """Direct rays the lattice puts into each outdoor cell (solid angle x rays / 4 pi), for the
+    nearest transmitter: median and minimum over the cells."""
+    from owrt import measurement
+
+    vertices = np.asarray(surface.vertex_positions_buffer(), dtype=float).reshape(-1, 3)
+    faces = np.asarray(surface.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+    corners = vertices[faces]
+    centre = corners.mean(axis=1)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2  # area x unit normal
+    best = np.zeros(len(faces) // 2)
+    for tx in transmitters(scene):
+        offset = centre - np.array(tx["position_m"])
+        distance = np.linalg.norm(offset, axis=1)
+        solid_angle = np.abs(np.sum(normal * offset, axis=1)) / np.maximum(distance, 1e-9) ** 3
+        best = np.maximum(best, (solid_angle[0::2] + solid_angle[1::2]) * samples_per_tx / (4 * np.pi))
+    layout, _ = measurement.load(scene_path(scene), surface.id().removeprefix(MEASUREMENT_PREFIX))
+    outdoor = best[~layout.in_building] if (~layout.in_building).any() else best
+    return {"median": float(np.median(outdoor)), "min": float(outdoor.min())}
+
+
+def mi_tensor(values: np.ndarray):
+    import mitsuba as mi
+
+    return mi.TensorXf(values.astype(np.float32))
+
+
+def _sionna_version() -> str:
+    from importlib.metadata import version
+
+    return version("sionna-rt")
 
 
 def radio_map_run(radio_map) -> dict:
@@ -332,6 +429,15 @@ def radio_map_values(radio_map, metric: str) -> np.ndarray:
     if metric == "rss":
         return rss
     return rss / (rss.sum(axis=0, keepdims=True) - rss + run["noise_w"])
+
+
+def radio_map_sigma(radio_map) -> np.ndarray | None:
+    """The path gain's uncertainty per [transmitter, triangle] (linear): the standard error of the
+    mean over the ray lattices :func:`compute_radio_map` used, widened by the Student-t factor
+    t(0.975, K - 1) / 1.96 so that +-2 sigma is a 95 % interval with K lattices. None for one
+    lattice or a map solved elsewhere."""
+    sigma = _radio_map_runs.get(radio_map, {}).get("path_gain_sigma")
+    return None if sigma is None else sigma.copy()
 
 
 def surface_name(radio_map) -> str:

@@ -1,4 +1,6 @@
-"""Write docs/tutorial.ipynb from docs/tutorial.py ("# %%" cells; "# %% [markdown]" for prose)."""
+"""Write docs/tutorial.ipynb from docs/tutorial.py ("# %%" cells; "# %% [markdown]" for prose).
+
+Cell ids (nbformat 4.5) are their positions, cell-00, cell-01, ...: the same on every regeneration."""
 
 from __future__ import annotations
 
@@ -17,10 +19,11 @@ def notebook(source: str) -> dict:
         lines = body.strip("\n").splitlines()
         if header.strip() == "[markdown]":
             text = [line[2:] if line.startswith("# ") else line.lstrip("#") for line in lines]
-            cells.append({"cell_type": "markdown", "metadata": {}, "source": _lines(text)})
+            cells.append({"cell_type": "markdown", "id": f"cell-{len(cells):02d}", "metadata": {},
+                          "source": _lines(text)})
         else:
-            cells.append({"cell_type": "code", "execution_count": None, "metadata": {}, "outputs": [],
-                          "source": _lines(lines)})
+            cells.append({"cell_type": "code", "execution_count": None, "id": f"cell-{len(cells):02d}",
+                          "metadata": {}, "outputs": [], "source": _lines(lines)})
     return {
         "cells": cells,
         "metadata": {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},

@@ -14,6 +14,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import owrt
+from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
 from service.jobs import Jobs
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
@@ -141,6 +142,7 @@ def create_app(settings: Settings) -> FastAPI:
         scene = find(body.scene_id, "scene")
         if scene["status"] != "succeeded":
             raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
+        measurement.validate(scene["request"]["radius_m"], body.cell_size, body.rx_height)  # 422 now, not in the worker
         cells = math.ceil(2 * scene["request"]["radius_m"] / body.cell_size) ** 2
         limits = (("cell_size", cells, settings.max_cells, "cells"),
                   ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),

@@ -48,10 +48,12 @@ class RadioMapRequest(BaseModel):
     transmitters: list[Transmitter] = Field(min_length=1)
     frequency_hz: float = Field(gt=0, le=1e12)
     cell_size: float = Field(default=5.0, gt=0)
-    rx_height: float = Field(default=1.5, ge=0, le=1000)
+    rx_height: float = Field(default=1.5, gt=0, le=1000)
     samples_per_tx: int = Field(default=10**6, ge=1)
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)
+    diffraction: bool = Field(default=True, description="first-order diffraction: fills the shadows, about 3x the solve")
+    lattices: int = Field(default=8, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)")
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 

@@ -1,4 +1,4 @@
-"""A single knife edge against ITU-R P.526 (section 4.1), and what diffraction radio maps lack.
+"""A single knife edge against ITU-R P.526 (section 4.1), through PathSolver and the radio map; mesh diffraction.
 
 A vertical half-plane screen (x = 0, top edge 22 m, 380 m wide, reaching 400 m down) between a
 transmitter 60 m west at 20 m and receivers east of it, 3.5 GHz, no ground. The screen is a
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.special import fresnel
 
-from owrt import rt
+from owrt import mesh_diffraction, rt
 from owrt.compile import compile_scene
 from owrt.errors import InvalidSpecError
 from owrt.geometry.mesh import Mesh
@@ -77,21 +77,119 @@ def test_knife_edge_matches_p526(screened):
     assert np.all(np.abs(gain_db - 20 * np.log10(WAVELENGTH_M / (4 * np.pi * np.linalg.norm(rx - TX, axis=1))))[nu > 1] > 13)
 
 
-def test_diffraction_maps_are_refused_because_mesh_surfaces_get_none(screened):
-    """Sionna RT 2.2 adds diffraction to planar maps only; when this fails, lift owrt's refusal."""
+def knife_edge_oracle_db(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P.526 eq. (30) at 3D points: the edge point is where the path over the edge (x = 0, z = 22 m)
+    is shortest (it divides y in the ratio of the x distances); nu from the path difference."""
+    edge_y = TX[1] + (points[:, 1] - TX[1]) * -TX[0] / (points[:, 0] - TX[0])
+    edge = np.column_stack([np.zeros(len(points)), edge_y, np.full(len(points), EDGE_Z_M)])
+    d = np.linalg.norm(points - TX, axis=1)
+    excess = np.linalg.norm(edge - TX, axis=1) + np.linalg.norm(points - edge, axis=1) - d
+    nu = np.sqrt(4 * excess / WAVELENGTH_M)  # every cell east of the screen below the edge line: shadow
+    s, c = fresnel(nu)
+    j_db = -20 * np.log10(np.sqrt((1 - c - s) ** 2 + (c - s) ** 2) / 2)
+    return 20 * np.log10(WAVELENGTH_M / (4 * np.pi * d)) - j_db, nu
+
+
+def test_knife_edge_through_the_radio_map(screened):
+    """The radio map's diffracted field in the screen's shadow against P.526. Only the diffracted
+    path reaches a shadow cell, so the incoherent map and the oracle measure the same power.
+
+    Sionna's diffraction estimator is Monte Carlo (points on the edges, directions on the Keller
+    cone): at 1e7 rays on 20 m cells its noise is the larger error. Measured here (4 lattices): median 0.51 dB,
+    p90 1.12, max 3.9 dB, power-weighted bias -0.35 dB; Sionna's planar map on the same cells
+    0.57 / 1.17 / 2.2 dB. 96-98 % of the cells lie within 2 sigma of their band plus the 0.8 dB
+    that UTD and Kirchhoff differ by at these nu (test_knife_edge_matches_p526).
+    """
+    from owrt import radiomap
+
+    radio_map = rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=20.0, height=15.0,
+                                     samples_per_tx=10**7, max_depth=1, diffraction=True, edge_diffraction=True,
+                                     specular_reflection=False, refraction=False)
+    data = radiomap.raster(screened, radio_map)
+    x, y = data.layout.grid().cell_centres()
+    shadow = (x > 20) & (np.abs(y) < 100)  # away from the screen's side edges at y = +-190 m
+    oracle_db, nu = knife_edge_oracle_db(np.column_stack([x, y, np.full(len(x), 15.0)])[shadow])
+    got_db = data.values_db[0].ravel()[shadow]
+    sigma_db = data.sigma_db[0].ravel()[shadow]
+    assert np.isfinite(got_db).all(), "every shadow cell gets the diffracted field"
+    assert nu.min() > 0.5 and nu.max() > 2.5, "the shadow from near the boundary to deep"
+    error = np.abs(got_db - oracle_db)
+    bias_db = 10 * np.log10(np.mean(10 ** (got_db / 10)) / np.mean(10 ** (oracle_db / 10)))
+    assert abs(bias_db) < 0.6, bias_db
+    assert np.median(error) < 1.0 and np.percentile(error, 90) < 1.5, (np.median(error), np.percentile(error, 90))
+    assert np.mean(error <= 2 * sigma_db + 0.8) >= 0.9, np.mean(error <= 2 * sigma_db + 0.8)
+    # the oracle discriminates: free space over the direct path is J(nu) >= 11 dB above every shadow cell
+    d = np.linalg.norm(np.column_stack([x, y, np.full(len(x), 15.0)])[shadow] - TX, axis=1)
+    assert np.all(20 * np.log10(WAVELENGTH_M / (4 * np.pi * d)) - got_db > 8)
+
+
+def test_stock_sionna_still_loses_mesh_diffraction(screened):
+    """Upstream watch: sionna-rt's own RadioMapSolver adds no diffracted field behind the screen on a
+    mesh surface (docs/sionna-mesh-diffraction-bug.md). When this fails, upstream has fixed it:
+    drop owrt.mesh_diffraction."""
     import sionna.rt
 
-    with pytest.raises(InvalidSpecError) as caught:
-        rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=5.0, samples_per_tx=1000, diffraction=True)
-    assert caught.value.field == "diffraction"
     options = dict(samples_per_tx=10**6, max_depth=1, los=True, specular_reflection=False, refraction=False,
                    diffraction=True, edge_diffraction=True)
     planar = sionna.rt.RadioMapSolver()(screened, center=[100, 0, 15], size=[160, 160], cell_size=[5, 5],
                                         orientation=[0, 0, 0], **options)
     surface = rt.measurement_surface(screened, cell_size=5.0, height=15.0)
-    mesh = sionna.rt.RadioMapSolver()(screened, measurement_surface=surface, **options)
     east = np.asarray(surface.vertex_positions_buffer()).reshape(-1, 3)[:, 0]
-    cell_east = east[np.asarray(surface.faces_buffer()).reshape(-1, 3)].mean(axis=1)
-    shadow = cell_east > 20
+    shadow = east[np.asarray(surface.faces_buffer()).reshape(-1, 3)].mean(axis=1) > 20
+    stock = sionna.rt.RadioMapSolver()(screened, measurement_surface=surface, **options)
+    fixed = mesh_diffraction.solver()(screened, measurement_surface=surface, **options)
     assert (np.asarray(planar.path_gain.numpy())[0] > 0).mean() > 0.9, "planar maps see the diffracted field"
-    assert not (np.asarray(mesh.path_gain.numpy())[0][shadow] > 0).any(), "mesh maps get none behind the screen"
+    assert not (np.asarray(stock.path_gain.numpy())[0][shadow] > 0).any(), "stock mesh maps get none behind the screen"
+    assert (np.asarray(fixed.path_gain.numpy())[0][shadow] > 0).mean() > 0.75  # measured 84 % of the triangles
+
+
+def test_other_sionna_sources_are_refused(screened, monkeypatch):
+    """The correction applies only to the source it was checked on; anything else refuses diffraction."""
+    monkeypatch.setattr(mesh_diffraction, "CHECKED_SOURCES", {"2.2.0": "0" * 64})
+    monkeypatch.setattr(mesh_diffraction, "_fixed", {})
+    assert mesh_diffraction.solver() is None
+    with pytest.raises(InvalidSpecError) as caught:
+        rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=10.0, samples_per_tx=1000, diffraction=True)
+    assert caught.value.field == "diffraction"
+    rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=10.0, samples_per_tx=1000, diffraction=False)
+
+
+@pytest.fixture(scope="module")
+def flat_monaco(tmp_path_factory):
+    """Monaco's real buildings on flat ground, a transmitter 20 m up: Sionna's planar map applies."""
+    from tests.conftest import data_file, MONACO
+
+    spec = make_spec(**MONACO, buildings=data_file("monaco/monaco-latest.osm.pbf"), terrain="flat")
+    scene = rt.load_scene(compile_scene(spec, cache_dir=tmp_path_factory.mktemp("flat")).path)
+    rt.add_transmitter(scene, "tx", latitude=43.7365, longitude=7.4200, height_agl=20.0)
+    return scene
+
+
+def test_mesh_diffraction_matches_planar_on_flat_monaco(flat_monaco):
+    """On flat ground the terrain-following surface is a plane, where Sionna's planar map already
+    diffracts: owrt's map must cover the cells the planar map reaches, with the same values."""
+    import drjit as dr
+    import sionna.rt
+
+    from owrt import radiomap
+
+    options = dict(samples_per_tx=10**6, max_depth=1, seed=1, diffraction=True)
+    data = radiomap.raster(flat_monaco, rt.compute_radio_map(
+        flat_monaco, frequency_hz=3.5e9, cell_size=5.0, height=1.5, lattices=1, **options))
+    mesh, outdoor = data.values_db[0].ravel(), ~data.layout.in_building
+    threads = dr.thread_count()
+    dr.set_thread_count(1)  # as compute_radio_map(deterministic=True): Sionna's diffraction depends on it
+    try:
+        planar = sionna.rt.RadioMapSolver()(flat_monaco, center=[0, 0, 1.5], size=[500, 500], cell_size=[5, 5],
+                                            orientation=[0, 0, 0], **options)
+        planar_gain = np.asarray(planar.path_gain.numpy())[0].ravel()  # evaluated here, on one thread
+    finally:
+        dr.set_thread_count(threads)
+    with np.errstate(divide="ignore"):
+        planar_db = 10 * np.log10(planar_gain)  # rows south to north, as owrt
+    reached = outdoor & (planar_db > -120)
+    # measured: 99.8 % of those cells covered, median 0.0007 dB; Sionna's own mesh map 74 %, the
+    # visibility-ray fix alone 97.5 % (p95 6.8 dB)
+    assert np.isfinite(mesh[reached]).mean() >= 0.99, np.isfinite(mesh[reached]).mean()
+    both = np.isfinite(mesh) & np.isfinite(planar_db)
+    assert np.median(np.abs(mesh[both] - planar_db[both])) <= 0.2

@@ -51,13 +51,16 @@ def test_geotiff_reads_back_identically_with_rasterio_and_gdal(solved, tmp_path)
     path = radiomap.write_geotiff(scene, radio_map, tmp_path / "map.tif")
     data = radiomap.raster(scene, radio_map)
     with rasterio.open(path) as dataset:
-        assert dataset.count == 3 and dataset.descriptions == ("north", "south", "strongest")
-        assert dataset.dtypes == ("float32",) * 3 and np.isnan(dataset.nodata)
+        assert dataset.descriptions == ("north", "south", "strongest", "north sigma", "south sigma", "strongest sigma")
+        assert dataset.units == ("dB",) * 6  # path gain and its uncertainty, both in dB
+        assert dataset.dtypes == ("float32",) * 6 and np.isnan(dataset.nodata)
         assert dataset.transform.e < 0  # north-up
         read = dataset.read()
         tags = dataset.tags()
         assert dataset.bounds == (-250.0, -250.0, 250.0, 250.0)
-    assert np.array_equal(read, data.values_db[:, ::-1, :], equal_nan=True)
+    assert np.array_equal(read[:3], data.values_db[:, ::-1, :], equal_nan=True)
+    assert np.array_equal(read[3:], data.sigma_db[:, ::-1, :], equal_nan=True)
+    assert np.array_equal(np.isfinite(read[3:]), np.isfinite(read[:3]))  # a sigma wherever there is a value
     assert (float(tags["frequency_hz"]), int(tags["samples_per_tx"]), int(tags["max_depth"]), int(tags["seed"])) == (3.5e9, 2 * 10**6, 3, 11)
     assert tags["scene_key"] == rt.scene_info(scene)["key"] and tags["owrt_version"]
     assert [t["name"] for t in json.loads(tags["transmitters"])] == ["north", "south"]
@@ -185,7 +188,7 @@ def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
     assert done.returncode == 0, done.stderr
     assert "solving: 2 transmitter(s)" in done.stderr
     with rasterio.open(tif) as dataset:
-        assert dataset.count == 3 and dataset.tags()["units"] == "dBm"
+        assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(stats.read_text())["units"] == "dBm"
     bad = subprocess.run([sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir), "--tx-lat", "43.7370",

@@ -43,7 +43,7 @@ def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
     radio = client.radiomap(scene_id=job["id"], timeout_s=300, **RADIO)
     tif = client.download(radio["links"]["geotiff"], tmp_path / "map.tif")
     with rasterio.open(tif) as dataset:
-        assert dataset.count == 2 and np.isfinite(dataset.read(2)).mean() > 0.2
+        assert dataset.descriptions[:2] == ("tx0", "strongest") and np.isfinite(dataset.read(2)).mean() > 0.2
         assert dataset.tags()["seed"] == "3"
     stats = client.http.get(radio["links"]["statistics"]).json()
     assert 0 < stats["bands"]["strongest"]["covered_fraction"] <= 1

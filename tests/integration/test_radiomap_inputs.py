@@ -1,0 +1,196 @@
+"""Radio map inputs that used to fail silently: lon/lat export, the antimeridian, cell sizes that do
+not divide the square, receivers on the ground, and the building mask above the roofs."""
+
+import json
+
+import numpy as np
+import pytest
+import rasterio
+import shapely
+from pyproj import Transformer
+
+from owrt import measurement, radiomap, rt
+from owrt.compile import compile_scene
+from owrt.errors import InvalidSpecError
+from owrt.geometry.footprints import to_local
+from owrt.geometry.grid import Grid
+from owrt.spec import make_spec
+
+CELL_M = 5.0
+C = 299_792_458.0
+SIDECAR_KEYS = {"layout", "rows", "columns", "cell_size_m", "origin_m", "radius_m", "height_agl_m", "triangles",
+                "in_building_cell_count", "in_building_cell_runs"}
+
+
+def bare_scene(tmp_path, latitude, longitude, radius_m, terrain="flat"):
+    spec = make_spec(latitude, longitude, radius_m, buildings="none", surfaces="none", terrain=terrain)
+    scene = rt.load_scene(compile_scene(spec, cache_dir=tmp_path).path)
+    rt.add_transmitter(scene, "tx", latitude=latitude, longitude=longitude, height_agl=20.0)
+    return scene
+
+
+def solve(scene, cell_size, height=1.5, samples=2 * 10**5, max_depth=2):
+    return rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=cell_size, height=height,
+                                samples_per_tx=samples, max_depth=max_depth, seed=3, diffraction=False)
+
+
+def two_ray_db(east, north, tx_z, rx_z, frequency_hz=3.5e9):
+    """Incoherent two-ray over ITU-R P.2040 medium dry ground (eta' = 15 f^-0.1, sigma = 0.035 f^1.63), V polarization."""
+    f_ghz = frequency_hz / 1e9
+    epsilon = 15.0 * f_ghz**-0.1 - 1j * 0.035 * f_ghz**1.63 / (2 * np.pi * frequency_hz * 8.854187817e-12)
+    horizontal = np.hypot(east, north)
+    d1, d2 = np.hypot(horizontal, tx_z - rx_z), np.hypot(horizontal, tx_z + rx_z)
+    s = (tx_z + rx_z) / d2
+    root = np.sqrt(epsilon - (1 - s**2))
+    gamma = (epsilon * s - root) / (epsilon * s + root)
+    return 10 * np.log10((C / frequency_hz / (4 * np.pi)) ** 2 * (1 / d1**2 + np.abs(gamma) ** 2 / d2**2))
+
+
+def assert_every_cell_kept(path, data):
+    """Each pixel holds the value of the cell its centre maps back into (pyproj, scene CRS), NaN
+    outside the square; every cell has at least one pixel. Returns the cells with a value."""
+    grid = data.layout.grid()
+    n = grid.cells
+    with rasterio.open(path) as dataset:
+        read = dataset.read(list(range(1, len(data.band_names) + 1))).reshape(len(data.band_names), -1)
+        rows, cols = np.mgrid[0:dataset.height, 0:dataset.width]
+        x, y = dataset.xy(rows.ravel(), cols.ravel())
+        to_scene = Transformer.from_crs(dataset.crs.to_wkt(), radiomap.scene_crs(data.frame), always_xy=True)
+    east, north = to_scene.transform(np.asarray(x), np.asarray(y))
+    col, row = (np.floor((a - grid.origin_m) / grid.spacing_m).astype(int) for a in (east, north))
+    inside = (0 <= row) & (row < n) & (0 <= col) & (col < n)
+    expected = np.full_like(read, np.nan)
+    expected[:, inside] = data.values_db[:, row[inside], col[inside]]
+    assert np.array_equal(read, expected, equal_nan=True)
+    kept = np.zeros((n, n), dtype=bool)
+    kept[row[inside], col[inside]] = True
+    valued = np.isfinite(data.values_db[-1]) & ~data.layout.in_building.reshape(n, n)
+    assert kept[valued].all(), f"{(valued & ~kept).sum()} of {valued.sum()} cells with a value have no pixel"
+    assert kept.all()
+    return valued.sum()
+
+
+@pytest.fixture(scope="module")
+def monaco(monaco_bounded_dir):
+    scene = rt.load_scene(monaco_bounded_dir)
+    rt.add_transmitter(scene, "tx", latitude=43.7365, longitude=7.4200, height_agl=20.0)
+    return scene
+
+
+def test_wgs84_export_keeps_every_cell(monaco, tmp_path):
+    # calculate_default_transform chose 4.1 x 6.8 m pixels for these 5 m cells: 17 of 100 rows had no pixel
+    radio_map = solve(monaco, CELL_M)
+    data = radiomap.raster(monaco, radio_map)
+    path = radiomap.write_geotiff(monaco, radio_map, tmp_path / "map4326.tif", crs="EPSG:4326")
+    assert assert_every_cell_kept(path, data) > 2500
+    with rasterio.open(path) as dataset:
+        assert dataset.crs.to_epsg() == 4326 and dataset.transform.e < 0
+        assert 4.0 <= dataset.width * dataset.height / data.layout.cells**2 < 4.2  # half a cell a pixel
+
+
+def test_antimeridian_export_is_refused_in_lonlat_and_works_in_the_scene_crs(tmp_path):
+    scene = bare_scene(tmp_path, -16.8, 179.999, 200.0)  # Taveuni, Fiji: the square crosses 180 degrees
+    radio_map = solve(scene, 10.0)
+    west, _, east, _ = radiomap.bounds_lonlat(scene, radio_map)
+    assert 179.99 < west < 180.0 and -180.0 < east < -179.99  # a bbox across the antimeridian: west > east
+    with pytest.raises(InvalidSpecError) as caught:
+        radiomap.write_geotiff(scene, radio_map, tmp_path / "map4326.tif", crs="EPSG:4326")
+    assert caught.value.field == "crs" and "antimeridian" in str(caught.value) and "scene CRS" in str(caught.value)
+    assert not (tmp_path / "map4326.tif").exists()
+    data = radiomap.raster(scene, radio_map)
+    native = radiomap.write_geotiff(scene, radio_map, tmp_path / "map.tif")
+    with rasterio.open(native) as dataset:
+        assert dataset.bounds == (-200.0, -200.0, 200.0, 200.0)
+        assert np.array_equal(dataset.read([1, 2]), data.values_db[:, ::-1, :], equal_nan=True)
+    utm = radiomap.write_geotiff(scene, radio_map, tmp_path / "map32760.tif", crs="EPSG:32760")  # UTM 60S: continuous
+    assert assert_every_cell_kept(utm, data) > 0.95 * data.layout.cells**2
+
+
+def test_cell_size_must_divide_the_side():
+    with pytest.raises(InvalidSpecError) as caught:
+        measurement.validate(250.0, 300.0, 1.5)  # was silently ceil(500 / 300) = 2 cells, 100 m past the scene
+    assert caught.value.field == "cell_size" and "500 m (1 cells) or 250 m (2 cells)" in str(caught.value)
+    with pytest.raises(InvalidSpecError) as caught:
+        measurement.validate(250.0, 0.3, 1.5)
+    assert "0.300120048 m (1666 cells) or 0.299940012 m (1667 cells)" in str(caught.value)
+    for cell, cells in ((0.300120048, 1666), (0.299940012, 1667), (2.0, 250), (500 / 1501, 1501), (0.333333333333, 1500),
+                        (500.0, 1)):
+        snapped, _ = measurement.validate(250.0, cell, 1.5)
+        grid = Grid.covering(250.0, snapped)
+        assert grid.cells == cells and grid.axis_m()[-1] == pytest.approx(250.0, abs=1e-9)
+
+
+def test_a_cell_size_that_divides_the_side_gives_a_raster_on_the_square(tmp_path):
+    scene = bare_scene(tmp_path, 43.736, 7.419, 100.0)
+    with pytest.raises(InvalidSpecError) as caught:
+        solve(scene, 30.0)
+    assert caught.value.field == "cell_size"
+    radio_map = solve(scene, 200 / 7)
+    with rasterio.open(radiomap.write_geotiff(scene, radio_map, tmp_path / "map.tif")) as dataset:
+        assert (dataset.width, dataset.height) == (7, 7)
+        assert dataset.bounds == pytest.approx((-100.0, -100.0, 100.0, 100.0), abs=1e-9)
+
+
+def test_receiver_height_floor_matches_two_ray_on_flat_ground(tmp_path):
+    scene = bare_scene(tmp_path, 43.736, 7.419, 250.0)
+    with pytest.raises(InvalidSpecError) as caught:
+        solve(scene, CELL_M, height=0.0)  # was accepted, and 5 dB below two-ray
+    assert caught.value.field == "height" and "(0, 1000]" in str(caught.value)
+    # 2 x Mitsuba's ray offset at 250 m = 4.5 cm: 1 cm measured 0.74 dB below two-ray (median), 3 cm 0.005 dB
+    with pytest.raises(InvalidSpecError) as caught:
+        solve(scene, CELL_M, height=0.01)
+    assert caught.value.field == "height" and "[0.05, 1000]" in str(caught.value)
+    data = radiomap.raster(scene, solve(scene, CELL_M, height=0.05, samples=10**7, max_depth=3))
+    error = data.values_db[0].ravel() - two_ray_db(*data.layout.grid().cell_centres(), 20.0, 0.05)
+    assert np.isfinite(error).all() and abs(np.median(error)) < 0.05, np.median(error)
+
+
+def test_receiver_height_floor_follows_the_monaco_ground(monaco, monaco_bounded_dir):
+    with pytest.raises(InvalidSpecError) as caught:
+        rt.measurement_surface(monaco, cell_size=CELL_M, height=0.05)
+    assert caught.value.field == "height"
+    lowest = float(str(caught.value).split("[")[1].split(",")[0])
+    assert 0.05 < lowest < 0.5  # measured 0.14 m: the ground rises above the vertices' plane between them
+    rt.measurement_surface(monaco, cell_size=CELL_M, height=lowest)
+    with pytest.raises(InvalidSpecError):
+        rt.measurement_surface(monaco, cell_size=CELL_M, height=lowest - 0.01)
+    name = measurement.SurfaceLayout(250.0, CELL_M, lowest, np.zeros(0, bool)).name
+    layout, mesh = measurement.load(monaco_bounded_dir, name)
+    z = mesh.vertices[:, 2].reshape(layout.cells + 1, layout.cells + 1)
+    centre_surface = ((z[:-1, :-1] + z[1:, 1:]) / 2).ravel()  # the triangles' shared diagonal
+    ground = rt.terrain_elevation(monaco, *layout.grid().cell_centres())
+    outside = ~layout.in_building
+    at_lowest = (ground > centre_surface)[outside].mean()
+    at_5cm = (ground > centre_surface - lowest + 0.05)[outside].mean()
+    assert at_lowest <= 0.01 < at_5cm, (at_lowest, at_5cm)  # receivers underground: measured 0.9% and 2.5%
+
+
+def test_building_mask_follows_the_receiver_height(monaco, monaco_bounded_dir):
+    frame = rt.scene_frame(monaco)
+    features = json.loads((monaco_bounded_dir / "buildings.geojson").read_text())["features"]
+    grid = Grid.covering(250.0, CELL_M)
+    east, north = grid.cell_centres()
+    ground = rt.terrain_elevation(monaco, east, north)
+    footprints = [to_local(shapely.geometry.shape(f["geometry"]), frame) for f in features]
+    in_footprint = [shapely.contains_xy(f, east, north) for f in footprints]
+
+    def mask(height):
+        rt.measurement_surface(monaco, cell_size=CELL_M, height=height)
+        name = measurement.SurfaceLayout(250.0, CELL_M, height, np.zeros(0, bool)).name
+        data = json.loads((monaco_bounded_dir / "measurement" / f"{name}.json").read_text())
+        assert set(data) == SIDECAR_KEYS
+        return measurement.SurfaceLayout.from_sidecar(data).in_building
+
+    footprint_mask = np.any(in_footprint, axis=0)
+    at_1p5 = mask(1.5)
+    assert not (at_1p5 & ~footprint_mask).any()
+    assert (footprint_mask & ~at_1p5).sum() <= 0.01 * footprint_mask.sum()  # measured: identical (3185 cells)
+    tallest = max(f["properties"]["top_z_m"] for f in features) - ground.min()
+    assert not mask(tallest + 1.0).any()
+    expected = np.zeros_like(footprint_mask)
+    for feature, inside in zip(features, in_footprint):
+        props = feature["properties"]
+        expected |= inside & (props["base_z_m"] < ground + 10.0) & (ground + 10.0 < props["top_z_m"])
+    at_10 = mask(10.0)
+    assert np.array_equal(at_10, expected)
+    assert 0 < at_10.sum() < 0.5 * footprint_mask.sum()  # measured 509 of 3185: most roofs are lower than 10 m
