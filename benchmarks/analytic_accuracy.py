@@ -15,7 +15,6 @@ Run: .venv/bin/python benchmarks/analytic_accuracy.py  (OWRT_BENCH_MAX_SAMPLES=1
 from __future__ import annotations
 
 import datetime
-import inspect
 import os
 import platform
 import sys
@@ -43,7 +42,6 @@ def main() -> None:
 
     rt.select_device("cpu")
     cache = Path(tempfile.mkdtemp())
-    has_lattices = "lattices" in inspect.signature(rt.compute_radio_map).parameters
     began = time.perf_counter()
 
     def solve(radius_m, terrain, samples, **options):
@@ -93,7 +91,7 @@ def main() -> None:
                 if name == "Friis" and radius_m == 500.0 and samples == 10**7:
                     octaves = per_octave(error, rays[covered])
     lattice_rows, single_octaves = [], None
-    if has_lattices and any(r["lattices"] != 1 for r in rows):  # the default splits the rays: compare one lattice
+    if any(r["lattices"] != 1 for r in rows):  # the default splits the rays: compare one lattice
         for radius_m in RADII_M:
             for name in ORACLES:
                 row, solved, covered, error, rays = measure(name, radius_m, 10**7, lattices=1)

@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--seed", type=int, default=42)
     radio.add_argument("--no-diffraction", action="store_true",
                        help="leave out first-order diffraction (about 3x faster; street shadows stay empty)")
-    radio.add_argument("--lattices", type=int, default=8,
+    radio.add_argument("--lattices", type=int, default=4,
                        help="split the rays over this many ray lattices: the per-cell uncertainty band (1: none)")
     radio.add_argument("--fast", action="store_true",
                        help="solve on all CPU threads: faster, but the last bits vary from run to run")

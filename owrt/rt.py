@@ -20,7 +20,7 @@ from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverErro
 from owrt.frame import SceneFrame
 from owrt.spec import make_spec
 
-LATTICES = 8
+LATTICES = 4
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))

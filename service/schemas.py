@@ -53,7 +53,7 @@ class RadioMapRequest(BaseModel):
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)
     diffraction: bool = Field(default=True, description="first-order diffraction: fills the shadows, about 3x the solve")
-    lattices: int = Field(default=8, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)")
+    lattices: int = Field(default=4, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)")
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 

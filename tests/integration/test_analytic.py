@@ -44,8 +44,6 @@ a max up to twice that again (sweep worst 3.84 dB at 250 m against one lattice's
 
 from __future__ import annotations
 
-import inspect
-
 import numpy as np
 import pytest
 
@@ -74,11 +72,6 @@ BOUNDS = {100.0: (0.027, 0.12, 0.32), 250.0: (0.11, 0.65, 2.1)}
 SQUARES_M = (100.0, 250.0)
 
 
-def one_lattice():
-    """``lattices=1`` where compute_radio_map splits rays over lattices, else None (it shoots one)."""
-    return 1 if "lattices" in inspect.signature(rt.compute_radio_map).parameters else None
-
-
 def solve(tmp_path, terrain: str, polarization: str, frequency_hz: float = FREQUENCY_HZ, radius_m: float = 100.0,
           samples: int = SAMPLES, lattices: int | None = None):
     """Path gain in dB per cell, the cell centres (east, north) and the number of ray lattices used;
@@ -89,7 +82,7 @@ def solve(tmp_path, terrain: str, polarization: str, frequency_hz: float = FREQU
     rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=TX_HEIGHT_M, polarization=polarization)
     radio_map = rt.compute_radio_map(scene, frequency_hz=frequency_hz, cell_size=CELL_M, height=RX_HEIGHT_M,
                                      samples_per_tx=samples, max_depth=3, seed=SEED, diffraction=False,
-                                     **({"lattices": lattices} if lattices is not None else {}))
+                                     **({} if lattices is None else {"lattices": lattices}))
     data = radiomap.raster(scene, radio_map)
     east, north = data.layout.grid().cell_centres()
     lattices = int(rt.radio_map_run(radio_map).get("lattices", 1))
@@ -162,7 +155,7 @@ def check(values_db, oracle_db, bounds, label=""):
 @pytest.mark.parametrize("radius_m", SQUARES_M)
 @pytest.mark.parametrize("frequency_hz", [3.5e9, 28e9])  # mid-band and millimetre wave
 def test_free_space_matches_friis(tmp_path, frequency_hz, radius_m):
-    values_db, east, north, _ = solve(tmp_path, "none", "V", frequency_hz, radius_m, lattices=one_lattice())
+    values_db, east, north, _ = solve(tmp_path, "none", "V", frequency_hz, radius_m, lattices=1)
     check(values_db, cell_mean_db(lambda e, n: friis_gain(e, n, frequency_hz), east, north), BOUNDS[radius_m],
           f"{radius_m:g} m")
 
@@ -170,7 +163,7 @@ def test_free_space_matches_friis(tmp_path, frequency_hz, radius_m):
 @pytest.mark.parametrize("radius_m", SQUARES_M)
 @pytest.mark.parametrize(("polarization", "frequency_hz"), [("V", 3.5e9), ("H", 3.5e9), ("V", 6e9), ("H", 1.8e9)])
 def test_flat_ground_matches_two_ray(tmp_path, polarization, frequency_hz, radius_m):
-    values_db, east, north, _ = solve(tmp_path, "flat", polarization, frequency_hz, radius_m, lattices=one_lattice())
+    values_db, east, north, _ = solve(tmp_path, "flat", polarization, frequency_hz, radius_m, lattices=1)
 
     def two_ray_db(pol):
         return cell_mean_db(lambda e, n: two_ray_gain(e, n, pol, frequency_hz), east, north)
@@ -210,7 +203,7 @@ BOUNDS_500M = (0.49, 3.2, 8.3)
 
 
 def test_lattice_noise_follows_rays_per_cell(tmp_path):
-    values_db, east, north, _ = solve(tmp_path, "none", "V", FREQUENCY_HZ, 500.0, lattices=one_lattice())
+    values_db, east, north, _ = solve(tmp_path, "none", "V", FREQUENCY_HZ, 500.0, lattices=1)
     check(values_db, cell_mean_db(friis_gain, east, north), BOUNDS_500M, "500 m")
     rays = expected_direct_rays(east, north)
     scaled = np.abs(values_db - cell_mean_db(friis_gain, east, north)) * rays**0.75

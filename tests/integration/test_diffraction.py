@@ -91,35 +91,32 @@ def knife_edge_oracle_db(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_knife_edge_through_the_radio_map(screened):
-    """The radio map's diffracted field in the screen's shadow against P.526. Only the diffracted
-    path reaches a shadow cell, so the incoherent map and the oracle measure the same power.
+    """The radio map's diffracted field in the screen's shadow against P.526, every shadow cell
+    within 1.5 dB. Only the diffracted path reaches a shadow cell, so the incoherent map and the
+    oracle measure the same power.
 
     Sionna's diffraction estimator is Monte Carlo (points on the edges, directions on the Keller
-    cone): at 1e7 rays on 20 m cells its noise is the larger error. Measured here (4 lattices): median 0.51 dB,
-    p90 1.12, max 3.9 dB, power-weighted bias -0.35 dB; Sionna's planar map on the same cells
-    0.57 / 1.17 / 2.2 dB. 96-98 % of the cells lie within 2 sigma of their band plus the 0.8 dB
-    that UTD and Kirchhoff differ by at these nu (test_knife_edge_matches_p526).
+    cone), so its noise is the larger error: one lattice on 20 m cells, median / p90 / max 0.57 /
+    1.17 / 2.2 dB at 1e7 rays (Sionna's planar map the same), 0.40 / 0.80 / 1.26 dB at 3e7.
     """
     from owrt import radiomap
 
     radio_map = rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=20.0, height=15.0,
-                                     samples_per_tx=10**7, max_depth=1, diffraction=True, edge_diffraction=True,
-                                     specular_reflection=False, refraction=False)
+                                     samples_per_tx=3 * 10**7, lattices=1, max_depth=1, diffraction=True,
+                                     edge_diffraction=True, specular_reflection=False, refraction=False)
     data = radiomap.raster(screened, radio_map)
     x, y = data.layout.grid().cell_centres()
     shadow = (x > 20) & (np.abs(y) < 100)  # away from the screen's side edges at y = +-190 m
-    oracle_db, nu = knife_edge_oracle_db(np.column_stack([x, y, np.full(len(x), 15.0)])[shadow])
+    points = np.column_stack([x, y, np.full(len(x), 15.0)])[shadow]
+    oracle_db, nu = knife_edge_oracle_db(points)
     got_db = data.values_db[0].ravel()[shadow]
-    sigma_db = data.sigma_db[0].ravel()[shadow]
-    assert np.isfinite(got_db).all(), "every shadow cell gets the diffracted field"
     assert nu.min() > 0.5 and nu.max() > 2.5, "the shadow from near the boundary to deep"
     error = np.abs(got_db - oracle_db)
+    assert error.max() < 1.5 and np.median(error) < 0.6, (np.median(error), error.max())
     bias_db = 10 * np.log10(np.mean(10 ** (got_db / 10)) / np.mean(10 ** (oracle_db / 10)))
-    assert abs(bias_db) < 0.6, bias_db
-    assert np.median(error) < 1.0 and np.percentile(error, 90) < 1.5, (np.median(error), np.percentile(error, 90))
-    assert np.mean(error <= 2 * sigma_db + 0.8) >= 0.9, np.mean(error <= 2 * sigma_db + 0.8)
-    # the oracle discriminates: free space over the direct path is J(nu) >= 11 dB above every shadow cell
-    d = np.linalg.norm(np.column_stack([x, y, np.full(len(x), 15.0)])[shadow] - TX, axis=1)
+    assert abs(bias_db) < 0.5, bias_db
+    # the oracle discriminates: free space over the direct path is J(nu) >= 8 dB above every shadow cell
+    d = np.linalg.norm(points - TX, axis=1)
     assert np.all(20 * np.log10(WAVELENGTH_M / (4 * np.pi * d)) - got_db > 8)
 
 
