@@ -2,7 +2,8 @@
 
 Values are taken from Sionna's radio map as copies (never modified in place), averaged over
 the two triangles of each measurement cell (area-weighted), and set to NaN where no path
-arrived or the cell centre lies inside a building footprint.
+arrived or the cell's receiver point lies inside a building; with several ray lattices each
+value has its sigma (dB).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The radio side: the only module that imports mitsuba and sionna.rt.
+"""The radio side: with :mod:`owrt.mesh_diffraction`, the only module that imports mitsuba and sionna.rt.
 
 ``load_scene`` compiles (or finds in the cache) and loads a scene as a plain
 ``sionna.rt.Scene``; ``scene_frame``, ``position`` and ``terrain_elevation`` put
