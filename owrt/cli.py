@@ -163,7 +163,8 @@ def _radiomap(args) -> int:
     radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,
                                      height=args.rx_height, samples_per_tx=int(args.samples),
                                      max_depth=args.max_depth, seed=args.seed, deterministic=not args.fast,
-                                     diffraction=not args.no_diffraction, lattices=args.lattices)
+                                     diffraction=not args.no_diffraction, lattices=args.lattices,
+                                     progress=lambda stage, message: step(message))
     step(f"writing {args.output}")
     radiomap.write_geotiff(scene, radio_map, args.output, metric=args.metric, crs=args.crs)
     if args.png:

@@ -263,7 +263,7 @@ def check_frequency(scene, frequency_hz: float) -> None:
 def compute_radio_map(
     scene, *, frequency_hz: float, cell_size: float, height: float = 1.5,
     samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, deterministic: bool = True,
-    diffraction: bool = True, lattices: int = LATTICES, **solver_options,
+    diffraction: bool = True, lattices: int = LATTICES, progress: Progress | None = None, **solver_options,
 ):
     """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
 
@@ -275,7 +275,8 @@ def compute_radio_map(
     (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
     their ray-weighted mean and :func:`radio_map_sigma` gives its uncertainty per cell.
     A warning states the expected direct rays per cell when the median outdoor cell gets fewer
-    than one (such cells are missed or over-counted).
+    than one (such cells are missed or over-counted). ``progress(stage, message)`` hears of each
+    lattice as it starts.
 
     ``diffraction`` (first order, on by default) uses :mod:`owrt.mesh_diffraction`'s
     corrected solver; where the installed sionna-rt is not the code it was checked against,
@@ -325,6 +326,8 @@ def compute_radio_map(
         if deterministic:
             dr.set_thread_count(1)
         for k, n in enumerate(rays):
+            if progress:
+                progress("solve", f"lattice {k + 1} of {len(rays)}: {n:,} rays per transmitter")
             radio_map = solver(
                 scene, measurement_surface=surface, samples_per_tx=n, max_depth=int(max_depth),
                 seed=int(seed) + k, diffraction=diffraction, **solver_options,

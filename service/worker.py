@@ -98,7 +98,7 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     radio_map = rt.compute_radio_map(
         scene, frequency_hz=request["frequency_hz"], cell_size=request["cell_size"], height=request["rx_height"],
         samples_per_tx=request["samples_per_tx"], max_depth=request["max_depth"], seed=request["seed"],
-        diffraction=request.get("diffraction", True), lattices=request.get("lattices", rt.LATTICES),
+        diffraction=request.get("diffraction", True), lattices=request.get("lattices", rt.LATTICES), progress=progress,
     )
     progress("export", "GeoTIFF, PNG and statistics")
     final = settings.artifact_dir / "radiomaps" / job_id

@@ -186,7 +186,7 @@ def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
         "--output", str(tif), "--png", str(png), "--stats", str(stats),
     ], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert "solving: 2 transmitter(s)" in done.stderr
+    assert "solving: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
     with rasterio.open(tif) as dataset:
         assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
