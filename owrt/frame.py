@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+from pathlib import Path
 
 import numpy as np
 from pyproj import Transformer
@@ -27,6 +29,13 @@ class SceneFrame:
     longitude: float
     height_m: float
     radius_m: float
+
+    @classmethod
+    def of_directory(cls, directory: Path) -> "SceneFrame":
+        """The frame a compiled scene directory's ``scene_info.json`` states."""
+        info = json.loads((Path(directory) / "scene_info.json").read_text())
+        centre = info["center"]
+        return cls(centre["latitude"], centre["longitude"], centre["height_m"], info["radius_m"])
 
     @functools.cached_property
     def _transformer(self) -> Transformer:

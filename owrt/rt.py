@@ -114,9 +114,7 @@ def scene_info(scene) -> dict:
 
 def scene_frame(scene) -> SceneFrame:
     """The east-north-up frame of a loaded scene."""
-    info = scene_info(scene)
-    centre = info["center"]
-    return SceneFrame(centre["latitude"], centre["longitude"], centre["height_m"], info["radius_m"])
+    return SceneFrame.of_directory(scene_path(scene))
 
 
 def _terrain_scene(directory: Path):

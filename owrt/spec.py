@@ -18,6 +18,7 @@ MATERIAL_PROFILES = ("itu", "uniform")
 LAYER_MODES = ("auto", "none")
 DEFAULT_TERRAIN_TOLERANCE_M = 0.05  # docs/speed-vs-error.md: 20x fewer triangles, within the ray noise at 1e7
 DEFAULT_MAX_RADIUS_M = 5000.0
+MIN_RADIUS_M = 10.0  # a smaller square holds no building and no cell worth a map
 DEFAULT_MAX_TERRAIN_CELLS = 4_000_000
 MIN_TERRAIN_RESOLUTION_M = 0.1
 MAX_TERRAIN_RESOLUTION_M = 100.0
@@ -86,14 +87,13 @@ class SceneSpec:
         return f"scene_{coord(self.latitude)}_{coord(self.longitude)}_{self.key}"
 
 
-def _number(field: str, value, low: float, high: float, *, low_open: bool = False) -> float:
+def _number(field: str, value, low: float, high: float) -> float:
     try:
         number = float(value)
     except (TypeError, ValueError):
         raise InvalidSpecError(field, f"must be a number, got {value!r}") from None
-    bracket = "(" if low_open else "["
-    if not math.isfinite(number) or number < low or (low_open and number == low) or number > high:
-        raise InvalidSpecError(field, f"must be in {bracket}{low:g}, {high:g}], got {value!r}")
+    if not math.isfinite(number) or number < low or number > high:
+        raise InvalidSpecError(field, f"must be in [{low:g}, {high:g}], got {value!r}")
     return number
 
 
@@ -166,7 +166,7 @@ def make_spec(
     """
     latitude = _number("latitude", latitude, -90.0, 90.0)
     longitude = _number("longitude", longitude, -180.0, 180.0)
-    radius_m = _number("radius_m", radius_m, 0.0, float(max_radius_m), low_open=True)
+    radius_m = _number("radius_m", radius_m, MIN_RADIUS_M, float(max_radius_m))
     terrain = _choice("terrain", terrain, TERRAIN_MODES)
     if terrain_tolerance_m is not None:
         terrain_tolerance_m = _number("terrain_tolerance_m", terrain_tolerance_m, 0.01, 100.0)

@@ -16,6 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 import owrt
 from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
+from owrt.frame import SceneFrame
 from service.jobs import Jobs
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
@@ -40,6 +41,14 @@ class ApiError(Exception):
         self.status, self.code, self.detail, self.headers = status, code, detail, headers
 
 
+MESSAGE_CHARS = 300  # no input is echoed beyond this
+
+
+def short(text: str) -> str:
+    """``text`` cut to MESSAGE_CHARS, so that an error never echoes a large input back."""
+    return text if len(text) <= MESSAGE_CHARS else text[:MESSAGE_CHARS] + f"... ({len(text):,} characters)"
+
+
 def create_app(settings: Settings) -> FastAPI:
     """The FastAPI app for ``settings``."""
     app = FastAPI(title="owrt service", version=owrt.__version__,
@@ -62,17 +71,20 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     def invalid(request: Request, exc: RequestValidationError):
-        detail = [{"field": ".".join(str(p) for p in e["loc"][1:]), "message": e["msg"]} for e in exc.errors()]
+        errors = exc.errors()
+        if any(e["type"] == "json_invalid" for e in errors):
+            return JSONResponse({"code": "bad_request", "detail": "the body is not valid JSON"}, status_code=400)
+        detail = [{"field": ".".join(str(p) for p in e["loc"][1:]), "message": short(e["msg"])} for e in errors[:20]]
         return JSONResponse({"code": "invalid_request", "detail": detail}, status_code=422)
 
     @app.exception_handler(InvalidSpecError)
     def invalid_spec(request: Request, exc: InvalidSpecError):
-        return JSONResponse({"code": "invalid_request", "detail": [{"field": exc.field, "message": str(exc)}]},
+        return JSONResponse({"code": "invalid_request", "detail": [{"field": exc.field, "message": short(str(exc))}]},
                             status_code=422)
 
     @app.exception_handler(OwrtError)
     def owrt_error(request: Request, exc: OwrtError):
-        return JSONResponse({"code": type(exc).__name__, "detail": str(exc)}, status_code=422)
+        return JSONResponse({"code": type(exc).__name__, "detail": short(str(exc))}, status_code=422)
 
     def admit() -> None:
         if jobs.queue_size() >= settings.max_queue:
@@ -143,6 +155,12 @@ def create_app(settings: Settings) -> FastAPI:
         if scene["status"] != "succeeded":
             raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
         measurement.validate(scene["request"]["radius_m"], body.cell_size, body.rx_height)  # 422 now, not in the worker
+        frame = SceneFrame.of_directory(Path(scene["result"]["path"]))
+        for i, tx in enumerate(body.transmitters):
+            east, north, _ = frame.to_local(tx.longitude, tx.latitude)
+            if max(abs(float(east)), abs(float(north))) > frame.radius_m:
+                raise InvalidSpecError(f"transmitters.{i}", f"lies outside the scene square (+-{frame.radius_m:g} m "
+                                                            f"around its centre): {float(east):.0f} m east, {float(north):.0f} m north")
         cells = math.ceil(2 * scene["request"]["radius_m"] / body.cell_size) ** 2
         limits = (("cell_size", cells, settings.max_cells, "cells"),
                   ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M
+from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M, MIN_RADIUS_M
+
+# strict JSON types ("43.7" is not a number, true is not a radius), finite numbers, unknown fields refused
+REQUEST = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+Source = Annotated[str, StringConstraints(min_length=1, max_length=512)]
+Sources = Source | Annotated[list[Source], Field(min_length=1, max_length=16)]
 
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
 
@@ -17,14 +22,14 @@ class SceneRequest(BaseModel):
     Local source files are named relative to the service's source directory.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
-    radius_m: float = Field(gt=0)
-    buildings: str | list[str] = "auto"
-    surfaces: str | list[str] = "auto"
+    radius_m: float = Field(ge=MIN_RADIUS_M)
+    buildings: Sources = "auto"
+    surfaces: Sources = "auto"
     terrain: Literal["elevation", "flat", "none"] = "elevation"
-    terrain_source: str | list[str] = "auto"
+    terrain_source: Sources = "auto"
     material_profile: Literal["itu", "uniform"] = "itu"
     terrain_resolution_m: float | None = Field(default=None, ge=0.1, le=100)
     storey_height_m: float = Field(default=3.0, ge=1, le=10)
@@ -35,7 +40,7 @@ class SceneRequest(BaseModel):
 
 
 class Transmitter(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
     height_agl: float = Field(ge=0, le=1000, description="metres above the modelled ground")
@@ -43,11 +48,11 @@ class Transmitter(BaseModel):
 
 
 class RadioMapRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST
     scene_id: str = Field(pattern=r"^[0-9a-f]{20}$")
-    transmitters: list[Transmitter] = Field(min_length=1)
+    transmitters: list[Transmitter] = Field(min_length=1, max_length=256)
     frequency_hz: float = Field(gt=0, le=1e12)
-    cell_size: float = Field(default=5.0, gt=0)
+    cell_size: float = Field(default=5.0, gt=0, le=10_000)
     rx_height: float = Field(default=1.5, gt=0, le=1000)
     samples_per_tx: int = Field(default=10**6, ge=1)
     max_depth: int = Field(default=3, ge=0, le=10)

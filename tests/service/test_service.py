@@ -54,6 +54,37 @@ def test_scene_and_radio_map_over_http(service, tmp_path):
     service.start_worker()
     service.wait_ready()
     flow(service, tmp_path)
+    refused_at_the_edge(service)
+
+
+def refused_at_the_edge(service: Service) -> None:
+    """What a worker would refuse is a 4xx with {code, detail} at once, naming the field, echoing no
+    more than a short prefix of the input."""
+    http = service.client.http
+    scene_id = http.post("/scenes", json=MONACO_SCENE).json()["id"]  # compiled by the flow
+    tx = RADIO["transmitters"][0]
+    cases = [
+        ("/scenes", {**MONACO_SCENE, "latitude": "43.736"}, "latitude"),  # a string is not a number
+        ("/scenes", {**MONACO_SCENE, "radius_m": True}, "radius_m"),  # true is not a 1 m scene
+        ("/scenes", {**MONACO_SCENE, "radius_m": 5e-324}, "radius_m"),
+        ("/scenes", {**MONACO_SCENE, "terrain_source": ["."] * 100}, "terrain_source"),
+        ("/scenes", {**MONACO_SCENE, "buildings": "x" * 10_000_000}, "buildings"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 1e-320}, "cell_size"),  # was a 500
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 300.0}, "cell_size"),  # does not divide 500 m
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height": 0.0}, "rx_height"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "latitude": 43.7460}]}, "transmitters.0"),
+    ]
+    for path, body, field in cases:
+        answer = http.post(path, json=body)
+        assert answer.status_code == 422 and answer.json()["code"] == "invalid_request", (field, answer.text[:300])
+        assert answer.json()["detail"][0]["field"].startswith(field), (field, answer.json())
+        assert len(answer.content) < 4_000, (field, len(answer.content))
+    infinite = http.post("/radiomaps", content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size": float("inf")}),
+                         headers={"content-type": "application/json"})
+    assert infinite.status_code == 422 and infinite.json()["detail"][0]["field"] == "cell_size"
+    garbage = http.post("/scenes", content=b"{not json", headers={"content-type": "application/json"})
+    assert garbage.status_code == 400 and garbage.json()["code"] == "bad_request"
+    assert http.get("/healthz").status_code == 200  # the connection and the server are fine after all that
 
 
 def test_redis_queue_with_two_workers(tmp_path, redis_url):
