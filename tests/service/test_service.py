@@ -69,6 +69,11 @@ def refused_at_the_edge(service: Service) -> None:
         ("/scenes", {**MONACO_SCENE, "radius_m": 5e-324}, "radius_m"),
         ("/scenes", {**MONACO_SCENE, "terrain_source": ["."] * 100}, "terrain_source"),
         ("/scenes", {**MONACO_SCENE, "buildings": "x" * 10_000_000}, "buildings"),
+        ("/scenes", {**MONACO_SCENE, "buildings": "."}, "buildings"),  # a directory: was 40 s of retries, then failed
+        ("/scenes", {**MONACO_SCENE, "buildings": ""}, "buildings"),
+        ("/scenes", {**MONACO_SCENE, "buildings": "0" * 300}, "buildings"),  # a name too long for the file system
+        ("/scenes", {**MONACO_SCENE, "terrain_source": "."}, "terrain_source"),  # the whole source directory
+        ("/scenes", {**MONACO_SCENE, "surfaces": "monaco/missing.osm.pbf"}, "surfaces"),
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 1e-320}, "cell_size"),  # was a 500
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 300.0}, "cell_size"),  # does not divide 500 m
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height": 0.0}, "rx_height"),
