@@ -58,6 +58,8 @@ def solved(scene, **options):
 
 
 def coverage_rows() -> list[str]:
+    from owrt import rt
+
     scene = loaded("Monaco")
     rows = []
     for samples in (10**6, 10**7):
@@ -69,8 +71,6 @@ def coverage_rows() -> list[str]:
                     options["lattices"] = lattices
                 _, seconds, covered = solved(scene, **options)
                 cells[diffraction] = (seconds, covered)
-            from owrt import rt
-
             label = lattices or rt.LATTICES
             (s0, c0), (s1, c1) = cells[False], cells[True]
             rows.append(f"| {samples:.0e} | {label} | {c0:.1%} | {c1:.1%} | {s0:.1f} | {s1:.1f} | {s1 / s0:.1f} |")

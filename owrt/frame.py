@@ -47,6 +47,10 @@ class SceneFrame:
         )
         return Transformer.from_pipeline(pipeline)
 
+    def covers(self, east, north) -> bool:
+        """Whether every (east, north) lies in the scene square, |x|, |y| <= radius_m."""
+        return bool(np.all(np.abs(east) <= self.radius_m) and np.all(np.abs(north) <= self.radius_m))
+
     def to_local(self, longitude, latitude, height_m=None):
         """(lon, lat[, h]) in degrees and metres -> (east, north, up) in metres.
 

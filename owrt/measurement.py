@@ -159,8 +159,11 @@ def store(directory: Path, layout: SurfaceLayout, mesh: Mesh) -> Path:
     return ply
 
 
+def load_layout(directory: Path, name: str) -> SurfaceLayout:
+    """The layout of a stored measurement surface (its sidecar only)."""
+    return SurfaceLayout.from_sidecar(json.loads((directory / "measurement" / f"{name}.json").read_text()))
+
+
 def load(directory: Path, name: str) -> tuple[SurfaceLayout, Mesh]:
     """The layout and mesh of a stored measurement surface."""
-    folder = directory / "measurement"
-    data = json.loads((folder / f"{name}.json").read_text())
-    return SurfaceLayout.from_sidecar(data), read_ply(folder / f"{name}.ply")
+    return load_layout(directory, name), read_ply(directory / "measurement" / f"{name}.ply")

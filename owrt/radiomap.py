@@ -69,20 +69,23 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
     The standard error in dB is that of the path gain (for SINR: of the serving signal alone).
     """
     values = rt.radio_map_values(radio_map, metric)
-    gain, gain_sigma = rt.radio_map_values(radio_map, "path_gain"), rt.radio_map_sigma(radio_map)
     directory = rt.scene_path(scene)
     layout, mesh = measurement.load(directory, rt.surface_name(radio_map))
     area = np.linalg.norm(mesh.face_normals(), axis=1) / 2
     a0, a1 = area[0::2], area[1::2]
-    per_cell = (values[:, 0::2] * a0 + values[:, 1::2] * a1) / (a0 + a1)
+
+    def cell_mean(triangles: np.ndarray) -> np.ndarray:  # [band, triangle] -> [band, cell], area-weighted
+        return (triangles[:, 0::2] * a0 + triangles[:, 1::2] * a1) / (a0 + a1)
+
+    per_cell = cell_mean(values)
     bands = np.concatenate([per_cell, per_cell.max(axis=0, keepdims=True)])
     with np.errstate(divide="ignore", invalid="ignore"):
         db = 10 * np.log10(np.where(bands > 0, bands, np.nan)) + (30.0 if metric == "rss" else 0.0)
     db[:, layout.in_building] = np.nan
     cells = layout.cells
-    sigma = None
+    sigma, gain_sigma = None, rt.radio_map_sigma(radio_map)
     if gain_sigma is not None:
-        cell_gain = (gain[:, 0::2] * a0 + gain[:, 1::2] * a1) / (a0 + a1)
+        cell_gain = cell_mean(rt.radio_map_values(radio_map, "path_gain"))
         cell_sigma = np.hypot(gain_sigma[:, 0::2] * a0, gain_sigma[:, 1::2] * a1) / (a0 + a1)
         with np.errstate(divide="ignore", invalid="ignore"):
             relative = np.where(cell_gain > 0, cell_sigma / cell_gain, np.nan)
@@ -187,7 +190,7 @@ def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: Scen
 
 def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
     """(west, south, east, north) in degrees enclosing the raster; across the antimeridian west > east (as a GeoJSON bbox)."""
-    data_layout, _ = measurement.load(rt.scene_path(scene), rt.surface_name(radio_map))
+    data_layout = measurement.load_layout(rt.scene_path(scene), rt.surface_name(radio_map))
     grid = data_layout.grid()
     edge = grid.axis_m()
     frame = rt.scene_frame(scene)

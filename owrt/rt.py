@@ -142,8 +142,9 @@ def terrain_elevation(scene, east, north) -> np.ndarray:
     east = np.atleast_1d(np.asarray(east, dtype=float))
     north = np.atleast_1d(np.asarray(north, dtype=float))
     shape = np.broadcast(east, north).shape
-    radius = scene_info(scene)["radius_m"]
-    if np.any(np.abs(east) > radius) or np.any(np.abs(north) > radius):
+    frame = scene_frame(scene)
+    radius = frame.radius_m
+    if not frame.covers(east, north):
         raise InvalidSpecError("east/north", f"must lie within the scene square, |x|, |y| <= {radius:g} m")
     ground = _terrain_scene(scene_path(scene))
     if ground is None:
@@ -333,16 +334,17 @@ def compute_radio_map(
             gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
     finally:
         dr.set_thread_count(threads)
-    weights = np.array(rays, float)[:, None, None] / sum(rays)
-    path_gain = np.sum(weights * np.array(gains), axis=0)
+    gains, counts = np.array(gains), np.array(rays, float)[:, None, None]
+    path_gain = np.sum(counts * gains, axis=0) / counts.sum()
     sigma = None
     if len(rays) > 1:  # each lattice's variance ~ c / n_k: c from the spread, the mean's variance c / N
+        import mitsuba as mi
         from scipy.stats import t
 
-        spread = np.sum(np.array(rays, float)[:, None, None] * (np.array(gains) - path_gain) ** 2, axis=0)
+        spread = np.sum(counts * (gains - path_gain) ** 2, axis=0)
         widening = t.ppf(0.975, len(rays) - 1) / t.ppf(0.975, np.inf)  # +-2 sigma: 95 % with K lattices
-        sigma = np.sqrt(spread / (len(rays) - 1) / sum(rays)) * widening
-        radio_map._pathgain_map = mi_tensor(path_gain)  # Sionna's own view holds the mean too
+        sigma = np.sqrt(spread / (len(rays) - 1) / counts.sum()) * widening
+        radio_map._pathgain_map = mi.TensorXf(path_gain.astype(np.float32))  # Sionna's own view holds the mean too
     _radio_map_runs[radio_map] = {
         "settings": {
             "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
@@ -390,15 +392,9 @@ def _expected_direct_rays(scene, surface, samples_per_tx: int) -> dict:
         distance = np.linalg.norm(offset, axis=1)
         solid_angle = np.abs(np.sum(normal * offset, axis=1)) / np.maximum(distance, 1e-9) ** 3
         best = np.maximum(best, (solid_angle[0::2] + solid_angle[1::2]) * samples_per_tx / (4 * np.pi))
-    layout, _ = measurement.load(scene_path(scene), surface.id().removeprefix(MEASUREMENT_PREFIX))
+    layout = measurement.load_layout(scene_path(scene), _stored_name(surface))
     outdoor = best[~layout.in_building] if (~layout.in_building).any() else best
     return {"median": float(np.median(outdoor)), "min": float(outdoor.min())}
-
-
-def mi_tensor(values: np.ndarray):
-    import mitsuba as mi
-
-    return mi.TensorXf(values.astype(np.float32))
 
 
 def _sionna_version() -> str:
@@ -443,7 +439,11 @@ def radio_map_sigma(radio_map) -> np.ndarray | None:
 
 def surface_name(radio_map) -> str:
     """The stored measurement surface a radio map was solved on."""
-    name = radio_map.measurement_surface.id()
+    return _stored_name(radio_map.measurement_surface)
+
+
+def _stored_name(surface) -> str:
+    name = surface.id()
     if not name.startswith(MEASUREMENT_PREFIX):
         raise InvalidSpecError("radio_map", "was not solved on an owrt.rt.measurement_surface")
     return name.removeprefix(MEASUREMENT_PREFIX)
@@ -477,7 +477,7 @@ def add_transmitter(
 
     frame = scene_frame(scene)
     east, north, _ = frame.to_local(longitude, latitude)
-    if max(abs(float(east)), abs(float(north))) > frame.radius_m:
+    if not frame.covers(east, north):
         raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
     if not float(height_agl) >= 0:
         raise InvalidSpecError("height_agl", f"must be >= 0 m above the ground, got {height_agl!r}")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from pathlib import Path
 
 from fastapi import Depends, FastAPI, Path as PathParam, Request
@@ -17,6 +16,7 @@ import owrt
 from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
 from owrt.frame import SceneFrame
+from owrt.geometry.grid import Grid
 from service.jobs import Jobs
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
@@ -154,14 +154,15 @@ def create_app(settings: Settings) -> FastAPI:
         scene = find(body.scene_id, "scene")
         if scene["status"] != "succeeded":
             raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
-        measurement.validate(scene["request"]["radius_m"], body.cell_size, body.rx_height)  # 422 now, not in the worker
+        radius_m = scene["request"]["radius_m"]
+        cell_size_m, _ = measurement.validate(radius_m, body.cell_size, body.rx_height)  # 422 now, not in the worker
         frame = SceneFrame.of_directory(Path(scene["result"]["path"]))
         for i, tx in enumerate(body.transmitters):
             east, north, _ = frame.to_local(tx.longitude, tx.latitude)
-            if max(abs(float(east)), abs(float(north))) > frame.radius_m:
+            if not frame.covers(east, north):
                 raise InvalidSpecError(f"transmitters.{i}", f"lies outside the scene square (+-{frame.radius_m:g} m "
                                                             f"around its centre): {float(east):.0f} m east, {float(north):.0f} m north")
-        cells = math.ceil(2 * scene["request"]["radius_m"] / body.cell_size) ** 2
+        cells = Grid.covering(radius_m, cell_size_m).cells ** 2
         limits = (("cell_size", cells, settings.max_cells, "cells"),
                   ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),
                   ("transmitters", len(body.transmitters), settings.max_transmitters, "transmitters"))
