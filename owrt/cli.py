@@ -64,7 +64,9 @@ def _parser() -> argparse.ArgumentParser:
         if name == "serve":
             sub.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
             sub.add_argument("--port", type=int, default=None)
-            sub.add_argument("--api-key", action="append", default=None, help="require this bearer key (repeatable)")
+            sub.add_argument("--api-key-file", default=None,
+                             help="require a bearer key from this file, one per line (or set OWRT_SERVICE_API_KEYS); "
+                                  "needed to bind beyond loopback")
             sub.add_argument("--workers", type=int, default=1, help="worker processes to start beside the API")
 
     radio = commands.add_parser("radiomap", help="a terrain-following radio map of a compiled scene as a GeoTIFF")
@@ -184,22 +186,26 @@ def _service(args) -> int:
     import os
     from pathlib import Path
 
-    from service.settings import Settings
+    from service.settings import Settings, is_loopback, read_keys
 
     overrides = {k: v for k, v in {
         "data_dir": Path(args.data_dir) if args.data_dir else None,
         "source_dir": Path(args.source_dir) if args.source_dir else None,
         "redis_url": args.redis_url,
         "host": getattr(args, "host", None), "port": getattr(args, "port", None),
-        "api_keys": tuple(args.api_key) if getattr(args, "api_key", None) else None,
+        "api_keys": read_keys(Path(args.api_key_file)) if getattr(args, "api_key_file", None) else None,
     }.items() if v is not None}
     settings = Settings.from_env(**overrides)
+    if args.command == "serve" and not settings.api_keys and not is_loopback(settings.host):
+        raise InvalidSpecError("host", f"binding {settings.host} beyond loopback needs an API key "
+                                       "(--api-key-file or OWRT_SERVICE_API_KEYS)")
     if args.command == "worker":
         from service.worker import main as worker_main
 
         worker_main(settings, device=args.device, parent_pid=args.parent_pid)
         return 0
     import subprocess
+    import threading
 
     import uvicorn
 
@@ -213,9 +219,22 @@ def _service(args) -> int:
     if settings.redis_url:
         command += ["--redis-url", settings.redis_url]
     workers = [subprocess.Popen(command) for _ in range(args.workers)]
+    stopping = threading.Event()
+
+    def restart_dead_workers() -> None:  # poll() also reaps: no zombie stays behind
+        while not stopping.wait(1.0):
+            for i, worker in enumerate(workers):
+                if worker.poll() is not None and not stopping.is_set():
+                    print(f"owrt serve: worker {worker.pid} exited ({worker.returncode}); starting another", file=sys.stderr)
+                    workers[i] = subprocess.Popen(command)
+
+    monitor = threading.Thread(target=restart_dead_workers, daemon=True)
+    monitor.start()
     try:
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
     finally:
+        stopping.set()
+        monitor.join()
         for worker in workers:
             worker.terminate()
         for worker in workers:

@@ -91,7 +91,7 @@ def compile_scene(
         if (final / "scene_info.json").exists():
             return CompiledScene(final, True, {}, _triangle_counts(final))
         timings: dict[str, float] = {}
-        with staging_directory(root, spec.key) as staging:
+        with staging_directory(root) as staging:
             spec = _build(spec, staging, stage, timings, network, fetcher)
             final = root / spec.directory_name
             published = publish(staging, final)

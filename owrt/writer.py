@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
 import json
 import os
 import shutil
+import socket
 import tempfile
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from html import escape
@@ -80,7 +82,7 @@ def write_json(path: Path, data, indent: int | None = 2) -> None:
 def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(temporary)`` beside ``path``, then rename it onto ``path``: never half a file."""
     path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f"{TEMPORARY}{owner_tag()}-", suffix=path.suffix)
     os.close(handle)
     try:
         write(Path(temporary))
@@ -91,31 +93,58 @@ def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
     return path
 
 
-def _pid_alive(pid: int) -> bool:
+TEMPORARY = ".tmp-"  # every temporary file and directory owrt writes: .tmp-<owner tag>-<random>
+
+
+def _start_ticks(pid: int | str) -> str | None:
+    """A process's start time (clock ticks after boot) in this pid namespace; None when there is none or a zombie."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None if fields[0] in ("Z", "X") else fields[19]
+
+
+@functools.cache
+def _host_and_namespace() -> str:
+    host = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+    return f"{host}.{os.stat('/proc/self/ns/pid').st_ino}"
+
+
+def owner_tag() -> str:
+    """This process as the owner of a temporary: host, pid namespace, pid and start time."""
+    return f"{_host_and_namespace()}.{os.getpid()}.{_start_ticks('self')}"
+
+
+def owner_gone(tag: str) -> bool:
+    """True only when the owner is provably gone: same host and pid namespace as this process, and
+    its pid is free, a zombie or another process. Temporaries of other hosts or containers are kept."""
+    try:
+        host, namespace, pid, ticks = tag.split(".")
+    except ValueError:
         return False
-    except PermissionError:
-        return True
-    return True
+    return f"{host}.{namespace}" == _host_and_namespace() and _start_ticks(int(pid)) != ticks
 
 
-def remove_stale_temporaries(root: Path) -> None:
-    """Delete ``.tmp-*`` directories left by compiles whose process is gone."""
-    for child in root.glob(".tmp-*"):
-        with contextlib.suppress(ValueError, IndexError):
-            if not _pid_alive(int(child.name.split("-")[2])):
-                shutil.rmtree(child, ignore_errors=True)
+def remove_stale_temporaries(root: Path) -> int:
+    """Delete the temporaries below ``root`` whose owner is provably gone; returns how many."""
+    removed = 0
+    for path in list(Path(root).rglob(f"{TEMPORARY}*")):
+        if owner_gone(path.name[len(TEMPORARY):].split("-", 1)[0]):
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed += 1
+    return removed
 
 
 @contextlib.contextmanager
-def staging_directory(root: Path, key: str):
+def staging_directory(root: Path):
     """A private directory under ``root`` that is removed unless published."""
     root.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(root)
-    staging = root / f".tmp-{key}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
+    staging = Path(tempfile.mkdtemp(dir=root, prefix=f"{TEMPORARY}{owner_tag()}-"))
     try:
         yield staging
     finally:
@@ -123,7 +152,7 @@ def staging_directory(root: Path, key: str):
 
 
 def publish(staging: Path, final: Path) -> bool:
-    """Rename ``staging`` to ``final``; False when another process published it first."""
+    """Rename ``staging`` (its files synced) to ``final``; False when another process published it first."""
     for path in sorted(staging.rglob("*"), reverse=True):
         if path.is_file():
             with open(path, "rb") as handle:
@@ -131,7 +160,7 @@ def publish(staging: Path, final: Path) -> bool:
     try:
         os.rename(staging, final)
     except OSError:
-        if (final / "scene_info.json").exists():
+        if final.is_dir():
             return False
         raise
     return True

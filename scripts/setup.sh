@@ -3,7 +3,7 @@
 #  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum");
 #    the tests also read GeoTIFFs back with Debian's GDAL command-line tools (gdal-bin) and start a
 #    real redis-server for the service's shared queue.
-#  - A virtual environment in .venv with owrt[rt,service] (sionna-rt 2.2, FastAPI, huey) and the test group.
+#  - A virtual environment in .venv with owrt[rt,service] (sionna-rt 2.2, FastAPI, redis) and the test group.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
+import time
 from pathlib import Path
 
 from fastapi import Depends, FastAPI, Path as PathParam, Request
@@ -17,9 +19,9 @@ from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
-from service.jobs import Jobs
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
+from service.store import StoreUnavailable, open_store
 from service.worker import scene_spec
 
 ID = PathParam(pattern=r"^[0-9a-f]{20}$", description="a job id: 20 hex digits of the request's hash")
@@ -27,9 +29,9 @@ ERRORS = {
     400: {"model": ErrorBody, "description": "the body is not JSON"},
     401: {"model": ErrorBody, "description": "missing or wrong API key"},
     404: {"model": ErrorBody, "description": "no such job"},
-    409: {"model": ErrorBody, "description": "the job has not succeeded (yet)"},
+    409: {"model": ErrorBody, "description": "the job is not in a state that allows this (yet)"},
     422: {"model": ErrorBody, "description": "invalid request: the detail names the field"},
-    503: {"model": ErrorBody, "description": "the queue is full; retry after the Retry-After seconds"},
+    503: {"model": ErrorBody, "description": "the queue is full or its store unreachable; retry after Retry-After seconds"},
 }
 
 
@@ -53,12 +55,22 @@ def create_app(settings: Settings) -> FastAPI:
     """The FastAPI app for ``settings``."""
     app = FastAPI(title="owrt service", version=owrt.__version__,
                   description="Scene and radio-map jobs for owrt, keyed by the hash of their request.")
-    jobs = Jobs(settings)
+    store = open_store(settings.data_dir, settings.redis_url, settings.record_ttl_s)
     bearer = HTTPBearer(auto_error=False)
+    keys = [k.encode() for k in settings.api_keys]
 
     def authorize(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
-        if settings.api_keys and (credentials is None or credentials.credentials not in settings.api_keys):
+        offered = (credentials.credentials if credentials else "").encode()
+        matches = [hmac.compare_digest(offered, key) for key in keys]  # every key, in constant time each
+        if not any(matches):
             raise ApiError(401, "unauthorized", "a valid bearer API key is required", {"WWW-Authenticate": "Bearer"})
+
+    # the security scheme (and 401) exist only where keys are configured
+    guarded = [Depends(authorize)] if keys else []
+
+    def errors(*codes: int) -> dict:
+        """The documented error answers: these, 401 where keys are set, 503 (the store) always."""
+        return {k: ERRORS[k] for k in sorted({*codes, 503, *((401,) if keys else ())})}
 
     @app.exception_handler(ApiError)
     def api_error(request: Request, exc: ApiError):
@@ -82,12 +94,17 @@ def create_app(settings: Settings) -> FastAPI:
         return JSONResponse({"code": "invalid_request", "detail": [{"field": exc.field, "message": short(str(exc))}]},
                             status_code=422)
 
+    @app.exception_handler(StoreUnavailable)
+    def store_unavailable(request: Request, exc: StoreUnavailable):
+        return JSONResponse({"code": "store_unavailable", "detail": "the job store is unreachable; retry later"},
+                            status_code=503, headers={"Retry-After": str(settings.retry_after_s)})
+
     @app.exception_handler(OwrtError)
     def owrt_error(request: Request, exc: OwrtError):
         return JSONResponse({"code": type(exc).__name__, "detail": short(str(exc))}, status_code=422)
 
     def admit() -> None:
-        if jobs.queue_size() >= settings.max_queue:
+        if store.queued() >= settings.max_queue:
             raise ApiError(503, "queue_full", f"{settings.max_queue} jobs are waiting", {"Retry-After": str(settings.retry_after_s)})
 
     def job_view(state: dict, base: str) -> Job:
@@ -99,15 +116,15 @@ def create_app(settings: Settings) -> FastAPI:
                    progress=state.get("progress"), attempt=state["attempt"], error=state.get("error"), links=links)
 
     def submitted(kind: str, job_id: str, request: dict, base: str) -> JSONResponse:
-        existing = jobs.look(job_id)
-        if existing is None:
+        state = store.get(job_id, time.time())
+        if state is None:
             admit()
-        state, _ = jobs.submit(kind, job_id, request) if existing is None else (existing, False)
+            state, _ = store.create(job_id, kind, request, time.time())
         status = 200 if state["status"] == "succeeded" else 202
         return JSONResponse(job_view(state, base).model_dump(), status_code=status, headers={"Location": base})
 
     def find(job_id: str, kind: str) -> dict:
-        state = jobs.look(job_id)
+        state = store.get(job_id, time.time())
         if state is None or state["kind"] != kind:
             raise ApiError(404, "not_found", f"no {kind} job {job_id}")
         return state
@@ -117,39 +134,39 @@ def create_app(settings: Settings) -> FastAPI:
             raise ApiError(409, "not_ready", f"the job is {state['status']}")
         return FileResponse(path, media_type=media_type, filename=path.name)
 
-    responses = {k: ERRORS[k] for k in (400, 401, 422, 503)}
+    responses = errors(400, 422)
 
     @app.post("/scenes", status_code=202, response_model=Job, operation_id="submit_scene",
               responses={200: {"model": Job, "description": "the scene is already compiled"}, **responses},
-              dependencies=[Depends(authorize)])
+              dependencies=guarded)
     def submit_scene(body: SceneRequest):
         request = body.model_dump()
         job_id = scene_spec(settings, request).key
         return submitted("scene", job_id, request, f"/scenes/{job_id}")
 
     @app.get("/scenes/{job_id}.zip", operation_id="get_scene_zip", response_class=FileResponse,
-             responses={200: {"content": {"application/zip": {}}}, **{k: ERRORS[k] for k in (401, 404, 409, 422)}},
-             dependencies=[Depends(authorize)])
+             responses={200: {"content": {"application/zip": {}}}, **errors(404, 409, 422)},
+             dependencies=guarded)
     def scene_zip(job_id: str = ID):
         state = find(job_id, "scene")
         return artifact(state, Path((state.get("result") or {}).get("zip", "")), "application/zip")
 
     @app.get("/scenes/{job_id}/provenance.json", operation_id="get_scene_provenance",
-             responses={200: {"content": {"application/json": {}}}, **{k: ERRORS[k] for k in (401, 404, 409, 422)}},
-             dependencies=[Depends(authorize)])
+             responses={200: {"content": {"application/json": {}}}, **errors(404, 409, 422)},
+             dependencies=guarded)
     def scene_provenance(job_id: str = ID):
         state = find(job_id, "scene")
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / "provenance.json", "application/json")
 
     @app.get("/scenes/{job_id}", response_model=Job, operation_id="get_scene",
-             responses={k: ERRORS[k] for k in (401, 404, 422)}, dependencies=[Depends(authorize)])
+             responses=errors(404, 422), dependencies=guarded)
     def scene_status(job_id: str = ID):
         return job_view(find(job_id, "scene"), f"/scenes/{job_id}")
 
     @app.post("/radiomaps", status_code=202, response_model=Job, operation_id="submit_radiomap",
               responses={200: {"model": Job, "description": "the radio map is already done"},
                          404: ERRORS[404], 409: ERRORS[409], **responses},
-              dependencies=[Depends(authorize)])
+              dependencies=guarded)
     def submit_radiomap(body: RadioMapRequest):
         scene = find(body.scene_id, "scene")
         if scene["status"] != "succeeded":
@@ -177,27 +194,44 @@ def create_app(settings: Settings) -> FastAPI:
         state = find(job_id, "radiomap")
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / name, media_type)
 
-    file_errors = {k: ERRORS[k] for k in (401, 404, 409, 422)}
+    file_errors = errors(404, 409, 422)
 
     @app.get("/radiomaps/{job_id}.tif", operation_id="get_radiomap_geotiff",
-             responses={200: {"content": {"image/tiff": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+             responses={200: {"content": {"image/tiff": {}}}, **file_errors}, dependencies=guarded)
     def radiomap_tif(job_id: str = ID):
         return radiomap_file(job_id, "map.tif", "image/tiff")
 
     @app.get("/radiomaps/{job_id}.png", operation_id="get_radiomap_png",
-             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
     def radiomap_png(job_id: str = ID):
         return radiomap_file(job_id, "map.png", "image/png")
 
     @app.get("/radiomaps/{job_id}.json", operation_id="get_radiomap_statistics",
-             responses={200: {"content": {"application/json": {}}}, **file_errors}, dependencies=[Depends(authorize)])
+             responses={200: {"content": {"application/json": {}}}, **file_errors}, dependencies=guarded)
     def radiomap_json(job_id: str = ID):
         return radiomap_file(job_id, "stats.json", "application/json")
 
     @app.get("/radiomaps/{job_id}", response_model=Job, operation_id="get_radiomap",
-             responses={k: ERRORS[k] for k in (401, 404, 422)}, dependencies=[Depends(authorize)])
+             responses=errors(404, 422), dependencies=guarded)
     def radiomap_status(job_id: str = ID):
         return job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}")
+
+    def retried(job_id: str, kind: str) -> JSONResponse:
+        state = find(job_id, kind)
+        if state["status"] != "failed" or not store.retry(job_id, time.time()):
+            raise ApiError(409, "not_failed", f"the job is {state['status']}: only a failed job can be retried")
+        base = f"/{kind}s/{job_id}"
+        return JSONResponse(job_view(find(job_id, kind), base).model_dump(), status_code=202, headers={"Location": base})
+
+    def retry_route(kind: str):
+        def retry(job_id: str = ID):
+            return retried(job_id, kind)
+
+        app.post(f"/{kind}s/{{job_id}}/retry", status_code=202, response_model=Job, operation_id=f"retry_{kind}",
+                 summary=f"Queue a failed {kind} job again", responses=errors(404, 409, 422), dependencies=guarded)(retry)
+
+    retry_route("scene")
+    retry_route("radiomap")
 
     @app.get("/healthz", response_model=Health, operation_id="healthz")
     def healthz():
@@ -206,11 +240,11 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/readyz", response_model=Health, operation_id="readyz", responses={503: {"model": Health}})
     def readyz():
         try:
-            jobs.queue_size()
+            seen_at = store.seen()
             queue = True
-        except Exception:  # the queue's storage is unreachable
-            queue = False
-        seen = jobs.worker_seen_s_ago() if queue else None
+        except StoreUnavailable:
+            seen_at, queue = None, False
+        seen = None if seen_at is None else time.time() - seen_at
         ready = queue and seen is not None and seen < settings.stale_after_s
         body = Health(status="ok" if ready else "unavailable", queue=queue, worker_seen_s_ago=seen)
         return JSONResponse(body.model_dump(), status_code=200 if ready else 503)

@@ -30,10 +30,12 @@ class Settings:
     max_samples_per_tx: int = 10**8
     max_transmitters: int = 16
     max_queue: int = 100
-    heartbeat_s: float = 1.0
-    stale_after_s: float = 15.0
+    heartbeat_s: float = 1.0  # a worker renews its job's lease this often
+    stale_after_s: float = 15.0  # the lease: a job whose worker was silent this long is queued again
     max_attempts: int = 3
     retry_after_s: int = 5
+    poll_s: float = 0.2  # an idle worker looks for jobs this often
+    record_ttl_s: float = 7 * 86400.0  # finished job records are forgotten after this
 
     @classmethod
     def from_env(cls, **overrides) -> "Settings":
@@ -46,11 +48,14 @@ class Settings:
             values["redis_url"] = env["OWRT_SERVICE_REDIS_URL"]
         if env.get("OWRT_SERVICE_API_KEYS"):
             values["api_keys"] = tuple(k.strip() for k in env["OWRT_SERVICE_API_KEYS"].split(",") if k.strip())
+        if env.get("OWRT_SERVICE_API_KEYS_FILE"):
+            values["api_keys"] = read_keys(Path(env["OWRT_SERVICE_API_KEYS_FILE"]))
         if env.get("OWRT_SERVICE_SOURCE_DIR"):
             values["source_dir"] = Path(env["OWRT_SERVICE_SOURCE_DIR"])
         for name, cast in (("host", str), ("port", int), ("max_radius_m", float), ("max_cells", int),
                            ("max_samples_per_tx", int), ("max_queue", int), ("stale_after_s", float),
-                           ("retry_after_s", int), ("max_attempts", int)):
+                           ("heartbeat_s", float), ("retry_after_s", int), ("max_attempts", int), ("poll_s", float),
+                           ("record_ttl_s", float)):
             key = f"OWRT_SERVICE_{name.upper()}"
             if key in env:
                 values[name] = cast(env[key])
@@ -72,3 +77,19 @@ class Settings:
     @property
     def artifact_dir(self) -> Path:
         return self.data_dir / "artifacts"
+
+
+def read_keys(path: Path) -> tuple[str, ...]:
+    """API keys from a file, one per line (blank lines and # comments ignored)."""
+    lines = (line.strip() for line in path.read_text().splitlines())
+    return tuple(line for line in lines if line and not line.startswith("#"))
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+

@@ -1,19 +1,22 @@
-"""The worker process: it owns the Mitsuba variant (chosen once at start) and runs jobs in-process."""
+"""The worker: a supervisor process that claims jobs and keeps their leases, and an engine process
+that owns the Mitsuba variant (chosen once) and runs them."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import multiprocessing
 import os
-import shutil
 import signal
-import tempfile
-import threading
+import socket
+import time
 import zipfile
 from pathlib import Path
 
-from service.jobs import Jobs
+from owrt.writer import remove_stale_temporaries
 from service.settings import Settings
+from service.store import StoreUnavailable, open_store
 
 log = logging.getLogger(__name__)
 
@@ -58,15 +61,8 @@ def scene_spec(settings: Settings, request: dict):
     return make_spec(**options, max_radius_m=settings.max_radius_m)
 
 
-def _publish_directory(staging: Path, final: Path) -> None:
-    try:
-        os.rename(staging, final)
-    except OSError:
-        shutil.rmtree(staging, ignore_errors=True)  # another attempt published it first
-
-
 def execute(settings: Settings):
-    """The executor the worker's :class:`Jobs` calls: (kind, id, request, progress) -> result."""
+    """What the engine calls for a job: (kind, id, request, progress) -> result."""
 
     def run(kind: str, job_id: str, request: dict, progress) -> dict:
         return (_scene if kind == "scene" else _radiomap)(settings, job_id, request, progress)
@@ -96,6 +92,7 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
 
 def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     from owrt import radiomap, rt
+    from owrt.writer import publish, staging_directory
 
     scene_dir = Path(request["scene_path"])
     scene = rt.load_scene(scene_dir)
@@ -111,48 +108,198 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     final = settings.artifact_dir / "radiomaps" / job_id
     final.parent.mkdir(parents=True, exist_ok=True)
     if not final.exists():
-        staging = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{job_id}."))
-        metric = request["metric"]
-        radiomap.write_geotiff(scene, radio_map, staging / "map.tif", metric=metric)
-        radiomap.write_png(scene, radio_map, staging / "map.png", metric=metric)
-        (staging / "stats.json").write_text(json.dumps(radiomap.statistics(scene, radio_map, metric=metric), indent=2))
-        _publish_directory(staging, final)
+        with staging_directory(final.parent) as staging:
+            metric = request["metric"]
+            radiomap.write_geotiff(scene, radio_map, staging / "map.tif", metric=metric)
+            radiomap.write_png(scene, radio_map, staging / "map.png", metric=metric)
+            (staging / "stats.json").write_text(json.dumps(radiomap.statistics(scene, radio_map, metric=metric), indent=2))
+            publish(staging, final)
     return {"path": str(final)}
 
 
-def main(settings: Settings, device: str = "auto", parent_pid: int | None = None) -> None:
-    """Select the Mitsuba variant, then consume jobs on one thread of this process (no forking).
-
-    With ``parent_pid`` (set by ``owrt serve``) the worker stops when that process is gone.
-    """
+def _engine(settings: Settings, device: str, conn) -> None:
+    """The engine process: select the Mitsuba variant once, then run the jobs the supervisor sends,
+    reporting progress, the result or a typed error over ``conn``. It dies with its supervisor."""
+    _die_with_parent()
+    from owrt.errors import OwrtError, SourceUnavailableError
     from owrt.rt import select_device
 
-    variant = select_device(device)
-    log.info("worker %d: Mitsuba variant %s", os.getpid(), variant)
-    jobs = Jobs(settings, executor=execute(settings))
-    stop = threading.Event()
+    conn.send(("ready", select_device(device)))
+    run = execute(settings)
+    while True:
+        try:
+            kind, job_id, request = conn.recv()
+        except EOFError:
+            return
+        try:
+            result = run(kind, job_id, request, lambda stage, text: conn.send(("progress", stage, text)))
+            conn.send(("succeeded", result))
+        except Exception as exc:  # a failed job is data, not a crash of the engine
+            log.exception("job %s failed", job_id)
+            code = type(exc).__name__ if isinstance(exc, OwrtError) else "internal_error"
+            conn.send(("failed", {"code": code, "detail": str(exc)}, isinstance(exc, SourceUnavailableError) and exc.retryable))
 
-    def alive() -> None:
-        sweep_at = 0.0
-        while not stop.wait(settings.heartbeat_s):
-            if parent_pid is not None and os.getppid() != parent_pid:
-                log.warning("worker %d: owrt serve (%d) is gone, stopping", os.getpid(), parent_pid)
-                os.kill(os.getpid(), signal.SIGTERM)
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (PR_SET_PDEATHSIG)."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # the parent died before the call
+        os._exit(1)
+
+
+class LeaseLost(Exception):
+    """Another worker holds the job now (this one went silent for longer than a lease)."""
+
+
+class Supervisor:
+    """A worker: it claims jobs, runs each in its engine process and renews the job's lease while the
+    engine works, so a long solve that holds the engine's GIL cannot starve the heartbeat. It sweeps
+    expired leases, finished records and temporaries of dead processes, and survives store outages."""
+
+    def __init__(self, settings: Settings, device: str, parent_pid: int | None = None):
+        self.settings, self.device, self.parent_pid = settings, device, parent_pid
+        self.store = open_store(settings.data_dir, settings.redis_url, settings.record_ttl_s)
+        self.name = f"{socket.gethostname()}:{os.getpid()}"
+        self.engine: multiprocessing.Process | None = None
+        self.conn = None
+        self.swept_at = 0.0
+
+    # --- the engine process -------------------------------------------------------------------
+    def start_engine(self) -> None:
+        context = multiprocessing.get_context("spawn")
+        self.conn, child = context.Pipe()
+        self.engine = context.Process(target=_engine, args=(self.settings, self.device, child), daemon=True)
+        self.engine.start()
+        child.close()
+        kind, variant = self.conn.recv()  # EOFError when the engine died starting up
+        log.info("worker %s: engine %d, Mitsuba variant %s", self.name, self.engine.pid, variant)
+
+    def stop_engine(self) -> None:
+        if self.engine is not None:
+            self.engine.kill()
+            self.engine.join()
+            self.engine = None
+
+    # --- the loop -------------------------------------------------------------------------------
+    def run(self) -> None:
+        self.start_engine()
+        while True:
+            self.check_parent()
+            try:
+                self.chores()
+                job = self.store.claim(self.name, time.time(), self.settings.stale_after_s)
+            except StoreUnavailable as exc:
+                log.warning("worker %s: %s; retrying", self.name, exc)
+                time.sleep(self.settings.heartbeat_s)
+                continue
+            if job is None:
+                time.sleep(self.settings.poll_s)
+                continue
+            self.run_job(job)
+
+    def check_parent(self) -> None:
+        if self.parent_pid is not None and os.getppid() != self.parent_pid:
+            log.warning("worker %s: owrt serve (%d) is gone, stopping", self.name, self.parent_pid)
+            raise SystemExit(0)
+
+    def chores(self) -> None:
+        """Say this worker lives; now and then requeue expired leases, purge old records, clean up."""
+        now = time.time()
+        self.store.mark_seen(now)
+        if now - self.swept_at >= self.settings.stale_after_s / 2:
+            self.swept_at = now
+            self.store.expire_leases(now, self.settings.max_attempts)
+            self.store.purge(now)
+            remove_stale_temporaries(self.settings.data_dir)
+
+    def write(self, job: dict, changes: dict) -> None:
+        """A compare-and-set on the job's lease; waits out store outages, raises LeaseLost."""
+        while True:
+            try:
+                if self.store.update(job["id"], job["lease"], changes):
+                    return
+                raise LeaseLost(job["id"])
+            except StoreUnavailable as exc:
+                log.warning("worker %s: %s; retrying", self.name, exc)
+                time.sleep(self.settings.heartbeat_s)
+
+    def run_job(self, job: dict) -> None:
+        lease_s, stage = self.settings.stale_after_s, "starting"
+        try:
+            if self.engine is None or not self.engine.is_alive():
+                self.start_engine()
+            self.conn.send((job["kind"], job["id"], job["request"]))
+            while True:
+                self.check_parent()
+                if not self.conn.poll(self.settings.heartbeat_s):
+                    now = time.time()
+                    with contextlib.suppress(StoreUnavailable):  # the lease runs on; the next beat tries again
+                        self.store.mark_seen(now)
+                        if not self.store.update(job["id"], job["lease"], {"lease_until": now + lease_s}):
+                            raise LeaseLost(job["id"])
+                    continue
+                message = self.conn.recv()
+                if message[0] == "progress":
+                    stage = message[1]
+                    self.write(job, {"stage": message[1], "progress": message[2], "updated": time.time()})
+                    continue
+                self.finish(job, stage, message)
                 return
-            jobs.mark_worker_alive()
-            sweep_at += settings.heartbeat_s
-            if sweep_at >= settings.stale_after_s / 2:  # requeue jobs of dead workers nobody asks about
-                sweep_at = 0.0
-                try:
-                    jobs.reap()
-                except Exception:  # the sweep must never take the worker down
-                    log.exception("sweep for stale jobs failed")
+        except (EOFError, OSError):  # the engine died with the job: its fault or a kill, count an attempt
+            self.stop_engine()
+            self.lost(job, stage, "the engine process died")
+        except LeaseLost:
+            log.warning("worker %s: job %s is another worker's now; stopping our copy", self.name, job["id"])
+            self.stop_engine()
+        except BaseException:  # SIGTERM or SIGINT: give the job back as it was
+            self.stop_engine()
+            with contextlib.suppress(StoreUnavailable, LeaseLost):
+                self.store.requeue(job["id"], job["lease"], job["attempt"], time.time(), time.time(),
+                                   progress="requeued: its worker stopped")
+            raise
 
-    jobs.mark_worker_alive()
-    threading.Thread(target=alive, daemon=True).start()
-    consumer = jobs.huey.create_consumer(workers=1, worker_type="thread", initial_delay=0.05, max_delay=0.5,
-                                         check_worker_health=True)
+    def finish(self, job: dict, stage: str, message: tuple) -> None:
+        now = time.time()
+        if message[0] == "succeeded":
+            changes = {"status": "succeeded", "result": message[1], "progress": None}
+        else:
+            error, retryable = {**message[1], "stage": stage}, message[2]
+            if retryable and job["attempt"] < self.settings.max_attempts:
+                delay_s = self.settings.retry_after_s * 2 ** (job["attempt"] - 1)
+                self.write(job, {"status": "queued", "attempt": job["attempt"] + 1, "lease": None, "lease_until": None,
+                                 "worker": None, "ready_at": now + delay_s, "updated": now, "stage": None,
+                                 "progress": f"retrying in {delay_s} s: {error['detail']}"})
+                return
+            changes = {"status": "failed", "error": error}
+        self.write(job, {**changes, "lease": None, "lease_until": None, "updated": now,
+                         "expires_at": now + self.settings.record_ttl_s})
+
+    def lost(self, job: dict, stage: str, why: str) -> None:
+        now = time.time()
+        if job["attempt"] < self.settings.max_attempts:
+            changes = {"status": "queued", "attempt": job["attempt"] + 1, "lease": None, "lease_until": None,
+                       "worker": None, "ready_at": now, "stage": None, "progress": f"requeued: {why} in {stage}"}
+        else:
+            changes = {"status": "failed", "lease": None, "lease_until": None, "expires_at": now + self.settings.record_ttl_s,
+                       "error": {"code": "worker_lost", "detail": f"{why}, on each of {job['attempt']} attempts", "stage": stage}}
+        with contextlib.suppress(LeaseLost):
+            self.write(job, {**changes, "updated": now})
+
+
+def main(settings: Settings, device: str = "auto", parent_pid: int | None = None) -> None:
+    """Run one worker until SIGTERM or SIGINT (or, with ``parent_pid``, until that process is gone)."""
+
+    def stop(signum, frame):
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+    supervisor = Supervisor(settings, device, parent_pid)
     try:
-        consumer.run()
+        supervisor.run()
+    except KeyboardInterrupt:
+        pass
     finally:
-        stop.set()
+        supervisor.stop_engine()

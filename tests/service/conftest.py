@@ -15,6 +15,7 @@ import httpx
 import pytest
 
 from owrt.client import Client
+from service.store import open_store
 from tests.conftest import DATA, ROOT
 
 
@@ -53,9 +54,9 @@ class Service:
             "OWRT_SERVICE_TERRAIN_TILES_URL": closed + "/{z}/{x}/{y}.png", **{k: str(v) for k, v in env.items()},
         }
         self.common = ["--data-dir", str(data_dir), "--source-dir", str(DATA)] + (["--redis-url", redis_url] if redis_url else [])
-        command = [sys.executable, "-m", "owrt.cli", "serve", "--workers", "0", "--port", str(self.port), *self.common]
         if api_key:
-            command += ["--api-key", api_key]
+            self.env["OWRT_SERVICE_API_KEYS"] = api_key
+        command = [sys.executable, "-m", "owrt.cli", "serve", "--workers", "0", "--port", str(self.port), *self.common]
         self.api = subprocess.Popen(command, env=self.env, cwd=ROOT)
         self.workers: list[subprocess.Popen] = []
         wait_for(f"{self.url}/healthz", self.api)
@@ -66,6 +67,10 @@ class Service:
                                   env=self.env, cwd=ROOT)
         self.workers.append(worker)
         return worker
+
+    def store(self):
+        """The service's job store, read directly."""
+        return open_store(self.data_dir, self.redis_url, ttl_s=86400)
 
     def wait_ready(self, timeout_s: float = 60) -> None:
         deadline = time.monotonic() + timeout_s

@@ -13,8 +13,8 @@ import pytest
 import rasterio
 
 from owrt.client import JobFailed
-from service.jobs import Jobs
 from service.settings import Settings
+from service.store import open_store
 from tests.conftest import ROOT
 from tests.service.conftest import MONACO_SCENE, Service
 
@@ -99,7 +99,7 @@ def test_redis_queue_with_two_workers(tmp_path, redis_url):
         service.start_worker()
         service.wait_ready()
         flow(service, tmp_path)
-        assert Jobs(Settings(data_dir=tmp_path / "probe", redis_url=redis_url)).worker_seen_s_ago() < 5
+        assert time.time() - open_store(tmp_path / "probe", redis_url, ttl_s=60).seen() < 5
     finally:
         service.stop()
 
@@ -140,7 +140,7 @@ def test_twenty_identical_posts_compile_once(service):
     ids = {a.json()["id"] for a in answers}
     assert len(ids) == 1 and all(a.status_code in (200, 202) for a in answers)
     job = service.client.wait(answers[0].json(), timeout_s=300)
-    assert Jobs(Settings(data_dir=service.data_dir)).runs(job["id"]) == 1
+    assert service.store().get(job["id"], time.time())["runs"] == 1
 
 
 def test_a_killed_worker_is_replaced_and_the_job_finishes(service):
@@ -156,14 +156,13 @@ def test_a_killed_worker_is_replaced_and_the_job_finishes(service):
     assert not list((service.data_dir / "scenes").glob("scene_*"))  # nothing half-written is visible
     service.start_worker()
     # nobody asks the API: the new worker's sweep must find the orphaned job by itself
-    jobs = Jobs(Settings(data_dir=service.data_dir))
+    store = service.store()
     deadline = time.monotonic() + 120
-    while jobs.get(job["id"])["status"] != "succeeded":
-        assert time.monotonic() < deadline and jobs.get(job["id"])["status"] != "failed"
+    while store.get(job["id"], time.time())["status"] != "succeeded":
+        assert time.monotonic() < deadline and store.get(job["id"], time.time())["status"] != "failed"
         time.sleep(0.2)
     done = service.client.job("scene", job["id"])
-    assert done["attempt"] == 2
-    assert Jobs(Settings(data_dir=service.data_dir)).runs(job["id"]) == 2
+    assert done["attempt"] == 2 and store.get(job["id"], time.time())["runs"] == 2
     [scene] = (service.data_dir / "scenes").glob("scene_*")
     assert (scene / "scene_info.json").exists()
 

@@ -1,0 +1,345 @@
+"""Job records that are also the queue, in SQLite (default) or Redis, changed only atomically.
+
+A job is one record: submitting it is one insert-if-absent, and a queued record *is* its queue entry,
+so no crash can leave a job recorded but never queued. A worker claims the oldest ready job and gets a
+lease: a random token and an expiry it keeps renewing. Every later change by that worker is a
+compare-and-set on the token, so a worker that lost its lease (it went silent, the job was queued
+again) can write nothing, and a finished job never turns back into a running one. Expired leases are
+requeued, at most ``max_attempts`` times, by :meth:`Store.expire_leases`. Finished records expire
+after ``ttl_s``.
+
+Store outages (Redis gone, SQLite locked or unreadable) raise :class:`StoreUnavailable`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+import threading
+import uuid
+from pathlib import Path
+
+FIELDS = ("id", "kind", "status", "attempt", "runs", "lease", "lease_until", "ready_at", "created", "updated",
+          "expires_at", "worker", "stage", "progress", "request", "result", "error")
+JSON_FIELDS = ("request", "result", "error")
+NUMBERS = {"attempt": int, "runs": int, "lease_until": float, "ready_at": float, "created": float, "updated": float,
+           "expires_at": float}
+FINISHED = ("succeeded", "failed")
+
+
+class StoreUnavailable(Exception):
+    """The job store cannot be reached now; the caller should retry later."""
+
+
+def _encode(changes: dict) -> dict:
+    """Field values as the store keeps them: JSON text for documents, '' for None."""
+    out = {}
+    for name, value in changes.items():
+        if name not in FIELDS:
+            raise KeyError(f"not a job field: {name}")
+        out[name] = json.dumps(value, sort_keys=True) if name in JSON_FIELDS and value is not None else (
+            "" if value is None else value)
+    return out
+
+
+def _decode(raw: dict) -> dict:
+    state = {}
+    for name in FIELDS:
+        value = raw.get(name, "")
+        if isinstance(value, bytes):
+            value = value.decode()
+        if value in ("", None):
+            state[name] = None
+        elif name in JSON_FIELDS:
+            state[name] = json.loads(value)
+        else:
+            state[name] = NUMBERS[name](value) if name in NUMBERS else value
+    return state
+
+
+def _finished(status: str, now: float, ttl_s: float, **fields) -> dict:
+    return {"status": status, "lease": None, "lease_until": None, "updated": now, "expires_at": now + ttl_s, **fields}
+
+
+class Store:
+    """The operations on job records; :func:`open_store` picks the backend."""
+
+    def __init__(self, ttl_s: float):
+        self.ttl_s = ttl_s
+
+    def finish(self, job_id: str, lease: str, status: str, now: float, **fields) -> bool:
+        """Compare-and-set the job to succeeded or failed (it then expires after ``ttl_s``)."""
+        return self.update(job_id, lease, _finished(status, now, self.ttl_s, **fields))
+
+    def requeue(self, job_id: str, lease: str, attempt: int, ready_at: float, now: float, **fields) -> bool:
+        """Compare-and-set a running job back to queued as ``attempt``, ready at ``ready_at``."""
+        return self.update(job_id, lease, {"status": "queued", "attempt": attempt, "lease": None, "lease_until": None,
+                                           "worker": None, "ready_at": ready_at, "updated": now, "stage": None, **fields})
+
+    def expire_leases(self, now: float, max_attempts: int) -> int:
+        """Queue again (or fail, after ``max_attempts``) every job whose lease ran out; returns how many."""
+        changed = 0
+        for state in self.expired(now):
+            lost = f"its worker {state['worker']} went silent in {state['stage']}"
+            if state["attempt"] < max_attempts:
+                changes = {"status": "queued", "attempt": state["attempt"] + 1, "lease": None, "lease_until": None,
+                           "worker": None, "ready_at": now, "updated": now, "stage": None, "progress": f"requeued: {lost}"}
+            else:
+                changes = _finished("failed", now, self.ttl_s, error={
+                    "code": "worker_lost", "detail": f"{lost}, on each of {max_attempts} attempts", "stage": state["stage"]})
+            changed += self.update(state["id"], state["lease"], changes, expired_before=now)
+        return changed
+
+    @staticmethod
+    def new_job(job_id: str, kind: str, request: dict, now: float) -> dict:
+        return {"id": job_id, "kind": kind, "status": "queued", "attempt": 1, "runs": 0, "ready_at": now, "created": now,
+                "updated": now, "request": request}
+
+
+class SqliteStore(Store):
+    """One SQLite file (WAL) beside the data; one connection per thread."""
+
+    SCHEMA = """
+    CREATE TABLE IF NOT EXISTS jobs (
+        id TEXT PRIMARY KEY, kind TEXT, status TEXT, attempt INTEGER, runs INTEGER, lease TEXT, lease_until REAL,
+        ready_at REAL, created REAL, updated REAL, expires_at REAL, worker TEXT, stage TEXT, progress TEXT,
+        request TEXT, result TEXT, error TEXT);
+    CREATE INDEX IF NOT EXISTS jobs_ready ON jobs (status, ready_at);
+    CREATE INDEX IF NOT EXISTS jobs_lease ON jobs (status, lease_until);
+    CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value REAL);
+    """
+
+    def __init__(self, path: Path, ttl_s: float):
+        super().__init__(ttl_s)
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._local = threading.local()
+        with self._cursor() as db:
+            db.executescript(self.SCHEMA)
+
+    @contextlib.contextmanager
+    def _cursor(self):
+        db = getattr(self._local, "db", None)
+        try:
+            if db is None:
+                db = self._local.db = sqlite3.connect(self.path, timeout=10, isolation_level=None)
+                db.row_factory = sqlite3.Row
+                db.execute("PRAGMA journal_mode=WAL")
+                db.execute("PRAGMA synchronous=NORMAL")
+            yield db
+        except sqlite3.OperationalError as exc:
+            self._local.db = None
+            raise StoreUnavailable(f"the SQLite job store {self.path} is unavailable: {exc}") from exc
+
+    def _row(self, row) -> dict | None:
+        return None if row is None else _decode(dict(row))
+
+    def get(self, job_id: str, now: float) -> dict | None:
+        with self._cursor() as db:
+            return self._row(db.execute("SELECT * FROM jobs WHERE id = ? AND (expires_at IS NULL OR expires_at > ?)",
+                                        (job_id, now)).fetchone())
+
+    def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
+        fields = _encode(self.new_job(job_id, kind, request, now))
+        with self._cursor() as db:
+            db.execute("DELETE FROM jobs WHERE id = ? AND expires_at <= ?", (job_id, now))
+            created = db.execute(f"INSERT OR IGNORE INTO jobs ({', '.join(fields)}) VALUES ({', '.join('?' * len(fields))})",
+                                 tuple(fields.values())).rowcount == 1
+        return self.get(job_id, now), created
+
+    def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
+        lease = uuid.uuid4().hex
+        with self._cursor() as db:
+            row = db.execute(
+                "UPDATE jobs SET status = 'running', lease = ?, lease_until = ?, worker = ?, runs = runs + 1, updated = ?, "
+                "stage = 'starting', progress = NULL WHERE id = (SELECT id FROM jobs WHERE status = 'queued' AND ready_at <= ? "
+                "ORDER BY ready_at LIMIT 1) AND status = 'queued' RETURNING *", (lease, now + lease_s, worker, now, now)).fetchone()
+        return self._row(row)
+
+    def update(self, job_id: str, lease: str, changes: dict, expired_before: float | None = None) -> bool:
+        """Compare-and-set: apply ``changes`` only while the job runs under ``lease`` (and, with
+        ``expired_before``, only if that lease ran out before then)."""
+        fields = _encode(changes)
+        expiry = "" if expired_before is None else " AND lease_until < ?"
+        with self._cursor() as db:
+            return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'running' "
+                              f"AND lease = ?{expiry}", (*fields.values(), job_id, lease,
+                                                         *(() if expired_before is None else (expired_before,)))).rowcount == 1
+
+    def expired(self, now: float) -> list[dict]:
+        with self._cursor() as db:
+            rows = db.execute("SELECT * FROM jobs WHERE status = 'running' AND lease_until < ?", (now,)).fetchall()
+        return [self._row(r) for r in rows]
+
+    def retry(self, job_id: str, now: float) -> bool:
+        fields = _encode({"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None,
+                          "error": None, "result": None, "stage": None, "progress": "retried"})
+        with self._cursor() as db:
+            return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'failed' "
+                              "AND expires_at > ?", (*fields.values(), job_id, now)).rowcount == 1
+
+    def queued(self) -> int:
+        with self._cursor() as db:
+            return db.execute("SELECT count(*) FROM jobs WHERE status = 'queued'").fetchone()[0]
+
+    def purge(self, now: float) -> int:
+        with self._cursor() as db:
+            return db.execute("DELETE FROM jobs WHERE expires_at <= ?", (now,)).rowcount
+
+    def mark_seen(self, now: float) -> None:
+        with self._cursor() as db:
+            db.execute("INSERT INTO meta (key, value) VALUES ('workers_seen', ?) ON CONFLICT (key) DO UPDATE SET "
+                       "value = max(value, excluded.value)", (now,))
+
+    def seen(self) -> float | None:
+        with self._cursor() as db:
+            row = db.execute("SELECT value FROM meta WHERE key = 'workers_seen'").fetchone()
+        return None if row is None else row[0]
+
+
+# Redis: a hash per job, a sorted set of queued ids (by ready time) and one of running ids (by lease
+# expiry). Each change is one Lua script, so it is atomic; reindex() keeps the two sets in step.
+_REINDEX = """
+local function reindex(key, id)
+    local status, ready_at, lease_until, expires_at = unpack(redis.call('HMGET', key, 'status', 'ready_at', 'lease_until', 'expires_at'))
+    redis.call('ZREM', KEYS[2], id)
+    redis.call('ZREM', KEYS[3], id)
+    if status == 'queued' then redis.call('ZADD', KEYS[2], ready_at, id) end
+    if status == 'running' then redis.call('ZADD', KEYS[3], lease_until, id) end
+    if expires_at and expires_at ~= '' then
+        redis.call('PEXPIREAT', key, math.floor(tonumber(expires_at) * 1000))
+    else
+        redis.call('PERSIST', key)
+    end
+end
+local function set(key, first)
+    for i = first, #ARGV, 2 do
+        if ARGV[i + 1] == '' then redis.call('HDEL', key, ARGV[i]) else redis.call('HSET', key, ARGV[i], ARGV[i + 1]) end
+    end
+end
+"""
+# KEYS: job hash, queued set, running set; ARGV: id, then field/value pairs
+_CREATE = _REINDEX + """
+if redis.call('EXISTS', KEYS[1]) == 1 then return 0 end
+set(KEYS[1], 2)
+reindex(KEYS[1], ARGV[1])
+return 1
+"""
+# ARGV: id, lease, expired before (a time or 'inf'), then field/value pairs
+_UPDATE = _REINDEX + """
+local status, lease, lease_until = unpack(redis.call('HMGET', KEYS[1], 'status', 'lease', 'lease_until'))
+if status ~= 'running' or lease ~= ARGV[2] then return 0 end
+if ARGV[3] ~= 'inf' and tonumber(lease_until) >= tonumber(ARGV[3]) then return 0 end
+set(KEYS[1], 4)
+reindex(KEYS[1], ARGV[1])
+return 1
+"""
+# KEYS: prefix, queued set, running set; ARGV: now, lease, lease_until, worker
+_CLAIM = _REINDEX + """
+while true do
+    local ids = redis.call('ZRANGEBYSCORE', KEYS[2], '-inf', ARGV[1], 'LIMIT', 0, 1)
+    if #ids == 0 then return false end
+    local id = ids[1]
+    local key = KEYS[1] .. id
+    if redis.call('HGET', key, 'status') == 'queued' then
+        redis.call('HSET', key, 'status', 'running', 'lease', ARGV[2], 'lease_until', ARGV[3], 'worker', ARGV[4],
+                   'updated', ARGV[1], 'stage', 'starting')
+        redis.call('HDEL', key, 'progress')
+        redis.call('HINCRBY', key, 'runs', 1)
+        reindex(key, id)
+        return id
+    end
+    redis.call('ZREM', KEYS[2], id)
+end
+"""
+# KEYS: job hash, queued set, running set; ARGV: id, now, then field/value pairs
+_RETRY = _REINDEX + """
+if redis.call('HGET', KEYS[1], 'status') ~= 'failed' then return 0 end
+set(KEYS[1], 3)
+reindex(KEYS[1], ARGV[1])
+return 1
+"""
+
+
+class RedisStore(Store):
+    """Job records in Redis, shared by every API process and worker that names the same URL."""
+
+    PREFIX = "owrt:job:"
+    QUEUED, RUNNING, SEEN = "owrt:queued", "owrt:running", "owrt:workers_seen"
+
+    def __init__(self, url: str, ttl_s: float):
+        import redis
+
+        super().__init__(ttl_s)
+        self._errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError, OSError)
+        self.redis = redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
+        self._create, self._update, self._claim, self._retry = (
+            self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY))
+
+    @contextlib.contextmanager
+    def _guard(self):
+        try:
+            yield
+        except self._errors as exc:
+            raise StoreUnavailable(f"the Redis job store is unavailable: {exc}") from exc
+
+    def _keys(self, job_id: str) -> list[str]:
+        return [self.PREFIX + job_id, self.QUEUED, self.RUNNING]
+
+    @staticmethod
+    def _pairs(changes: dict) -> list:
+        return [x for k, v in _encode(changes).items() for x in (k, repr(v) if isinstance(v, float) else v)]
+
+    def get(self, job_id: str, now: float) -> dict | None:
+        with self._guard():
+            raw = self.redis.hgetall(self.PREFIX + job_id)
+        return _decode({k.decode(): v for k, v in raw.items()}) if raw else None
+
+    def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
+        with self._guard():
+            created = self._create(keys=self._keys(job_id), args=[job_id, *self._pairs(self.new_job(job_id, kind, request, now))])
+        return self.get(job_id, now), bool(created)
+
+    def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
+        with self._guard():
+            job_id = self._claim(keys=[self.PREFIX, self.QUEUED, self.RUNNING],
+                                 args=[repr(now), uuid.uuid4().hex, repr(now + lease_s), worker])
+        return None if job_id is None else self.get(job_id.decode(), now)
+
+    def update(self, job_id: str, lease: str, changes: dict, expired_before: float | None = None) -> bool:
+        before = "inf" if expired_before is None else repr(expired_before)
+        with self._guard():
+            return bool(self._update(keys=self._keys(job_id), args=[job_id, lease, before, *self._pairs(changes)]))
+
+    def expired(self, now: float) -> list[dict]:
+        with self._guard():
+            ids = self.redis.zrangebyscore(self.RUNNING, "-inf", f"({now!r}")
+        return [s for s in (self.get(i.decode(), now) for i in ids) if s and s["status"] == "running"]
+
+    def retry(self, job_id: str, now: float) -> bool:
+        changes = {"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None, "error": None,
+                   "result": None, "stage": None, "progress": "retried"}
+        with self._guard():
+            return bool(self._retry(keys=self._keys(job_id), args=[job_id, repr(now), *self._pairs(changes)]))
+
+    def queued(self) -> int:
+        with self._guard():
+            return self.redis.zcard(self.QUEUED)
+
+    def purge(self, now: float) -> int:
+        return 0  # finished records carry a Redis expiry
+
+    def mark_seen(self, now: float) -> None:
+        with self._guard():
+            self.redis.set(self.SEEN, repr(now))
+
+    def seen(self) -> float | None:
+        with self._guard():
+            value = self.redis.get(self.SEEN)
+        return None if value is None else float(value)
+
+
+def open_store(data_dir: Path, redis_url: str | None, ttl_s: float) -> Store:
+    """Redis when ``redis_url`` is set, else ``<data_dir>/jobs.sqlite3``."""
+    return RedisStore(redis_url, ttl_s) if redis_url else SqliteStore(Path(data_dir) / "jobs.sqlite3", ttl_s)
