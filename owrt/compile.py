@@ -61,12 +61,13 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
 
 def compile_scene(
     spec: SceneSpec, cache_dir=None, progress: Progress | None = None,
-    network: NetworkSources | None = None, client: httpx.Client | None = None,
+    network: NetworkSources | None = None, client: httpx.Client | None = None, source_root=None,
 ) -> CompiledScene:
     """Compile ``spec`` into ``<cache root>/<spec.directory_name>``, or return the cached one.
 
     ``"auto"`` layers come from ``network`` (default: the public services) through ``client``;
     raw responses are cached in ``network.http_cache_dir`` (default ``<cache root>/.http``).
+    With ``source_root`` (a service's source directory) the scene names its source files relative to it.
     """
     root = cache_root(cache_dir)
 
@@ -93,6 +94,10 @@ def compile_scene(
         timings: dict[str, float] = {}
         with staging_directory(root) as staging:
             spec = _build(spec, staging, stage, timings, network, fetcher)
+            if source_root is not None:
+                for name in ("provenance.json", "scene_info.json", "terrain/scene_info.json"):
+                    document = json.loads((staging / name).read_text())
+                    write_json(staging / name, provenance.relative_paths(document, Path(source_root).resolve()))
             final = root / spec.directory_name
             published = publish(staging, final)
     stage("done", f"{final}" + ("" if published else " (compiled concurrently by another process)"))

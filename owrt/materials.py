@@ -38,6 +38,8 @@ def material_for(profile: str, surface: str) -> str:
     """The ITU material name for ``surface`` under ``profile``."""
     if profile not in PROFILES:
         raise InvalidSpecError("material_profile", f"must be one of {', '.join(map(repr, PROFILES))}, got {profile!r}")
+    if surface not in PROFILES[profile]:
+        raise InvalidSpecError("surface", f"must be one of {', '.join(map(repr, PROFILES[profile]))}, got {surface!r}")
     return PROFILES[profile][surface]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import sys
 
@@ -105,3 +106,15 @@ def record(spec, frame, sources: dict, materials: dict, tolerance_note_m: float 
 def surface_materials(profile: str) -> dict:
     """The material of each ground class and of walls and roofs under ``profile``."""
     return {surface: material_for(profile, surface) for surface in (*GROUND_CLASSES, "wall", "roof")}
+
+
+def relative_paths(document, root: Path):
+    """``document`` with every string that names a path below ``root`` made relative to it."""
+    if isinstance(document, dict):
+        return {key: relative_paths(value, root) for key, value in document.items()}
+    if isinstance(document, list):
+        return [relative_paths(value, root) for value in document]
+    if isinstance(document, str) and document.startswith(f"{root}{os.sep}"):
+        return document[len(str(root)) + 1:]
+    return document
+

@@ -7,6 +7,7 @@ geographic positions into it.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import warnings
@@ -26,7 +27,8 @@ EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
 TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
-_terrain_scenes: dict[Path, object] = {}
+_terrain_scenes: "collections.OrderedDict[Path, object]" = collections.OrderedDict()  # the latest few only
+TERRAIN_SCENES_KEPT = 4
 
 
 def select_device(device: str = "auto") -> str:
@@ -120,7 +122,9 @@ def scene_frame(scene) -> SceneFrame:
 def _terrain_scene(directory: Path):
     import mitsuba as mi
 
-    if directory not in _terrain_scenes:
+    if directory in _terrain_scenes:
+        _terrain_scenes.move_to_end(directory)
+    else:
         info = json.loads((directory / "scene_info.json").read_text())
         files = [obj["file"] for name, obj in info["objects"].items() if name in TERRAIN_OBJECTS]
         under = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("under_buildings")
@@ -129,6 +133,8 @@ def _terrain_scene(directory: Path):
             for i, file in enumerate(files + ([under["file"]] if under else []))
         }
         _terrain_scenes[directory] = mi.load_dict({"type": "scene", **shapes}) if shapes else None
+        while len(_terrain_scenes) > TERRAIN_SCENES_KEPT:
+            _terrain_scenes.popitem(last=False)
     return _terrain_scenes[directory]
 
 

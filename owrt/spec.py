@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -107,7 +108,13 @@ def _layer(field: str, value, modes: Sequence[str]) -> str | tuple[str, ...]:
     """A mode string, or one or more existing files (a directory of tiles counts as a file)."""
     if isinstance(value, str) and value in modes:
         return value
-    paths = [value] if isinstance(value, (str, os.PathLike)) else list(value or [])
+    if isinstance(value, (str, os.PathLike)):
+        paths = [value]
+    elif isinstance(value, (list, tuple)) and all(isinstance(v, (str, os.PathLike)) for v in value):
+        paths = list(value)
+    else:
+        raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, modes))}, a path or a list of paths, "
+                                      f"got {type(value).__name__}")
     if not paths:
         raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, modes))} or a path")
     resolved = []
@@ -134,7 +141,15 @@ def file_identity(path: str) -> str:
             digest.update(child.relative_to(p).as_posix().encode() + b"\0")
             digest.update(file_identity(str(child)).encode())
         return digest.hexdigest()
-    with open(p, "rb") as handle:
+    stat = p.stat()
+    return _file_sha256(str(p.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4096)
+def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
+    """A file's sha256, remembered per (path, size, mtime): a repeated request hashes nothing."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()

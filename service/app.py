@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
+import importlib.metadata
 import json
 import time
 from pathlib import Path
@@ -19,10 +21,10 @@ from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
+from service.requests import scene_spec
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
 from service.store import StoreUnavailable, open_store
-from service.worker import scene_spec
 
 ID = PathParam(pattern=r"^[0-9a-f]{20}$", description="a job id: 20 hex digits of the request's hash")
 ERRORS = {
@@ -49,6 +51,21 @@ MESSAGE_CHARS = 300  # no input is echoed beyond this
 def short(text: str) -> str:
     """``text`` cut to MESSAGE_CHARS, so that an error never echoes a large input back."""
     return text if len(text) <= MESSAGE_CHARS else text[:MESSAGE_CHARS] + f"... ({len(text):,} characters)"
+
+
+RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
+
+
+@functools.cache
+def radio_software() -> dict:
+    return {"owrt": owrt.__version__, **{name: importlib.metadata.version(name) for name in RADIO_SOFTWARE}}
+
+
+def radio_map_id(request: dict, scene_directory: str) -> str:
+    """A radio map's id: its request, its scene's directory (whose key covers the scene's data and
+    compiler) and every version that changes the map."""
+    text = json.dumps({"request": request, "scene": scene_directory, "software": radio_software()}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -187,7 +204,7 @@ def create_app(settings: Settings) -> FastAPI:
             if value > limit:
                 raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
         request = body.model_dump()
-        job_id = hashlib.sha256(json.dumps(request, sort_keys=True).encode()).hexdigest()[:20]
+        job_id = radio_map_id(request, Path(scene["result"]["path"]).name)
         return submitted("radiomap", job_id, {**request, "scene_path": scene["result"]["path"]}, f"/radiomaps/{job_id}")
 
     def radiomap_file(job_id: str, name: str, media_type: str) -> FileResponse:

@@ -15,50 +15,11 @@ import zipfile
 from pathlib import Path
 
 from owrt.writer import remove_stale_temporaries
+from service.requests import scene_spec
 from service.settings import Settings
 from service.store import StoreUnavailable, open_store
 
 log = logging.getLogger(__name__)
-
-
-def resolve_sources(settings: Settings, field: str, value):
-    """Request-named local files resolved inside ``settings.source_dir`` (modes pass through), each
-    once: they must exist, and building and surface layers must be files (a terrain source may be a
-    directory of tiles)."""
-    from owrt.errors import InvalidSpecError
-
-    if isinstance(value, str) and value in ("auto", "none"):
-        return value
-    names = [value] if isinstance(value, str) else list(value)
-    if settings.source_dir is None:
-        raise InvalidSpecError(field, "this service takes no local source files: use 'auto' or 'none'")
-    root = settings.source_dir.resolve()
-    paths = []
-    for name in names:
-        try:
-            path = (root / name).resolve()
-            usable = path.is_file() or (field == "terrain_source" and path.is_dir() and path != root)
-        except (ValueError, OSError) as exc:  # a NUL byte, a name too long
-            raise InvalidSpecError(field, f"{name!r} is not a usable file name") from exc
-        if not path.is_relative_to(root):
-            raise InvalidSpecError(field, f"{name!r} lies outside the service's source directory")
-        if not usable:
-            kind = "a file or a directory of tiles below it" if field == "terrain_source" else "a file"
-            raise InvalidSpecError(field, f"{name!r} is not {kind} in the service's source directory")
-        if str(path) not in paths:
-            paths.append(str(path))
-    return tuple(paths)
-
-
-def scene_spec(settings: Settings, request: dict):
-    """The SceneSpec of a scene request (the job id is its key)."""
-    from owrt.spec import make_spec
-
-    options = dict(request)
-    for name in ("buildings", "surfaces", "terrain_source"):
-        if name in options:
-            options[name] = resolve_sources(settings, name, options[name])
-    return make_spec(**options, max_radius_m=settings.max_radius_m)
 
 
 def execute(settings: Settings):
@@ -75,7 +36,7 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
     from owrt.writer import replace_atomically
 
     result = compile_scene(scene_spec(settings, request), cache_dir=settings.scene_dir, progress=progress,
-                           network=settings.network)
+                           network=settings.network, source_root=settings.source_dir)
     progress("zip", "packing the scene directory")
     target = settings.artifact_dir / "scenes" / f"{job_id}.zip"
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -117,10 +78,10 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     return {"path": str(final)}
 
 
-def _engine(settings: Settings, device: str, conn) -> None:
+def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
     """The engine process: select the Mitsuba variant once, then run the jobs the supervisor sends,
     reporting progress, the result or a typed error over ``conn``. It dies with its supervisor."""
-    _die_with_parent()
+    _die_with(supervisor_pid)
     from owrt.errors import OwrtError, SourceUnavailableError
     from owrt.rt import select_device
 
@@ -140,13 +101,13 @@ def _engine(settings: Settings, device: str, conn) -> None:
             conn.send(("failed", {"code": code, "detail": str(exc)}, isinstance(exc, SourceUnavailableError) and exc.retryable))
 
 
-def _die_with_parent() -> None:
+def _die_with(parent_pid: int) -> None:
     """Ask Linux to SIGKILL this process when its parent dies (PR_SET_PDEATHSIG)."""
     import ctypes
 
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # the parent died before the call
+    if os.getppid() != parent_pid:  # the parent died before the call
         os._exit(1)
 
 
@@ -162,7 +123,7 @@ class Supervisor:
     def __init__(self, settings: Settings, device: str, parent_pid: int | None = None):
         self.settings, self.device, self.parent_pid = settings, device, parent_pid
         self.store = open_store(settings.data_dir, settings.redis_url, settings.record_ttl_s)
-        self.name = f"{socket.gethostname()}:{os.getpid()}"
+        self.name = f"{socket.gethostname()}:{os.stat('/proc/self/ns/pid').st_ino}:{os.getpid()}"  # pids repeat across namespaces
         self.engine: multiprocessing.Process | None = None
         self.conn = None
         self.swept_at = 0.0
@@ -171,7 +132,8 @@ class Supervisor:
     def start_engine(self) -> None:
         context = multiprocessing.get_context("spawn")
         self.conn, child = context.Pipe()
-        self.engine = context.Process(target=_engine, args=(self.settings, self.device, child), daemon=True)
+        self.engine = context.Process(target=_engine, args=(self.settings, self.device, child, os.getpid()),
+                                      daemon=True)
         self.engine.start()
         child.close()
         kind, variant = self.conn.recv()  # EOFError when the engine died starting up

@@ -8,6 +8,7 @@ from __future__ import annotations
 import email.utils
 import hashlib
 import logging
+import math
 import random
 import socket
 import time
@@ -143,10 +144,15 @@ class _RetryAfter(Exception):
 
 
 def _retry_after_s(value: str | None) -> float | None:
+    """Seconds from a Retry-After header (delta seconds or an HTTP date); None when absent or malformed."""
     if not value:
         return None
     try:
-        return max(0.0, float(value))
+        seconds = float(value)
     except ValueError:
-        moment = email.utils.parsedate_to_datetime(value)
-        return max(0.0, moment.timestamp() - time.time()) if moment else None
+        try:
+            moment = email.utils.parsedate_to_datetime(value)
+        except (TypeError, ValueError):  # not a date either: fall back to our own backoff
+            return None
+        seconds = moment.timestamp() - time.time() if moment.tzinfo else None
+    return None if seconds is None or not math.isfinite(seconds) else max(0.0, seconds)

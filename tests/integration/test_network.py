@@ -156,7 +156,7 @@ def monaco_tiles(server, tmp_path) -> list[str]:
     return tiles
 
 
-@pytest.mark.parametrize(("fault", "tries"), [(["429:1"], 2), (["500", "500"], 3), (["truncate"], 2), (["sleep:1.5"], 2)])
+@pytest.mark.parametrize(("fault", "tries"), [(["429:1"], 2), (["429:soon"], 2), (["500", "500"], 3), (["truncate"], 2), (["sleep:1.5"], 2)])
 def test_transient_faults_are_retried(fault, tries, server, tmp_path):
     target = monaco_tiles(server, tmp_path)[0]
     server.faults[target] = list(fault)
@@ -164,8 +164,8 @@ def test_transient_faults_are_retried(fault, tries, server, tmp_path):
     started = time.monotonic()
     result = compile_scene(terrain_only(MONACO), cache_dir=tmp_path / "s", network=network(server, tmp_path), client=client)
     assert server.requests[target] == tries
-    if fault[0].startswith("429"):
-        assert time.monotonic() - started >= 1.0  # Retry-After was honoured
+    if fault[0] == "429:1":
+        assert time.monotonic() - started >= 1.0  # Retry-After was honoured (a malformed one is ignored)
     assert (result.path / "meshes/terrain-ground.ply").exists()
     for body in cached_bodies(tmp_path):
         decode_terrarium(body, "cached")  # every cached answer is a whole, valid tile

@@ -62,8 +62,9 @@ class Service:
         wait_for(f"{self.url}/healthz", self.api)
         self.client = Client(self.url, api_key=api_key)
 
-    def start_worker(self) -> subprocess.Popen:
-        worker = subprocess.Popen([sys.executable, "-m", "owrt.cli", "worker", "--device", "cpu", *self.common],
+    def start_worker(self, prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+        """A worker process; ``prefix`` runs it under another command (``unshare ...``)."""
+        worker = subprocess.Popen([*prefix, sys.executable, "-m", "owrt.cli", "worker", "--device", "cpu", *self.common],
                                   env=self.env, cwd=ROOT)
         self.workers.append(worker)
         return worker
@@ -97,26 +98,47 @@ def service(tmp_path):
     running.stop()
 
 
+class RedisServer:
+    """A real redis-server (Debian's package) on a free loopback port, persisting every write (AOF,
+    fsync always) in ``directory``, so that a kill -9 and a restart lose nothing, as in compose."""
+
+    def __init__(self, directory: Path):
+        binary = shutil.which("redis-server")
+        if binary is None:
+            pytest.fail("redis-server is missing: scripts/setup.sh installs Debian's redis-server")
+        directory.mkdir(parents=True, exist_ok=True)
+        self.port = free_port()
+        self.url = f"redis://127.0.0.1:{self.port}/0"
+        self.command = [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "yes",
+                        "--appendfsync", "always", "--dir", str(directory)]
+        self.start()
+
+    def start(self) -> None:
+        self.process = subprocess.Popen(self.command, stdout=subprocess.DEVNULL)
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.5).close()
+                return
+            except OSError:
+                assert time.monotonic() < deadline, "redis-server did not start"
+                time.sleep(0.1)
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.wait(timeout=10)
+
+
 @pytest.fixture()
-def redis_url(tmp_path):
-    """A real redis-server (Debian's package) on a free loopback port, for this test only."""
-    binary = shutil.which("redis-server")
-    if binary is None:
-        pytest.fail("redis-server is missing: scripts/setup.sh installs Debian's redis-server")
-    port = free_port()
-    server = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-                               "--dir", str(tmp_path)], stdout=subprocess.DEVNULL)
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            break
-        except OSError:
-            assert time.monotonic() < deadline, "redis-server did not start"
-            time.sleep(0.1)
-    yield f"redis://127.0.0.1:{port}/0"
-    server.terminate()
-    server.wait(timeout=10)
+def redis_server(tmp_path):
+    server = RedisServer(tmp_path)
+    yield server
+    server.kill()
+
+
+@pytest.fixture()
+def redis_url(redis_server):
+    return redis_server.url
 
 
 MONACO_SCENE = {

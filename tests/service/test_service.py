@@ -15,7 +15,7 @@ import rasterio
 from owrt.client import JobFailed
 from service.settings import Settings
 from service.store import open_store
-from tests.conftest import ROOT
+from tests.conftest import DATA, ROOT
 from tests.service.conftest import MONACO_SCENE, Service
 
 RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
@@ -40,6 +40,8 @@ def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
     assert "terrain-ground" in loaded.objects
     provenance = client.http.get(job["links"]["provenance"]).json()
     assert "ODbL-1.0" in provenance["licences"]
+    text = json.dumps(provenance)  # source files named relative to the source directory, never the server's paths
+    assert str(DATA) not in text and '"monaco/monaco-latest.osm.pbf"' in text
     radio = client.radiomap(scene_id=job["id"], timeout_s=300, **RADIO)
     tif = client.download(radio["links"]["geotiff"], tmp_path / "map.tif")
     with rasterio.open(tif) as dataset:

@@ -46,6 +46,8 @@ def monaco(**changes):
         ({"storey_height_m": 0.5}, "storey_height_m", "[1, 10]"),
         ({"buildings": "/no/such/file.osm.pbf"}, "buildings", "no such file"),
         ({"terrain_source": "/no/such/N43E007.hgt"}, "terrain_source", "no such file"),
+        ({"buildings": 5}, "buildings", "got int"),  # was a TypeError
+        ({"surfaces": [b"x.pbf"]}, "surfaces", "a list of paths"),
     ],
 )
 def test_bad_input_is_a_typed_error_naming_the_field(changes, field, wording):
@@ -117,3 +119,11 @@ def test_directory_name_encodes_the_centre(latitude, longitude):
     lat = float(match.group(2)) * (1 if match.group(1) == "p" else -1)
     lon = float(match.group(4)) * (1 if match.group(3) == "p" else -1)
     assert abs(lat - latitude) <= 5e-6 and abs(lon - longitude) <= 5e-6
+
+
+def test_an_unknown_surface_is_a_typed_error():
+    from owrt.materials import material_for
+
+    with pytest.raises(InvalidSpecError) as caught:  # was a KeyError
+        material_for("itu", "glass")
+    assert caught.value.field == "surface" and "'wall'" in str(caught.value)

@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Install owrt for a runtime image into PREFIX (default /opt/owrt): Debian's libllvm19 (Dr.Jit's CPU
+# backend; libllvm15 aborts) and a virtual environment with owrt[rt,service], installed from the
+# sources (not editable), without the test tools, sudo, GDAL's programs or redis-server.
+# Run from the source directory as root; the image then drops to the owrt user.
+set -euo pipefail
+prefix=${1:-/opt/owrt}
+apt-get update -qq
+DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends libllvm19 >/dev/null
+rm -rf /var/lib/apt/lists/*
+python3 -m venv "$prefix/venv"
+"$prefix/venv/bin/python" -m pip install -q --no-cache-dir --upgrade "pip>=25.1"
+"$prefix/venv/bin/python" -m pip install -q --no-cache-dir ".[rt,service]"
+id owrt >/dev/null 2>&1 || useradd --system --home-dir /data --shell /usr/sbin/nologin owrt
+mkdir -p /data && chown owrt: /data
