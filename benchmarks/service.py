@@ -7,13 +7,14 @@ writes docs/benchmarks/service.md. Run: .venv/bin/python benchmarks/service.py
 
 from __future__ import annotations
 
+import json
 import platform
+import re
+import shutil
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -23,36 +24,36 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
          "terrain_source": "monaco/N43E007.hgt.zip", "terrain_resolution_m": 2.0}
-REQUESTS_PER_LEVEL = 400
+DURATION_S = 5
+RUNS = 3
+TARGETS = {("status", 50): (1_000, 100), ("cached GeoTIFF", 50): (0, 150)}  # (requests/s at least, p99 ms at most)
+UNITS_MS = {"us": 1e-3, "ms": 1.0, "s": 1000.0}
 
 
 def measure(method: str, url: str, concurrency: int, body: dict | None = None) -> dict:
-    """Latencies of REQUESTS_PER_LEVEL requests spread over ``concurrency`` clients."""
-    latencies: list[float] = []
-    lock = threading.Lock()
-    per_client = REQUESTS_PER_LEVEL // concurrency
+    """p50, p99 and throughput of ``concurrency`` keep-alive connections for DURATION_S, driven by
+    wrk (C, two threads): a Python load generator would measure its own GIL, not the server."""
+    wrk = shutil.which("wrk")
+    if wrk is None:
+        sys.exit("benchmarks/service.py needs wrk: apt-get install wrk")
+    with tempfile.NamedTemporaryFile("w", suffix=".lua") as script:
+        script.write(f"wrk.method = {json.dumps(method)}\n")
+        if body is not None:
+            script.write(f"wrk.body = {json.dumps(json.dumps(body))}\nwrk.headers['Content-Type'] = 'application/json'\n")
+        script.write("function response(status) if status >= 300 then io.stderr:write('status ' .. status .. '\\n') end end\n")
+        script.flush()
+        done = subprocess.run([wrk, "-t", str(min(2, concurrency)), "-c", str(concurrency), "-d", f"{DURATION_S}s",
+                               "--latency", "-s", script.name, url], capture_output=True, text=True, check=True)
+    if "status" in done.stderr:
+        raise SystemExit(f"{method} {url}: answers other than 2xx: {done.stderr[:200]}")
+    latency = dict(re.findall(r"^\s+(50|99)%\s+([\d.]+(?:us|ms|s))$", done.stdout, re.M))
 
-    def client() -> None:
-        with httpx.Client(timeout=60) as http:
-            for _ in range(per_client):
-                started = time.perf_counter()
-                response = http.request(method, url, json=body)
-                response.read()
-                elapsed = time.perf_counter() - started
-                assert response.status_code == 200, response.text
-                with lock:
-                    latencies.append(elapsed)
+    def ms(text: str) -> float:
+        number, unit = re.fullmatch(r"([\d.]+)(us|ms|s)", text).groups()
+        return float(number) * UNITS_MS[unit]
 
-    threads = [threading.Thread(target=client) for _ in range(concurrency)]
-    started = time.perf_counter()
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    wall = time.perf_counter() - started
-    latencies.sort()
-    return {"p50_ms": 1000 * statistics.median(latencies), "p99_ms": 1000 * latencies[int(0.99 * (len(latencies) - 1))],
-            "throughput": len(latencies) / wall}
+    throughput = float(re.search(r"Requests/sec:\s+([\d.]+)", done.stdout).group(1))
+    return {"p50_ms": ms(latency["50"]), "p99_ms": ms(latency["99"]), "throughput": throughput}
 
 
 def main() -> None:
@@ -86,21 +87,33 @@ def main() -> None:
             rows = []
             for name, (method, target, body) in kinds.items():
                 for concurrency in (1, 10, 50):
-                    result = measure(method, target, concurrency, body)
-                    rows.append((name, concurrency, result))
-                    print(f"{name:22s} {concurrency:3d} clients: p50 {result['p50_ms']:7.1f} ms, "
-                          f"p99 {result['p99_ms']:7.1f} ms, {result['throughput']:7.1f} req/s", flush=True)
+                    runs = sorted((measure(method, target, concurrency, body) for _ in range(RUNS)),
+                                  key=lambda r: r["p99_ms"])
+                    result = runs[RUNS // 2]  # the run with the median p99
+                    p99_range = f"{runs[0]['p99_ms']:.1f}-{runs[-1]['p99_ms']:.1f}"
+                    rows.append((name, concurrency, result, p99_range))
+                    print(f"{name:22s} {concurrency:3d} clients: p50 {result['p50_ms']:7.1f} ms, p99 {result['p99_ms']:7.1f} ms "
+                          f"({p99_range}), {result['throughput']:7.1f} req/s", flush=True)
         finally:
             server.terminate()
             server.wait(timeout=30)
+    verdicts = []
+    for (name, concurrency), (min_rate, max_p99_ms) in TARGETS.items():
+        [result] = [r for n, c, r, _ in rows if (n, c) == (name, concurrency)]
+        met = result["throughput"] >= min_rate and result["p99_ms"] <= max_p99_ms
+        verdicts.append(f"- {name}, {concurrency} clients: >= {min_rate:,} req/s and p99 <= {max_p99_ms} ms: "
+                        f"{'met' if met else 'NOT met'} ({result['throughput']:,.0f} req/s, p99 {result['p99_ms']:.1f} ms)")
+    print("\n".join(verdicts))
     lines = [
         "# Service benchmark", "",
         f"`benchmarks/service.py` on {platform.machine()}, 2 cores, Python {platform.python_version()}: `owrt serve` "
-        f"(one uvicorn process, one worker, SQLite queue) on 127.0.0.1; {REQUESTS_PER_LEVEL} requests per row, "
-        "clients are threads with their own httpx connection, in the same machine as the server.", "",
-        "| request | clients | p50 ms | p99 ms | requests/s |", "|---|---|---|---|---|",
+        f"(one uvicorn process, one worker, SQLite job store) on 127.0.0.1; each row is wrk with that many keep-alive "
+        f"connections for {DURATION_S} s, on the same machine as the server, {RUNS} times: the run with the median p99 "
+        "is shown, with the range of p99 over the runs.", "",
+        "| request | clients | p50 ms | p99 ms | p99 range ms | requests/s |", "|---|---|---|---|---|---|",
     ]
-    lines += [f"| {n} | {c} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['throughput']:.0f} |" for n, c, r in rows]
+    lines += [f"| {n} | {c} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {span} | {r['throughput']:.0f} |" for n, c, r, span in rows]
+    lines += ["", "Targets:", "", *verdicts]
     out = ROOT / "docs" / "benchmarks" / "service.md"
     out.write_text("\n".join(lines) + "\n")
     print(out)

@@ -204,6 +204,7 @@ def _service(args) -> int:
 
         worker_main(settings, device=args.device, parent_pid=args.parent_pid)
         return 0
+    import gc
     import subprocess
     import threading
 
@@ -231,7 +232,9 @@ def _service(args) -> int:
     monitor = threading.Thread(target=restart_dead_workers, daemon=True)
     monitor.start()
     try:
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+        app = create_app(settings)
+        gc.freeze()  # the app's import-time objects leave the collector's view: no long full-collection pauses
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     finally:
         stopping.set()
         monitor.join()

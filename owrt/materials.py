@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from owrt.errors import InvalidSpecError
 
 # surface -> Sionna ITU material name (the BSDF id; Sionna reads the type after "itu_")
@@ -47,3 +49,20 @@ def building_material(profile: str, surface: str, value: str | None) -> tuple[st
     """The ITU material of a building's ``surface`` (wall, roof), and the one ``value`` names (None if unknown)."""
     named = DATA_MATERIALS.get(value or "")
     return (named if named and profile in DATA_PROFILES else material_for(profile, surface)), named
+
+
+def check_frequency_ranges(frequency_hz, ranges_ghz: dict[str, list[list[float]]]) -> None:
+    """Raise :class:`InvalidSpecError` unless ``frequency_hz`` is a positive frequency inside the
+    ITU-R P.2040 range of every material in ``ranges_ghz`` (name -> [[low, high] GHz, ...])."""
+    try:
+        frequency_hz = float(frequency_hz)
+    except (TypeError, ValueError):
+        raise InvalidSpecError("frequency_hz", f"must be a number, got {frequency_hz!r}") from None
+    if not math.isfinite(frequency_hz) or frequency_hz <= 0:
+        raise InvalidSpecError("frequency_hz", f"must be a positive number of hertz, got {frequency_hz!r}")
+    ghz = frequency_hz / 1e9
+    for name, ranges in sorted(ranges_ghz.items()):
+        if not any(low <= ghz <= high for low, high in ranges):
+            allowed = ", ".join(f"{low:g}-{high:g} GHz" for low, high in ranges)
+            raise InvalidSpecError("frequency_hz", f"{ghz:g} GHz is outside the ITU-R P.2040 range of {name} ({allowed})")
+

@@ -19,6 +19,7 @@ import numpy as np
 from owrt.compile import Progress, compile_scene
 from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
+from owrt.materials import check_frequency_ranges
 from owrt.spec import make_spec
 
 LATTICES = 4
@@ -245,24 +246,18 @@ def _mitsuba_mesh(name: str, mesh):
     return result
 
 
-def check_frequency(scene, frequency_hz: float) -> None:
-    """Raise :class:`InvalidSpecError` when a material of the scene has no ITU model at ``frequency_hz``."""
+def frequency_ranges_ghz(materials) -> dict[str, list[list[float]]]:
+    """The ITU-R P.2040 frequency ranges (GHz) of each ITU material name in ``materials`` that has them."""
     from sionna.rt.radio_materials.itu import ITU_MATERIALS_PROPERTIES
 
-    try:
-        frequency_hz = float(frequency_hz)
-    except (TypeError, ValueError):
-        raise InvalidSpecError("frequency_hz", f"must be a number, got {frequency_hz!r}") from None
-    if not np.isfinite(frequency_hz) or frequency_hz <= 0:
-        raise InvalidSpecError("frequency_hz", f"must be a positive number of hertz, got {frequency_hz!r}")
-    ghz = frequency_hz / 1e9
-    for material in sorted({o.radio_material for o in scene.objects.values()}, key=lambda m: m.name):
-        ranges = ITU_MATERIALS_PROPERTIES.get(getattr(material, "itu_type", None) or "", {})
-        if ranges and not any(low <= ghz <= high for low, high in ranges):
-            allowed = ", ".join(f"{low:g}-{high:g} GHz" for low, high in sorted(ranges))
-            raise InvalidSpecError(
-                "frequency_hz", f"{ghz:g} GHz is outside the ITU-R P.2040 range of {material.name} ({allowed})"
-            )
+    ranges = {name: ITU_MATERIALS_PROPERTIES.get(name.removeprefix("itu_"), {}) for name in sorted(set(materials))}
+    return {name: [list(r) for r in sorted(found)] for name, found in ranges.items() if found}
+
+
+def check_frequency(scene, frequency_hz: float) -> None:
+    """Raise :class:`InvalidSpecError` when a material of the scene has no ITU model at ``frequency_hz``."""
+    itu = [m.name for m in {o.radio_material for o in scene.objects.values()} if getattr(m, "itu_type", None)]
+    check_frequency_ranges(frequency_hz, frequency_ranges_ghz(itu))
 
 
 def compute_radio_map(

@@ -2,7 +2,7 @@
 # Set up owrt on a fresh Debian machine; safe to run again (it skips what is done).
 #  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum");
 #    the tests also read GeoTIFFs back with Debian's GDAL command-line tools (gdal-bin) and start a
-#    real redis-server for the service's shared queue.
+#    real redis-server for the service's shared queue; benchmarks/service.py drives the service with wrk.
 #  - A virtual environment in .venv with owrt[rt,service] (sionna-rt 2.2, FastAPI, redis) and the test group.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,6 +11,7 @@ missing=()
 ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
 command -v gdalinfo >/dev/null 2>&1 || missing+=(gdal-bin)  # an independent GDAL that the tests read GeoTIFFs with
 command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)  # the service's shared-queue test starts one
+command -v wrk >/dev/null 2>&1 || missing+=(wrk)  # benchmarks/service.py's load generator (C: not the GIL's latency)
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing ${missing[*]} (Debian packages)" >&2
   sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from fastapi import Depends, FastAPI, Path as PathParam, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -21,6 +21,7 @@ from owrt import measurement
 from owrt.errors import InvalidSpecError, OwrtError
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
+from owrt.materials import check_frequency_ranges
 from service.requests import scene_spec
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
@@ -46,6 +47,7 @@ class ApiError(Exception):
 
 
 MESSAGE_CHARS = 300  # no input is echoed beyond this
+IN_MEMORY_BYTES = 4 << 20  # artifacts up to this size are answered from memory, larger ones streamed
 
 
 def short(text: str) -> str:
@@ -76,7 +78,7 @@ def create_app(settings: Settings) -> FastAPI:
     bearer = HTTPBearer(auto_error=False)
     keys = [k.encode() for k in settings.api_keys]
 
-    def authorize(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+    async def authorize(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
         offered = (credentials.credentials if credentials else "").encode()
         matches = [hmac.compare_digest(offered, key) for key in keys]  # every key, in constant time each
         if not any(matches):
@@ -124,13 +126,14 @@ def create_app(settings: Settings) -> FastAPI:
         if store.queued() >= settings.max_queue:
             raise ApiError(503, "queue_full", f"{settings.max_queue} jobs are waiting", {"Retry-After": str(settings.retry_after_s)})
 
-    def job_view(state: dict, base: str) -> Job:
+    def job_view(state: dict, base: str) -> dict:
+        """The Job body of a state (built as a plain dict: the status path is the hot one)."""
         links = {}
         if state["status"] == "succeeded":
             links = ({"zip": f"{base}.zip", "provenance": f"{base}/provenance.json"} if state["kind"] == "scene"
                      else {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json"})
-        return Job(id=state["id"], kind=state["kind"], status=state["status"], stage=state.get("stage"),
-                   progress=state.get("progress"), attempt=state["attempt"], error=state.get("error"), links=links)
+        return {"id": state["id"], "kind": state["kind"], "status": state["status"], "stage": state.get("stage"),
+                "progress": state.get("progress"), "attempt": state["attempt"], "error": state.get("error"), "links": links}
 
     def submitted(kind: str, job_id: str, request: dict, base: str) -> JSONResponse:
         state = store.get(job_id, time.time())
@@ -138,7 +141,7 @@ def create_app(settings: Settings) -> FastAPI:
             admit()
             state, _ = store.create(job_id, kind, request, time.time())
         status = 200 if state["status"] == "succeeded" else 202
-        return JSONResponse(job_view(state, base).model_dump(), status_code=status, headers={"Location": base})
+        return JSONResponse(job_view(state, base), status_code=status, headers={"Location": base})
 
     def find(job_id: str, kind: str) -> dict:
         state = store.get(job_id, time.time())
@@ -146,10 +149,16 @@ def create_app(settings: Settings) -> FastAPI:
             raise ApiError(404, "not_found", f"no {kind} job {job_id}")
         return state
 
-    def artifact(state: dict, path: Path, media_type: str) -> FileResponse:
+    def artifact(state: dict, path: Path, media_type: str) -> Response:
+        """A finished job's file: small ones straight from memory, large ones streamed."""
         if state["status"] != "succeeded":
             raise ApiError(409, "not_ready", f"the job is {state['status']}")
-        return FileResponse(path, media_type=media_type, filename=path.name)
+        if not path.is_file():
+            raise ApiError(404, "not_found", "the job's file is gone from the data directory")
+        disposition = {"content-disposition": f'attachment; filename="{path.name}"'}
+        if path.stat().st_size > IN_MEMORY_BYTES:
+            return FileResponse(path, media_type=media_type, filename=path.name)
+        return Response(path.read_bytes(), media_type=media_type, headers=disposition)
 
     responses = errors(400, 422)
 
@@ -164,21 +173,21 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/scenes/{job_id}.zip", operation_id="get_scene_zip", response_class=FileResponse,
              responses={200: {"content": {"application/zip": {}}}, **errors(404, 409, 422)},
              dependencies=guarded)
-    def scene_zip(job_id: str = ID):
+    async def scene_zip(job_id: str = ID):
         state = find(job_id, "scene")
         return artifact(state, Path((state.get("result") or {}).get("zip", "")), "application/zip")
 
     @app.get("/scenes/{job_id}/provenance.json", operation_id="get_scene_provenance",
              responses={200: {"content": {"application/json": {}}}, **errors(404, 409, 422)},
              dependencies=guarded)
-    def scene_provenance(job_id: str = ID):
+    async def scene_provenance(job_id: str = ID):
         state = find(job_id, "scene")
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / "provenance.json", "application/json")
 
     @app.get("/scenes/{job_id}", response_model=Job, operation_id="get_scene",
              responses=errors(404, 422), dependencies=guarded)
-    def scene_status(job_id: str = ID):
-        return job_view(find(job_id, "scene"), f"/scenes/{job_id}")
+    async def scene_status(job_id: str = ID):
+        return JSONResponse(job_view(find(job_id, "scene"), f"/scenes/{job_id}"))
 
     @app.post("/radiomaps", status_code=202, response_model=Job, operation_id="submit_radiomap",
               responses={200: {"model": Job, "description": "the radio map is already done"},
@@ -190,6 +199,7 @@ def create_app(settings: Settings) -> FastAPI:
             raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
         radius_m = scene["request"]["radius_m"]
         cell_size_m, _ = measurement.validate(radius_m, body.cell_size, body.rx_height)  # 422 now, not in the worker
+        check_frequency_ranges(body.frequency_hz, scene["result"].get("frequency_ranges_ghz", {}))
         frame = SceneFrame.of_directory(Path(scene["result"]["path"]))
         for i, tx in enumerate(body.transmitters):
             east, north, _ = frame.to_local(tx.longitude, tx.latitude)
@@ -207,7 +217,7 @@ def create_app(settings: Settings) -> FastAPI:
         job_id = radio_map_id(request, Path(scene["result"]["path"]).name)
         return submitted("radiomap", job_id, {**request, "scene_path": scene["result"]["path"]}, f"/radiomaps/{job_id}")
 
-    def radiomap_file(job_id: str, name: str, media_type: str) -> FileResponse:
+    def radiomap_file(job_id: str, name: str, media_type: str) -> Response:
         state = find(job_id, "radiomap")
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / name, media_type)
 
@@ -215,30 +225,30 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/radiomaps/{job_id}.tif", operation_id="get_radiomap_geotiff",
              responses={200: {"content": {"image/tiff": {}}}, **file_errors}, dependencies=guarded)
-    def radiomap_tif(job_id: str = ID):
+    async def radiomap_tif(job_id: str = ID):
         return radiomap_file(job_id, "map.tif", "image/tiff")
 
     @app.get("/radiomaps/{job_id}.png", operation_id="get_radiomap_png",
              responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
-    def radiomap_png(job_id: str = ID):
+    async def radiomap_png(job_id: str = ID):
         return radiomap_file(job_id, "map.png", "image/png")
 
     @app.get("/radiomaps/{job_id}.json", operation_id="get_radiomap_statistics",
              responses={200: {"content": {"application/json": {}}}, **file_errors}, dependencies=guarded)
-    def radiomap_json(job_id: str = ID):
+    async def radiomap_json(job_id: str = ID):
         return radiomap_file(job_id, "stats.json", "application/json")
 
     @app.get("/radiomaps/{job_id}", response_model=Job, operation_id="get_radiomap",
              responses=errors(404, 422), dependencies=guarded)
-    def radiomap_status(job_id: str = ID):
-        return job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}")
+    async def radiomap_status(job_id: str = ID):
+        return JSONResponse(job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}"))
 
     def retried(job_id: str, kind: str) -> JSONResponse:
         state = find(job_id, kind)
         if state["status"] != "failed" or not store.retry(job_id, time.time()):
             raise ApiError(409, "not_failed", f"the job is {state['status']}: only a failed job can be retried")
         base = f"/{kind}s/{job_id}"
-        return JSONResponse(job_view(find(job_id, kind), base).model_dump(), status_code=202, headers={"Location": base})
+        return JSONResponse(job_view(find(job_id, kind), base), status_code=202, headers={"Location": base})
 
     def retry_route(kind: str):
         def retry(job_id: str = ID):

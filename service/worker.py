@@ -32,6 +32,7 @@ def execute(settings: Settings):
 
 
 def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
+    from owrt import rt
     from owrt.compile import compile_scene
     from owrt.writer import replace_atomically
 
@@ -48,7 +49,9 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
                     archive.write(path, f"{result.path.name}/{path.relative_to(result.path)}")
 
         replace_atomically(target, pack)
-    return {"path": str(result.path), "zip": str(target), "directory": result.path.name}
+    materials = [o["material"] for o in json.loads((result.path / "scene_info.json").read_text())["objects"].values()]
+    return {"path": str(result.path), "zip": str(target), "directory": result.path.name,
+            "frequency_ranges_ghz": rt.frequency_ranges_ghz(materials)}  # radio-map requests are checked against it
 
 
 def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:

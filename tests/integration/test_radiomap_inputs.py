@@ -194,3 +194,13 @@ def test_building_mask_follows_the_receiver_height(monaco, monaco_bounded_dir):
     at_10 = mask(10.0)
     assert np.array_equal(at_10, expected)
     assert 0 < at_10.sum() < 0.5 * footprint_mask.sum()  # measured 509 of 3185: most roofs are lower than 10 m
+
+
+@pytest.mark.parametrize("frequency_hz", [300e9, 10e6])
+def test_a_frequency_outside_a_material_range_is_refused(monaco, frequency_hz):
+    # concrete (walls, pavement) is modelled for 1-100 GHz in ITU-R P.2040, wet ground (water) for 1-10 GHz
+    with pytest.raises(InvalidSpecError) as caught:
+        rt.compute_radio_map(monaco, frequency_hz=frequency_hz, cell_size=10.0)
+    assert caught.value.field == "frequency_hz" and "itu_" in str(caught.value)
+    ranges = rt.frequency_ranges_ghz(["itu_concrete", "itu_wet_ground", "not_itu"])
+    assert set(ranges) == {"itu_concrete", "itu_wet_ground"} and [1.0, 100.0] in ranges["itu_concrete"]

@@ -2,6 +2,7 @@
 
 import concurrent.futures
 import json
+import os
 import signal
 import subprocess
 import time
@@ -79,12 +80,16 @@ def refused_at_the_edge(service: Service) -> None:
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 1e-320}, "cell_size"),  # was a 500
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 300.0}, "cell_size"),  # does not divide 500 m
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height": 0.0}, "rx_height"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 300e9}, "frequency_hz"),  # beyond P.2040's concrete
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 10e6}, "frequency_hz"),
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "latitude": 43.7460}]}, "transmitters.0"),
     ]
     for path, body, field in cases:
         answer = http.post(path, json=body)
         assert answer.status_code == 422 and answer.json()["code"] == "invalid_request", (field, answer.text[:300])
         assert answer.json()["detail"][0]["field"].startswith(field), (field, answer.json())
+        if field == "frequency_hz":  # the answer says which material and which range
+            assert "itu_" in answer.json()["detail"][0]["message"] and "GHz" in answer.json()["detail"][0]["message"]
         assert len(answer.content) < 4_000, (field, len(answer.content))
     infinite = http.post("/radiomaps", content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size": float("inf")}),
                          headers={"content-type": "application/json"})
@@ -170,13 +175,26 @@ def test_a_killed_worker_is_replaced_and_the_job_finishes(service):
 
 
 def test_api_keys(tmp_path):
-    service = Service(tmp_path / "service", api_key="s3cret")
+    keys = tmp_path / "keys"
+    keys.write_text("# one key per line\nfirst-key\ns3cret\n")
+    service = Service(tmp_path / "service", api_key="s3cret", OWRT_SERVICE_API_KEYS_FILE=keys)
     try:
         assert httpx.post(f"{service.url}/scenes", json=MONACO_SCENE).status_code == 401
+        wrong = httpx.get(f"{service.url}/scenes/0123456789abcdef0123", headers={"Authorization": "Bearer s3cre"})
+        assert wrong.status_code == 401 and wrong.json()["code"] == "unauthorized"
         assert service.client.http.post("/scenes", json=MONACO_SCENE).status_code == 202
+        first = httpx.get(f"{service.url}/scenes/0123456789abcdef0123", headers={"Authorization": "Bearer first-key"})
+        assert first.status_code == 404  # every key in the file is accepted
         assert httpx.get(f"{service.url}/healthz").status_code == 200
+        schema = httpx.get(f"{service.url}/openapi.json").json()
+        assert "HTTPBearer" in schema["components"]["securitySchemes"]
     finally:
         service.stop()
+    assert "securitySchemes" not in (ROOT / "openapi" / "openapi.json").read_text()  # no keys, no scheme
+    refused = subprocess.run([str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--host", "0.0.0.0", "--data-dir",
+                              str(tmp_path / "open")], capture_output=True, text=True, timeout=60,
+                             env={k: v for k, v in os.environ.items() if not k.startswith("OWRT_SERVICE_API_KEYS")})
+    assert refused.returncode == 2 and "host" in refused.stderr and "API key" in refused.stderr
 
 
 def test_openapi_has_not_drifted():
@@ -186,23 +204,22 @@ def test_openapi_has_not_drifted():
     assert (ROOT / "openapi" / "openapi.json").read_text() == current, "run scripts/make_openapi.py"
 
 
-def test_schemathesis_finds_no_server_error(tmp_path):
+@pytest.mark.parametrize("api_key", [None, "s3cret"])
+def test_schemathesis_with_every_check(tmp_path, api_key):
     # no worker: submitted jobs just wait, so /readyz answers its documented 503 and is left out
-    service = Service(tmp_path / "service", OWRT_SERVICE_MAX_QUEUE=1_000_000)
+    service = Service(tmp_path / "service", api_key=api_key, OWRT_SERVICE_MAX_QUEUE=1_000_000)
     try:
-        run_schemathesis(service)
+        auth = ["-H", f"Authorization: Bearer {api_key}"] if api_key else []
+        done = subprocess.run(
+            [str(ROOT / ".venv" / "bin" / "schemathesis"), "--config-file", str(ROOT / "tests" / "service" / "schemathesis.toml"),
+             "run", f"{service.url}/openapi.json", *auth, "--exclude-path", "/readyz", "--checks", "all",
+             "--max-examples", "25", "--seed", "1", "--request-timeout", "20"],
+            capture_output=True, text=True, cwd=ROOT, timeout=600,
+        )
+        assert done.returncode == 0, done.stdout[-4000:]
+        assert " passed" in done.stdout and "failures" not in done.stdout.split("SUMMARY")[-1]
     finally:
         service.stop()
-
-
-def run_schemathesis(service: Service) -> None:
-    done = subprocess.run(
-        [str(ROOT / ".venv" / "bin" / "schemathesis"), "run", f"{service.url}/openapi.json", "--exclude-path", "/readyz",
-         "--checks", "not_a_server_error,response_schema_conformance,status_code_conformance,content_type_conformance",
-         "--max-examples", "25", "--seed", "1", "--request-timeout", "20"],
-        capture_output=True, text=True, cwd=ROOT, timeout=600,
-    )
-    assert done.returncode == 0, done.stdout[-4000:]
 
 
 def test_transient_source_errors_are_retried_then_fail(tmp_path):
