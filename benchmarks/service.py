@@ -26,13 +26,18 @@ SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings
          "terrain_source": "monaco/N43E007.hgt.zip", "terrain_resolution_m": 2.0}
 DURATION_S = 5
 RUNS = 3
-TARGETS = {("status", 50): (1_000, 100), ("cached GeoTIFF", 50): (0, 150)}  # (requests/s at least, p99 ms at most)
+# clients as (label, pace): as fast as each answer allows, and 50 clients offering about 1,000 requests/s in all
+LEVELS = (("1", None), ("10", None), ("50", None), ("50, ~1,000 req/s offered", 45.0))
+# (requests/s at least, p99 ms at most): the rate as fast as the server goes, the latency at the rate asked for
+TARGETS = {("status", "50"): (1_000, None), ("status", "50, ~1,000 req/s offered"): (None, 100),
+           ("cached GeoTIFF", "50, ~1,000 req/s offered"): (None, 150)}
 UNITS_MS = {"us": 1e-3, "ms": 1.0, "s": 1000.0}
 
 
-def measure(method: str, url: str, concurrency: int, body: dict | None = None) -> dict:
+def measure(method: str, url: str, concurrency: int, body: dict | None = None, pace_ms: float | None = None) -> dict:
     """p50, p99 and throughput of ``concurrency`` keep-alive connections for DURATION_S, driven by
-    wrk (C, two threads): a Python load generator would measure its own GIL, not the server."""
+    wrk (C, two threads): a Python load generator would measure its own GIL, not the server. With
+    ``pace_ms`` each connection waits that long between requests (an offered rate, not saturation)."""
     wrk = shutil.which("wrk")
     if wrk is None:
         sys.exit("benchmarks/service.py needs wrk: apt-get install wrk")
@@ -41,6 +46,8 @@ def measure(method: str, url: str, concurrency: int, body: dict | None = None) -
         if body is not None:
             script.write(f"wrk.body = {json.dumps(json.dumps(body))}\nwrk.headers['Content-Type'] = 'application/json'\n")
         script.write("function response(status) if status >= 300 then io.stderr:write('status ' .. status .. '\\n') end end\n")
+        if pace_ms is not None:
+            script.write(f"function delay() return {pace_ms:g} end\n")
         script.flush()
         done = subprocess.run([wrk, "-t", str(min(2, concurrency)), "-c", str(concurrency), "-d", f"{DURATION_S}s",
                                "--latency", "-s", script.name, url], capture_output=True, text=True, check=True)
@@ -86,23 +93,24 @@ def main() -> None:
             }
             rows = []
             for name, (method, target, body) in kinds.items():
-                for concurrency in (1, 10, 50):
-                    runs = sorted((measure(method, target, concurrency, body) for _ in range(RUNS)),
+                for clients, pace_ms in LEVELS:
+                    runs = sorted((measure(method, target, int(clients.split()[0]), body, pace_ms) for _ in range(RUNS)),
                                   key=lambda r: r["p99_ms"])
                     result = runs[RUNS // 2]  # the run with the median p99
                     p99_range = f"{runs[0]['p99_ms']:.1f}-{runs[-1]['p99_ms']:.1f}"
-                    rows.append((name, concurrency, result, p99_range))
-                    print(f"{name:22s} {concurrency:3d} clients: p50 {result['p50_ms']:7.1f} ms, p99 {result['p99_ms']:7.1f} ms "
+                    rows.append((name, clients, result, p99_range))
+                    print(f"{name:22s} {clients:>22s}: p50 {result['p50_ms']:7.1f} ms, p99 {result['p99_ms']:7.1f} ms "
                           f"({p99_range}), {result['throughput']:7.1f} req/s", flush=True)
         finally:
             server.terminate()
             server.wait(timeout=30)
     verdicts = []
-    for (name, concurrency), (min_rate, max_p99_ms) in TARGETS.items():
-        [result] = [r for n, c, r, _ in rows if (n, c) == (name, concurrency)]
-        met = result["throughput"] >= min_rate and result["p99_ms"] <= max_p99_ms
-        verdicts.append(f"- {name}, {concurrency} clients: >= {min_rate:,} req/s and p99 <= {max_p99_ms} ms: "
-                        f"{'met' if met else 'NOT met'} ({result['throughput']:,.0f} req/s, p99 {result['p99_ms']:.1f} ms)")
+    for (name, clients), (min_rate, max_p99_ms) in TARGETS.items():
+        [result] = [r for n, c, r, _ in rows if (n, c) == (name, clients)]
+        met = (min_rate is None or result["throughput"] >= min_rate) and (max_p99_ms is None or result["p99_ms"] <= max_p99_ms)
+        wanted = f">= {min_rate:,} req/s" if min_rate else f"p99 <= {max_p99_ms} ms"
+        verdicts.append(f"- {name}, clients {clients}: {wanted}: {'met' if met else 'NOT met'} "
+                        f"({result['throughput']:,.0f} req/s, p99 {result['p99_ms']:.1f} ms)")
     print("\n".join(verdicts))
     lines = [
         "# Service benchmark", "",

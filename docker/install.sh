@@ -2,7 +2,7 @@
 # Install owrt for a runtime image into PREFIX (default /opt/owrt): Debian's libllvm19 (Dr.Jit's CPU
 # backend; libllvm15 aborts) and a virtual environment with owrt[rt,service], installed from the
 # sources (not editable), without the test tools, sudo, GDAL's programs or redis-server.
-# Run from the source directory as root; the image then drops to the owrt user.
+# Run from the source directory as root.
 set -euo pipefail
 prefix=${1:-/opt/owrt}
 apt-get update -qq
@@ -11,5 +11,3 @@ rm -rf /var/lib/apt/lists/*
 python3 -m venv "$prefix/venv"
 "$prefix/venv/bin/python" -m pip install -q --no-cache-dir --upgrade "pip>=25.1"
 "$prefix/venv/bin/python" -m pip install -q --no-cache-dir ".[rt,service]"
-id owrt >/dev/null 2>&1 || useradd --system --home-dir /data --shell /usr/sbin/nologin owrt
-mkdir -p /data && chown owrt: /data

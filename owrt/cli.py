@@ -7,11 +7,9 @@ import logging
 import sys
 import time
 
-from owrt.errors import InvalidSpecError, OwrtError, SourceDataError, SourceUnavailableError
+from owrt.errors import InvalidSpecError, OwrtError, outcome
 from owrt.sources.network import NetworkSources
 from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M
-
-EXIT_INVALID, EXIT_SOURCE, EXIT_OTHER = 2, 3, 1
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -253,15 +251,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("serve", "worker"):
             return _service(args)
         return _compile(args) if args.command == "scene" else _radiomap(args)
-    except InvalidSpecError as exc:
-        print(f"owrt: invalid input: {exc}", file=sys.stderr)
-        return EXIT_INVALID
-    except (SourceDataError, SourceUnavailableError) as exc:
-        print(f"owrt: source problem: {exc}", file=sys.stderr)
-        return EXIT_SOURCE
     except OwrtError as exc:
-        print(f"owrt: {exc}", file=sys.stderr)
-        return EXIT_OTHER
+        code, _, label = outcome(exc)
+        print(f"owrt: {label}: {exc}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from owrt.materials import material_for
 from owrt.sources import SourceResult, read_layer
 from owrt.sources.dem import Dem, read_dem
 from owrt.spec import SceneSpec
-from owrt.writer import publish, scene_xml, staging_directory, write_json, write_ply
+from owrt.writer import publish, replace_atomically, scene_xml, staging_directory, write_json, write_ply
 
 if TYPE_CHECKING:  # the network code (httpx, the HTTP cache) loads only when a layer is "auto"
     import httpx
@@ -89,19 +89,38 @@ def compile_scene(
                               progress=lambda message: stage("download", message))
             spec = _resolve_auto(spec, network, fetcher)
         final = root / spec.directory_name
-        if (final / "scene_info.json").exists():
-            return CompiledScene(final, True, {}, _triangle_counts(final))
+        fallback = _fallback_of(root, final.name)
+        for found in (final, fallback):
+            if found is not None and (found / "scene_info.json").exists():
+                return CompiledScene(found, True, {}, _triangle_counts(found))
         timings: dict[str, float] = {}
         with staging_directory(root) as staging:
-            spec = _build(spec, staging, stage, timings, network, fetcher)
+            built = _build(spec, staging, stage, timings, network, fetcher)
             if source_root is not None:
                 for name in ("provenance.json", "scene_info.json", "terrain/scene_info.json"):
                     document = json.loads((staging / name).read_text())
                     write_json(staging / name, provenance.relative_paths(document, Path(source_root).resolve()))
-            final = root / spec.directory_name
-            published = publish(staging, final)
+            published = publish(staging, root / built.directory_name)
+        if built.directory_name != final.name:  # an "auto" layer fell back to another source: find it again
+            replace_atomically(root / f"{FALLBACK_PREFIX}{final.name}", lambda p: p.write_text(built.directory_name))
+            final = root / built.directory_name
     stage("done", f"{final}" + ("" if published else " (compiled concurrently by another process)"))
     return CompiledScene(final, not published, timings, _triangle_counts(final))
+
+
+FALLBACK_PREFIX = ".fallback-"  # <root>/.fallback-<directory> names the scene built instead of <directory>
+FALLBACK_REUSE_S = 86400.0  # after this, the preferred source is tried again
+
+
+def _fallback_of(root: Path, directory: str) -> Path | None:
+    """The scene built the last time ``directory``'s preferred source was unavailable, if recent."""
+    note = root / f"{FALLBACK_PREFIX}{directory}"
+    try:
+        if time.time() - note.stat().st_mtime < FALLBACK_REUSE_S:
+            return root / note.read_text().strip()
+    except FileNotFoundError:
+        pass
+    return None
 
 
 AUTO_INSTEAD = {  # what to pass instead of "auto" to compile without the network

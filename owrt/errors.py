@@ -38,5 +38,19 @@ class SolverError(OwrtError, RuntimeError):
     """The renderer or radio solver failed or was configured inconsistently."""
 
 
+# One table for the edges: an error's CLI exit code, its HTTP status in the service, and its label.
+OUTCOMES: dict[type, tuple[int, int, str]] = {
+    InvalidSpecError: (2, 422, "invalid input"),
+    SourceDataError: (3, 422, "source problem"),
+    SourceUnavailableError: (3, 503, "source problem"),
+    OwrtError: (1, 422, "error"),
+}
+
+
+def outcome(exc: OwrtError) -> tuple[int, int, str]:
+    """(exit code, HTTP status, label) of ``exc``: the entry of its nearest class in OUTCOMES."""
+    return next(OUTCOMES[cls] for cls in type(exc).__mro__ if cls in OUTCOMES)
+
+
 class OwrtWarning(UserWarning):
     """A result that is computed but needs the user's attention (too few rays, data caveats)."""

@@ -18,7 +18,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import owrt
 from owrt import measurement
-from owrt.errors import InvalidSpecError, OwrtError
+from owrt.errors import InvalidSpecError, OwrtError, outcome
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
 from owrt.materials import check_frequency_ranges
@@ -120,7 +120,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.exception_handler(OwrtError)
     def owrt_error(request: Request, exc: OwrtError):
-        return JSONResponse({"code": type(exc).__name__, "detail": short(str(exc))}, status_code=422)
+        return JSONResponse({"code": type(exc).__name__, "detail": short(str(exc))}, status_code=outcome(exc)[1])
 
     def admit() -> None:
         if store.queued() >= settings.max_queue:

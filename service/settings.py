@@ -36,6 +36,7 @@ class Settings:
     retry_after_s: int = 5
     poll_s: float = 0.2  # an idle worker looks for jobs this often
     record_ttl_s: float = 7 * 86400.0  # finished job records are forgotten after this
+    auto_ttl_s: float = 86400.0  # ... and those with an "auto" layer after this: a new submit takes the newest release
 
     @classmethod
     def from_env(cls, **overrides) -> "Settings":
@@ -55,7 +56,7 @@ class Settings:
         for name, cast in (("host", str), ("port", int), ("max_radius_m", float), ("max_cells", int),
                            ("max_samples_per_tx", int), ("max_queue", int), ("stale_after_s", float),
                            ("heartbeat_s", float), ("retry_after_s", int), ("max_attempts", int), ("poll_s", float),
-                           ("record_ttl_s", float)):
+                           ("record_ttl_s", float), ("auto_ttl_s", float)):
             key = f"OWRT_SERVICE_{name.upper()}"
             if key in env:
                 values[name] = cast(env[key])

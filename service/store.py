@@ -58,8 +58,29 @@ def _decode(raw: dict) -> dict:
     return state
 
 
-def _finished(status: str, now: float, ttl_s: float, **fields) -> dict:
+def finished(status: str, now: float, ttl_s: float, **fields) -> dict:
+    """The changes that end a running job as succeeded or failed; its record expires after ``ttl_s``."""
     return {"status": status, "lease": None, "lease_until": None, "updated": now, "expires_at": now + ttl_s, **fields}
+
+
+def requeued(attempt: int, ready_at: float, now: float, progress: str) -> dict:
+    """The changes that put a running job back in the queue as ``attempt``, ready at ``ready_at``."""
+    return {"status": "queued", "attempt": attempt, "lease": None, "lease_until": None, "worker": None,
+            "ready_at": ready_at, "updated": now, "stage": None, "progress": progress}
+
+
+def abandoned(state: dict, why: str, now: float, max_attempts: int, ttl_s: float) -> dict:
+    """The changes for a running job whose worker is gone: the next attempt, or failed after ``max_attempts``."""
+    if state["attempt"] < max_attempts:
+        return requeued(state["attempt"] + 1, now, now, f"requeued: {why}")
+    return finished("failed", now, ttl_s, error={"code": "worker_lost", "stage": state["stage"],
+                                                 "detail": f"{why}, on each of {state['attempt']} attempts"})
+
+
+def retried(now: float) -> dict:
+    """The changes that queue a failed job afresh."""
+    return {"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None, "error": None,
+            "result": None, "stage": None, "progress": "retried"}
 
 
 class Store:
@@ -70,24 +91,14 @@ class Store:
 
     def finish(self, job_id: str, lease: str, status: str, now: float, **fields) -> bool:
         """Compare-and-set the job to succeeded or failed (it then expires after ``ttl_s``)."""
-        return self.update(job_id, lease, _finished(status, now, self.ttl_s, **fields))
-
-    def requeue(self, job_id: str, lease: str, attempt: int, ready_at: float, now: float, **fields) -> bool:
-        """Compare-and-set a running job back to queued as ``attempt``, ready at ``ready_at``."""
-        return self.update(job_id, lease, {"status": "queued", "attempt": attempt, "lease": None, "lease_until": None,
-                                           "worker": None, "ready_at": ready_at, "updated": now, "stage": None, **fields})
+        return self.update(job_id, lease, finished(status, now, self.ttl_s, **fields))
 
     def expire_leases(self, now: float, max_attempts: int) -> int:
         """Queue again (or fail, after ``max_attempts``) every job whose lease ran out; returns how many."""
         changed = 0
         for state in self.expired(now):
-            lost = f"its worker {state['worker']} went silent in {state['stage']}"
-            if state["attempt"] < max_attempts:
-                changes = {"status": "queued", "attempt": state["attempt"] + 1, "lease": None, "lease_until": None,
-                           "worker": None, "ready_at": now, "updated": now, "stage": None, "progress": f"requeued: {lost}"}
-            else:
-                changes = _finished("failed", now, self.ttl_s, error={
-                    "code": "worker_lost", "detail": f"{lost}, on each of {max_attempts} attempts", "stage": state["stage"]})
+            changes = abandoned(state, f"its worker {state['worker']} went silent in {state['stage']}", now,
+                                max_attempts, self.ttl_s)
             changed += self.update(state["id"], state["lease"], changes, expired_before=now)
         return changed
 
@@ -173,8 +184,7 @@ class SqliteStore(Store):
         return [self._row(r) for r in rows]
 
     def retry(self, job_id: str, now: float) -> bool:
-        fields = _encode({"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None,
-                          "error": None, "result": None, "stage": None, "progress": "retried"})
+        fields = _encode(retried(now))
         with self._cursor() as db:
             return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'failed' "
                               "AND expires_at > ?", (*fields.values(), job_id, now)).rowcount == 1
@@ -318,10 +328,8 @@ class RedisStore(Store):
         return [s for s in (self.get(i.decode(), now) for i in ids) if s and s["status"] == "running"]
 
     def retry(self, job_id: str, now: float) -> bool:
-        changes = {"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None, "error": None,
-                   "result": None, "stage": None, "progress": "retried"}
         with self._guard():
-            return bool(self._retry(keys=self._keys(job_id), args=[job_id, repr(now), *self._pairs(changes)]))
+            return bool(self._retry(keys=self._keys(job_id), args=[job_id, repr(now), *self._pairs(retried(now))]))
 
     def queued(self) -> int:
         with self._guard():

@@ -17,7 +17,7 @@ from pathlib import Path
 from owrt.writer import remove_stale_temporaries
 from service.requests import scene_spec
 from service.settings import Settings
-from service.store import StoreUnavailable, open_store
+from service.store import StoreUnavailable, abandoned, finished, open_store, requeued
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
     result = compile_scene(scene_spec(settings, request), cache_dir=settings.scene_dir, progress=progress,
                            network=settings.network, source_root=settings.source_dir)
     progress("zip", "packing the scene directory")
-    target = settings.artifact_dir / "scenes" / f"{job_id}.zip"
+    target = settings.artifact_dir / "scenes" / f"{result.path.name}.zip"  # per scene, not per request
     target.parent.mkdir(parents=True, exist_ok=True)
     if not target.exists():
 
@@ -112,6 +112,9 @@ def _die_with(parent_pid: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     if os.getppid() != parent_pid:  # the parent died before the call
         os._exit(1)
+
+
+AUTO_LAYERS = ("buildings", "surfaces", "terrain_source")
 
 
 class LeaseLost(Exception):
@@ -221,37 +224,30 @@ class Supervisor:
             self.stop_engine()
         except BaseException:  # SIGTERM or SIGINT: give the job back as it was
             self.stop_engine()
-            with contextlib.suppress(StoreUnavailable, LeaseLost):
-                self.store.requeue(job["id"], job["lease"], job["attempt"], time.time(), time.time(),
-                                   progress="requeued: its worker stopped")
+            with contextlib.suppress(StoreUnavailable):
+                now = time.time()
+                self.store.update(job["id"], job["lease"], requeued(job["attempt"], now, now, "requeued: its worker stopped"))
             raise
 
     def finish(self, job: dict, stage: str, message: tuple) -> None:
         now = time.time()
+        auto = any(job["request"].get(name) == "auto" for name in AUTO_LAYERS)  # re-resolved once the record expires
+        ttl_s = min(self.settings.record_ttl_s, self.settings.auto_ttl_s) if auto else self.settings.record_ttl_s
         if message[0] == "succeeded":
-            changes = {"status": "succeeded", "result": message[1], "progress": None}
+            self.write(job, finished("succeeded", now, ttl_s, result=message[1], progress=None))
+            return
+        error, retryable = {**message[1], "stage": stage}, message[2]
+        if retryable and job["attempt"] < self.settings.max_attempts:
+            delay_s = self.settings.retry_after_s * 2 ** (job["attempt"] - 1)
+            self.write(job, requeued(job["attempt"] + 1, now + delay_s, now, f"retrying in {delay_s} s: {error['detail']}"))
         else:
-            error, retryable = {**message[1], "stage": stage}, message[2]
-            if retryable and job["attempt"] < self.settings.max_attempts:
-                delay_s = self.settings.retry_after_s * 2 ** (job["attempt"] - 1)
-                self.write(job, {"status": "queued", "attempt": job["attempt"] + 1, "lease": None, "lease_until": None,
-                                 "worker": None, "ready_at": now + delay_s, "updated": now, "stage": None,
-                                 "progress": f"retrying in {delay_s} s: {error['detail']}"})
-                return
-            changes = {"status": "failed", "error": error}
-        self.write(job, {**changes, "lease": None, "lease_until": None, "updated": now,
-                         "expires_at": now + self.settings.record_ttl_s})
+            self.write(job, finished("failed", now, ttl_s, error=error))
 
     def lost(self, job: dict, stage: str, why: str) -> None:
-        now = time.time()
-        if job["attempt"] < self.settings.max_attempts:
-            changes = {"status": "queued", "attempt": job["attempt"] + 1, "lease": None, "lease_until": None,
-                       "worker": None, "ready_at": now, "stage": None, "progress": f"requeued: {why} in {stage}"}
-        else:
-            changes = {"status": "failed", "lease": None, "lease_until": None, "expires_at": now + self.settings.record_ttl_s,
-                       "error": {"code": "worker_lost", "detail": f"{why}, on each of {job['attempt']} attempts", "stage": stage}}
+        changes = abandoned({**job, "stage": stage}, f"{why} in {stage}", time.time(), self.settings.max_attempts,
+                            self.settings.record_ttl_s)
         with contextlib.suppress(LeaseLost):
-            self.write(job, {**changes, "updated": now})
+            self.write(job, changes)
 
 
 def main(settings: Settings, device: str = "auto", parent_pid: int | None = None) -> None:

@@ -100,6 +100,8 @@ def test_overpass_fallback_gives_the_recorded_scene(server, tmp_path):
     assert any("Overture unavailable" in w for w in provenance["warnings"])
     assert info(remote)["spec"]["buildings"]["auto"] == "osm-overpass"
     assert server.requests["/overpass"] == 1  # one bbox query for buildings and surfaces
+    again = compile_scene(make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "remote", network=network(server, tmp_path))
+    assert again.cached and again.path == remote and server.requests["/overpass"] == 1  # found again, not rebuilt
 
 
 def test_overture_mirror_gives_the_local_scene(server, tmp_path, overture_root):
