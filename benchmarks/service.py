@@ -94,7 +94,7 @@ def main() -> None:
             rows = []
             for name, (method, target, body) in kinds.items():
                 for clients, pace_ms in LEVELS:
-                    runs = sorted((measure(method, target, int(clients.split()[0]), body, pace_ms) for _ in range(RUNS)),
+                    runs = sorted((measure(method, target, int(clients.split(",")[0]), body, pace_ms) for _ in range(RUNS)),
                                   key=lambda r: r["p99_ms"])
                     result = runs[RUNS // 2]  # the run with the median p99
                     p99_range = f"{runs[0]['p99_ms']:.1f}-{runs[-1]['p99_ms']:.1f}"

@@ -221,11 +221,12 @@ def _service(args) -> int:
     stopping = threading.Event()
 
     def restart_dead_workers() -> None:  # poll() also reaps: no zombie stays behind
+        started = [time.monotonic()] * len(workers)
         while not stopping.wait(1.0):
             for i, worker in enumerate(workers):
-                if worker.poll() is not None and not stopping.is_set():
+                if worker.poll() is not None and not stopping.is_set() and time.monotonic() - started[i] > 5.0:
                     print(f"owrt serve: worker {worker.pid} exited ({worker.returncode}); starting another", file=sys.stderr)
-                    workers[i] = subprocess.Popen(command)
+                    workers[i], started[i] = subprocess.Popen(command), time.monotonic()  # at most one start per 5 s
 
     monitor = threading.Thread(target=restart_dead_workers, daemon=True)
     monitor.start()

@@ -107,7 +107,9 @@ def _start_ticks(pid: int | str) -> str | None:
 
 @functools.cache
 def _host_and_namespace() -> str:
-    host = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+    """The host (its name and this boot: names repeat across machines) and the pid namespace."""
+    boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    host = hashlib.sha256(f"{socket.gethostname()} {boot}".encode()).hexdigest()[:8]
     return f"{host}.{os.stat('/proc/self/ns/pid').st_ino}"
 
 
@@ -127,15 +129,20 @@ def owner_gone(tag: str) -> bool:
 
 
 def remove_stale_temporaries(root: Path) -> int:
-    """Delete the temporaries below ``root`` whose owner is provably gone; returns how many."""
+    """Delete the temporaries below ``root`` whose owner is provably gone; returns how many. Nothing
+    inside a temporary is looked at, and what vanishes during the walk is skipped."""
     removed = 0
-    for path in list(Path(root).rglob(f"{TEMPORARY}*")):
-        if owner_gone(path.name[len(TEMPORARY):].split("-", 1)[0]):
-            if path.is_dir():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
-            removed += 1
+    for folder, directories, files in os.walk(root):  # os.walk skips what it cannot read
+        temporaries = [n for n in directories + files if n.startswith(TEMPORARY)]
+        directories[:] = [n for n in directories if not n.startswith(TEMPORARY)]
+        for name in temporaries:
+            if owner_gone(name[len(TEMPORARY):].split("-", 1)[0]):
+                path = Path(folder) / name
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+                removed += 1
     return removed
 
 

@@ -33,13 +33,12 @@ class StoreUnavailable(Exception):
 
 
 def _encode(changes: dict) -> dict:
-    """Field values as the store keeps them: JSON text for documents, '' for None."""
+    """Field values as the store keeps them: JSON text for documents."""
     out = {}
     for name, value in changes.items():
         if name not in FIELDS:
             raise KeyError(f"not a job field: {name}")
-        out[name] = json.dumps(value, sort_keys=True) if name in JSON_FIELDS and value is not None else (
-            "" if value is None else value)
+        out[name] = json.dumps(value, sort_keys=True) if name in JSON_FIELDS and value is not None else value
     return out
 
 
@@ -258,7 +257,7 @@ while true do
         redis.call('HDEL', key, 'progress')
         redis.call('HINCRBY', key, 'runs', 1)
         reindex(key, id)
-        return id
+        return redis.call('HGETALL', key)
     end
     redis.call('ZREM', KEYS[2], id)
 end
@@ -269,6 +268,12 @@ if redis.call('HGET', KEYS[1], 'status') ~= 'failed' then return 0 end
 set(KEYS[1], 3)
 reindex(KEYS[1], ARGV[1])
 return 1
+"""
+
+# KEYS: the seen key; ARGV: now. The latest time any worker said it lives.
+_SEEN = """
+local seen = redis.call('GET', KEYS[1])
+if not seen or tonumber(seen) < tonumber(ARGV[1]) then redis.call('SET', KEYS[1], ARGV[1]) end
 """
 
 
@@ -282,10 +287,10 @@ class RedisStore(Store):
         import redis
 
         super().__init__(ttl_s)
-        self._errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError, OSError)
+        self._errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError, redis.ReadOnlyError, OSError)
         self.redis = redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
-        self._create, self._update, self._claim, self._retry = (
-            self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY))
+        self._create, self._update, self._claim, self._retry, self._seen = (
+            self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY, _SEEN))
 
     @contextlib.contextmanager
     def _guard(self):
@@ -299,7 +304,8 @@ class RedisStore(Store):
 
     @staticmethod
     def _pairs(changes: dict) -> list:
-        return [x for k, v in _encode(changes).items() for x in (k, repr(v) if isinstance(v, float) else v)]
+        return [x for k, v in _encode(changes).items()
+                for x in (k, "" if v is None else repr(v) if isinstance(v, float) else v)]  # '' deletes the field
 
     def get(self, job_id: str, now: float) -> dict | None:
         with self._guard():
@@ -312,10 +318,10 @@ class RedisStore(Store):
         return self.get(job_id, now), bool(created)
 
     def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
-        with self._guard():
-            job_id = self._claim(keys=[self.PREFIX, self.QUEUED, self.RUNNING],
-                                 args=[repr(now), uuid.uuid4().hex, repr(now + lease_s), worker])
-        return None if job_id is None else self.get(job_id.decode(), now)
+        with self._guard():  # the record comes back with the claim: no second round trip to lose
+            flat = self._claim(keys=[self.PREFIX, self.QUEUED, self.RUNNING],
+                               args=[repr(now), uuid.uuid4().hex, repr(now + lease_s), worker])
+        return None if not flat else _decode({k.decode(): v for k, v in zip(flat[::2], flat[1::2])})
 
     def update(self, job_id: str, lease: str, changes: dict, expired_before: float | None = None) -> bool:
         before = "inf" if expired_before is None else repr(expired_before)
@@ -340,7 +346,7 @@ class RedisStore(Store):
 
     def mark_seen(self, now: float) -> None:
         with self._guard():
-            self.redis.set(self.SEEN, repr(now))
+            self._seen(keys=[self.SEEN], args=[repr(now)])
 
     def seen(self) -> float | None:
         with self._guard():

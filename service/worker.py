@@ -58,8 +58,10 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     from owrt import radiomap, rt
     from owrt.writer import publish, staging_directory
 
-    scene_dir = Path(request["scene_path"])
-    scene = rt.load_scene(scene_dir)
+    final = settings.artifact_dir / "radiomaps" / job_id
+    if final.is_dir():  # an earlier attempt published it, then lost its worker
+        return {"path": str(final)}
+    scene = rt.load_scene(Path(request["scene_path"]))
     for i, tx in enumerate(request["transmitters"]):
         rt.add_transmitter(scene, f"tx{i}", **tx)
     progress("solve", f"{len(request['transmitters'])} transmitter(s), {request['samples_per_tx']:,} rays each")
@@ -69,15 +71,12 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
         diffraction=request.get("diffraction", True), lattices=request.get("lattices", rt.LATTICES), progress=progress,
     )
     progress("export", "GeoTIFF, PNG and statistics")
-    final = settings.artifact_dir / "radiomaps" / job_id
-    final.parent.mkdir(parents=True, exist_ok=True)
-    if not final.exists():
-        with staging_directory(final.parent) as staging:
-            metric = request["metric"]
-            radiomap.write_geotiff(scene, radio_map, staging / "map.tif", metric=metric)
-            radiomap.write_png(scene, radio_map, staging / "map.png", metric=metric)
-            (staging / "stats.json").write_text(json.dumps(radiomap.statistics(scene, radio_map, metric=metric), indent=2))
-            publish(staging, final)
+    with staging_directory(final.parent) as staging:
+        metric = request["metric"]
+        radiomap.write_geotiff(scene, radio_map, staging / "map.tif", metric=metric)
+        radiomap.write_png(scene, radio_map, staging / "map.png", metric=metric)
+        (staging / "stats.json").write_text(json.dumps(radiomap.statistics(scene, radio_map, metric=metric), indent=2))
+        publish(staging, final)
     return {"path": str(final)}
 
 
@@ -85,18 +84,28 @@ def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
     """The engine process: select the Mitsuba variant once, then run the jobs the supervisor sends,
     reporting progress, the result or a typed error over ``conn``. It dies with its supervisor."""
     _die_with(supervisor_pid)
+    for signum in (signal.SIGINT, signal.SIGTERM):  # a Ctrl-C or a group's SIGTERM is the supervisor's to handle
+        signal.signal(signum, signal.SIG_IGN)
+    import threading
+
     from owrt.errors import OwrtError, SourceUnavailableError
     from owrt.rt import select_device
 
     conn.send(("ready", select_device(device)))
     run = execute(settings)
+    sending = threading.Lock()  # downloads report progress from a thread pool
+
+    def progress(stage: str, text: str) -> None:
+        with sending:
+            conn.send(("progress", stage, text))
+
     while True:
         try:
             kind, job_id, request = conn.recv()
         except EOFError:
             return
         try:
-            result = run(kind, job_id, request, lambda stage, text: conn.send(("progress", stage, text)))
+            result = run(kind, job_id, request, progress)
             conn.send(("succeeded", result))
         except Exception as exc:  # a failed job is data, not a crash of the engine
             log.exception("job %s failed", job_id)
@@ -153,9 +162,11 @@ class Supervisor:
 
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
-        self.start_engine()
         while True:
             self.check_parent()
+            if self.engine is None or not self.engine.is_alive():
+                self.stop_engine()
+                self.start_engine()  # before a claim: a lease must not run while the engine starts
             try:
                 self.chores()
                 job = self.store.claim(self.name, time.time(), self.settings.stale_after_s)
@@ -181,7 +192,8 @@ class Supervisor:
             self.swept_at = now
             self.store.expire_leases(now, self.settings.max_attempts)
             self.store.purge(now)
-            remove_stale_temporaries(self.settings.data_dir)
+            with contextlib.suppress(OSError):  # a directory that went away mid-walk: the next sweep sees it
+                remove_stale_temporaries(self.settings.data_dir)
 
     def write(self, job: dict, changes: dict) -> None:
         """A compare-and-set on the job's lease; waits out store outages, raises LeaseLost."""
@@ -195,44 +207,49 @@ class Supervisor:
                 time.sleep(self.settings.heartbeat_s)
 
     def run_job(self, job: dict) -> None:
-        lease_s, stage = self.settings.stale_after_s, "starting"
+        lease_s, stage, renewed = self.settings.stale_after_s, "starting", time.monotonic()
         try:
-            if self.engine is None or not self.engine.is_alive():
-                self.start_engine()
             self.conn.send((job["kind"], job["id"], job["request"]))
             while True:
                 self.check_parent()
-                if not self.conn.poll(self.settings.heartbeat_s):
+                if self.conn.poll(self.settings.heartbeat_s):
+                    message = self.conn.recv()
+                    if message[0] != "progress":
+                        self.finish(job, stage, message)
+                        return
+                    stage = message[1]
+                    self.write(job, {"stage": stage, "progress": message[2], "updated": time.time()})
+                if time.monotonic() - renewed >= self.settings.heartbeat_s:  # however busy or chatty the engine is
                     now = time.time()
                     with contextlib.suppress(StoreUnavailable):  # the lease runs on; the next beat tries again
                         self.store.mark_seen(now)
                         if not self.store.update(job["id"], job["lease"], {"lease_until": now + lease_s}):
                             raise LeaseLost(job["id"])
-                    continue
-                message = self.conn.recv()
-                if message[0] == "progress":
-                    stage = message[1]
-                    self.write(job, {"stage": message[1], "progress": message[2], "updated": time.time()})
-                    continue
-                self.finish(job, stage, message)
-                return
+                        renewed = time.monotonic()
         except (EOFError, OSError):  # the engine died with the job: its fault or a kill, count an attempt
             self.stop_engine()
             self.lost(job, stage, "the engine process died")
         except LeaseLost:
             log.warning("worker %s: job %s is another worker's now; stopping our copy", self.name, job["id"])
             self.stop_engine()
-        except BaseException:  # SIGTERM or SIGINT: give the job back as it was
+        except (SystemExit, KeyboardInterrupt):  # SIGTERM or SIGINT: give the job back as it was
             self.stop_engine()
             with contextlib.suppress(StoreUnavailable):
                 now = time.time()
                 self.store.update(job["id"], job["lease"], requeued(job["attempt"], now, now, "requeued: its worker stopped"))
             raise
+        except Exception:  # a fault of the supervisor itself: the job counts an attempt
+            log.exception("worker %s: job %s", self.name, job["id"])
+            self.stop_engine()
+            self.lost(job, stage, "its worker failed")
+
+    def ttl_s(self, job: dict) -> float:
+        """How long a finished record is kept: shorter when an "auto" layer is re-resolved on a new submit."""
+        auto = any(job["request"].get(name) == "auto" for name in AUTO_LAYERS)
+        return min(self.settings.record_ttl_s, self.settings.auto_ttl_s) if auto else self.settings.record_ttl_s
 
     def finish(self, job: dict, stage: str, message: tuple) -> None:
-        now = time.time()
-        auto = any(job["request"].get(name) == "auto" for name in AUTO_LAYERS)  # re-resolved once the record expires
-        ttl_s = min(self.settings.record_ttl_s, self.settings.auto_ttl_s) if auto else self.settings.record_ttl_s
+        now, ttl_s = time.time(), self.ttl_s(job)
         if message[0] == "succeeded":
             self.write(job, finished("succeeded", now, ttl_s, result=message[1], progress=None))
             return
@@ -245,7 +262,7 @@ class Supervisor:
 
     def lost(self, job: dict, stage: str, why: str) -> None:
         changes = abandoned({**job, "stage": stage}, f"{why} in {stage}", time.time(), self.settings.max_attempts,
-                            self.settings.record_ttl_s)
+                            self.ttl_s(job))
         with contextlib.suppress(LeaseLost):
             self.write(job, changes)
 
