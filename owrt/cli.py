@@ -9,7 +9,7 @@ import time
 
 from owrt.errors import InvalidSpecError, OwrtError, outcome
 from owrt.sources.network import NetworkSources
-from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M
+from owrt.spec import DEFAULTS, MATERIAL_PROFILES, TERRAIN_MODES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -21,20 +21,21 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--lon", type=float, required=True, help="longitude of the centre, degrees")
     compile_.add_argument("--radius", type=float, required=True, help="half the side of the square, metres")
     compile_.add_argument("--output", required=True, help="cache root: the scene directory is made inside it")
-    compile_.add_argument("--buildings", nargs="+", default=["auto"],
+    compile_.add_argument("--buildings", nargs="+", default=[DEFAULTS["buildings"]],
                           help="'auto', 'none', or OSM (.osm.pbf/.osm/.json) / Overture (.parquet) files")
-    compile_.add_argument("--surfaces", nargs="+", default=["auto"],
+    compile_.add_argument("--surfaces", nargs="+", default=[DEFAULTS["surfaces"]],
                           help="'auto' (the OSM building files), 'none', or OSM / Overture files")
-    compile_.add_argument("--terrain", default="elevation", help="elevation | flat | none")
-    compile_.add_argument("--terrain-source", nargs="+", default=["auto"],
+    compile_.add_argument("--terrain", default=DEFAULTS["terrain"], help=" | ".join(TERRAIN_MODES))
+    compile_.add_argument("--terrain-source", nargs="+", default=[DEFAULTS["terrain_source"]],
                           help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
                                "(z_x_y.png files or a directory), or a PMTiles archive of them")
-    compile_.add_argument("--terrain-resolution", type=float, default=None, help="terrain grid spacing, metres")
-    compile_.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULT_TERRAIN_TOLERANCE_M,
+    compile_.add_argument("--terrain-resolution", type=float, default=DEFAULTS["terrain_resolution_m"],
+                          help="terrain grid spacing, metres")
+    compile_.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULTS["terrain_tolerance_m"],
                           help="largest vertical error of the ground against the grid, metres, or 'full' for "
-                               f"the full grid (default {DEFAULT_TERRAIN_TOLERANCE_M:g})")
-    compile_.add_argument("--material-profile", default="itu", help="itu | uniform")
-    compile_.add_argument("--storey-height", type=float, default=3.0, help="metres per level")
+                               f"the full grid (default {DEFAULTS['terrain_tolerance_m']:g})")
+    compile_.add_argument("--material-profile", default=DEFAULTS["material_profile"], help=" | ".join(MATERIAL_PROFILES))
+    compile_.add_argument("--storey-height", type=float, default=DEFAULTS["storey_height_m"], help="metres per level")
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
     compile_.add_argument("--quiet", action="store_true", help="print only the scene directory")
     network = compile_.add_argument_group("network sources (for 'auto')")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -23,6 +24,8 @@ MIN_RADIUS_M = 10.0  # a smaller square holds no building and no cell worth a ma
 DEFAULT_MAX_TERRAIN_CELLS = 4_000_000
 MIN_TERRAIN_RESOLUTION_M = 0.1
 MAX_TERRAIN_RESOLUTION_M = 100.0
+STOREY_HEIGHT_RANGE_M = (1.0, 10.0)
+TERRAIN_TOLERANCE_RANGE_M = (0.01, 100.0)
 
 PathArg = str | os.PathLike | Sequence[str | os.PathLike]
 
@@ -184,9 +187,9 @@ def make_spec(
     radius_m = _number("radius_m", radius_m, MIN_RADIUS_M, float(max_radius_m))
     terrain = _choice("terrain", terrain, TERRAIN_MODES)
     if terrain_tolerance_m is not None:
-        terrain_tolerance_m = _number("terrain_tolerance_m", terrain_tolerance_m, 0.01, 100.0)
+        terrain_tolerance_m = _number("terrain_tolerance_m", terrain_tolerance_m, *TERRAIN_TOLERANCE_RANGE_M)
     material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
-    storey_height_m = _number("storey_height_m", storey_height_m, 1.0, 10.0)
+    storey_height_m = _number("storey_height_m", storey_height_m, *STOREY_HEIGHT_RANGE_M)
     side_m = 2.0 * radius_m
     finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / math.sqrt(max_terrain_cells))
     if terrain_resolution_m is None:
@@ -225,6 +228,10 @@ def make_spec(
         source_ids=source_ids,
     )
 
+
+# the scene options' defaults, the one place the CLI and the service take them from
+DEFAULTS = {name: parameter.default for name, parameter in inspect.signature(make_spec).parameters.items()
+            if parameter.kind is inspect.Parameter.KEYWORD_ONLY}
 
 OSM_SUFFIXES = (".osm", ".osm.pbf", ".pbf", ".osm.gz", ".osm.bz2", ".json", ".json.gz")
 

@@ -6,7 +6,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M, MIN_RADIUS_M
+from owrt.spec import (DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M, MIN_TERRAIN_RESOLUTION_M,
+                       STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
 
 # strict JSON types ("43.7" is not a number, true is not a radius), finite numbers, unknown fields refused
 REQUEST = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
@@ -26,15 +27,17 @@ class SceneRequest(BaseModel):
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
     radius_m: float = Field(ge=MIN_RADIUS_M)
-    buildings: Sources = "auto"
-    surfaces: Sources = "auto"
-    terrain: Literal["elevation", "flat", "none"] = "elevation"
-    terrain_source: Sources = "auto"
-    material_profile: Literal["itu", "uniform"] = "itu"
-    terrain_resolution_m: float | None = Field(default=None, ge=0.1, le=100)
-    storey_height_m: float = Field(default=3.0, ge=1, le=10)
+    buildings: Sources = DEFAULTS["buildings"]
+    surfaces: Sources = DEFAULTS["surfaces"]
+    terrain: Literal[TERRAIN_MODES] = DEFAULTS["terrain"]
+    terrain_source: Sources = DEFAULTS["terrain_source"]
+    material_profile: Literal[MATERIAL_PROFILES] = DEFAULTS["material_profile"]
+    terrain_resolution_m: float | None = Field(default=DEFAULTS["terrain_resolution_m"], ge=MIN_TERRAIN_RESOLUTION_M,
+                                               le=MAX_TERRAIN_RESOLUTION_M)
+    storey_height_m: float = Field(default=DEFAULTS["storey_height_m"], ge=STOREY_HEIGHT_RANGE_M[0],
+                                   le=STOREY_HEIGHT_RANGE_M[1])
     terrain_tolerance_m: float | None = Field(
-        default=DEFAULT_TERRAIN_TOLERANCE_M, ge=0.01, le=100,
+        default=DEFAULTS["terrain_tolerance_m"], ge=TERRAIN_TOLERANCE_RANGE_M[0], le=TERRAIN_TOLERANCE_RANGE_M[1],
         description="largest vertical error of the ground against the terrain grid; null: the full grid",
     )
 
