@@ -136,8 +136,6 @@ def _compile(args) -> int:
 
 
 def _radiomap(args) -> int:
-    import json
-
     from owrt import radiomap, rt
 
     count = len(args.tx_lat)
@@ -167,13 +165,7 @@ def _radiomap(args) -> int:
                                      diffraction=not args.no_diffraction, lattices=args.lattices,
                                      progress=lambda stage, message: step(message))
     step(f"writing {args.output}")
-    radiomap.write_geotiff(scene, radio_map, args.output, metric=args.metric, crs=args.crs)
-    if args.png:
-        radiomap.write_png(scene, radio_map, args.png, metric=args.metric)
-    stats = radiomap.statistics(scene, radio_map, metric=args.metric)
-    if args.stats:
-        with open(args.stats, "w") as handle:
-            json.dump(stats, handle, indent=2)
+    stats = radiomap.export(scene, radio_map, args.output, png=args.png, stats=args.stats, metric=args.metric, crs=args.crs)
     strongest = stats["bands"]["strongest"]
     step(f"covered {strongest['covered_fraction']:.1%}" + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else ""))
     print(args.output)

@@ -251,6 +251,18 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
     return result
 
 
+def export(scene, radio_map, geotiff, *, png=None, stats=None, metric: str = "path_gain", crs: str | None = None) -> dict:
+    """Write the GeoTIFF and, where given, the PNG and the statistics JSON, each atomically; returns
+    the statistics. The CLI and the service's worker both write a radio map with this."""
+    write_geotiff(scene, radio_map, geotiff, metric=metric, crs=crs)
+    if png is not None:
+        write_png(scene, radio_map, png, metric=metric)
+    figures = statistics(scene, radio_map, metric=metric)
+    if stats is not None:
+        replace_atomically(Path(stats), lambda target: target.write_text(json.dumps(figures, indent=2) + "\n"))
+    return figures
+
+
 def file_crs_transformer(path) -> Transformer:
     """A lon/lat -> file-CRS transformer for a written GeoTIFF (for checking georeferencing)."""
     import rasterio

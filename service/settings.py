@@ -6,7 +6,11 @@ import dataclasses
 import os
 from pathlib import Path
 
+from owrt.errors import InvalidSpecError
 from owrt.sources.network import NetworkSources
+
+
+PREFIX = "OWRT_SERVICE_"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,35 +44,15 @@ class Settings:
 
     @classmethod
     def from_env(cls, **overrides) -> "Settings":
-        """Settings from ``OWRT_SERVICE_*`` variables, then ``overrides``."""
-        env = os.environ
-        values: dict = {}
-        if "OWRT_SERVICE_DATA_DIR" in env:
-            values["data_dir"] = Path(env["OWRT_SERVICE_DATA_DIR"])
-        if env.get("OWRT_SERVICE_REDIS_URL"):
-            values["redis_url"] = env["OWRT_SERVICE_REDIS_URL"]
-        if env.get("OWRT_SERVICE_API_KEYS"):
-            values["api_keys"] = tuple(k.strip() for k in env["OWRT_SERVICE_API_KEYS"].split(",") if k.strip())
-        if env.get("OWRT_SERVICE_API_KEYS_FILE"):
-            values["api_keys"] = read_keys(Path(env["OWRT_SERVICE_API_KEYS_FILE"]))
-        if env.get("OWRT_SERVICE_SOURCE_DIR"):
-            values["source_dir"] = Path(env["OWRT_SERVICE_SOURCE_DIR"])
-        for name, cast in (("host", str), ("port", int), ("max_radius_m", float), ("max_cells", int),
-                           ("max_samples_per_tx", int), ("max_queue", int), ("stale_after_s", float),
-                           ("heartbeat_s", float), ("retry_after_s", int), ("max_attempts", int), ("poll_s", float),
-                           ("record_ttl_s", float), ("auto_ttl_s", float)):
-            key = f"OWRT_SERVICE_{name.upper()}"
-            if key in env:
-                values[name] = cast(env[key])
-        network = {}
-        for field in dataclasses.fields(NetworkSources):
-            key = f"OWRT_SERVICE_{field.name.upper()}"
-            if key in env:
-                kind = type(getattr(NetworkSources(), field.name))
-                network[field.name] = env[key].lower() in ("1", "true", "yes") if kind is bool else (
-                    env[key] if kind in (str, type(None)) else kind(env[key]))
+        """Settings from ``OWRT_SERVICE_<FIELD>`` variables (also the fields of the network sources, and
+        ``API_KEYS`` comma-separated or ``API_KEYS_FILE``), then ``overrides``; a bad value names its variable."""
+        values = _fields_from_env(cls)
+        network = _fields_from_env(NetworkSources)
+        values.pop("network", None)
         if network:
             values["network"] = NetworkSources(**network)
+        if os.environ.get(f"{PREFIX}API_KEYS_FILE"):
+            values["api_keys"] = read_keys(Path(os.environ[f"{PREFIX}API_KEYS_FILE"]))
         return cls(**{**values, **overrides})
 
     @property
@@ -93,4 +77,26 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return host == "localhost"
+
+
+def _fields_from_env(kind) -> dict:
+    """The dataclass fields of ``kind`` that ``OWRT_SERVICE_<NAME>`` sets (an empty value sets nothing),
+    parsed by each field's annotation."""
+    values = {}
+    for field in dataclasses.fields(kind):
+        name = f"{PREFIX}{field.name.upper()}"
+        text = os.environ.get(name, "").strip()
+        if not text:
+            continue
+        base = str(field.type).split("|")[0].strip().split("[")[0]
+        try:
+            if base == "tuple":
+                values[field.name] = tuple(item.strip() for item in text.split(",") if item.strip())
+            elif base == "bool":
+                values[field.name] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[text.lower()]
+            else:
+                values[field.name] = {"Path": Path, "int": int, "float": float}.get(base, str)(text)
+        except (KeyError, ValueError):
+            raise InvalidSpecError(name, f"must be of type {base}, got {text[:40]!r}") from None
+    return values
 

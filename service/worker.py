@@ -72,10 +72,8 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     )
     progress("export", "GeoTIFF, PNG and statistics")
     with staging_directory(final.parent) as staging:
-        metric = request["metric"]
-        radiomap.write_geotiff(scene, radio_map, staging / "map.tif", metric=metric)
-        radiomap.write_png(scene, radio_map, staging / "map.png", metric=metric)
-        (staging / "stats.json").write_text(json.dumps(radiomap.statistics(scene, radio_map, metric=metric), indent=2))
+        radiomap.export(scene, radio_map, staging / "map.tif", png=staging / "map.png", stats=staging / "stats.json",
+                        metric=request["metric"])
         publish(staging, final)
     return {"path": str(final)}
 

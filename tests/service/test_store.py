@@ -87,3 +87,22 @@ def test_finished_records_expire(tmp_path, request):
         time.sleep(1.2)
         assert store.get(job["id"], time.time()) is None
         assert store.create(job["id"], "scene", {}, time.time())[1]  # a new submit queues it afresh
+
+
+def test_settings_come_from_the_environment_by_field_type(monkeypatch, tmp_path):
+    from owrt.errors import InvalidSpecError
+    from service.settings import Settings
+
+    keys = tmp_path / "keys"
+    keys.write_text("k1\n# a comment\nk2\n")
+    for name, value in {"PORT": "9001", "OFFLINE": "yes", "MAX_TRANSMITTERS": "4", "SOURCE_DIR": str(tmp_path),
+                        "HTTP_BACKOFF_S": "0.1", "REDIS_URL": "", "API_KEYS_FILE": str(keys)}.items():
+        monkeypatch.setenv(f"OWRT_SERVICE_{name}", value)
+    settings = Settings.from_env(host="::1")
+    assert (settings.port, settings.max_transmitters, settings.source_dir, settings.host) == (9001, 4, tmp_path, "::1")
+    assert settings.network.offline is True and settings.network.http_backoff_s == 0.1 and settings.redis_url is None
+    assert settings.api_keys == ("k1", "k2")
+    monkeypatch.setenv("OWRT_SERVICE_STALE_AFTER_S", "soon")
+    with pytest.raises(InvalidSpecError) as caught:
+        Settings.from_env()
+    assert caught.value.field == "OWRT_SERVICE_STALE_AFTER_S"
