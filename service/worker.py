@@ -160,11 +160,20 @@ class Supervisor:
 
     # --- the loop -------------------------------------------------------------------------------
     def run(self) -> None:
+        failures = 0
         while True:
             self.check_parent()
             if self.engine is None or not self.engine.is_alive():
                 self.stop_engine()
-                self.start_engine()  # before a claim: a lease must not run while the engine starts
+                try:
+                    self.start_engine()  # before a claim: a lease must not run while the engine starts
+                    failures = 0
+                except (EOFError, OSError):  # it died starting up (killed, or a broken install): try again later
+                    failures += 1
+                    log.exception("worker %s: the engine did not start (%d times in a row)", self.name, failures)
+                    self.stop_engine()
+                    time.sleep(min(30.0, self.settings.heartbeat_s * 2 ** failures))
+                    continue
             try:
                 self.chores()
                 job = self.store.claim(self.name, time.time(), self.settings.stale_after_s)

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import time
 import zipfile
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -254,9 +255,16 @@ def test_serve_takes_its_worker_down_with_it(tmp_path):
                               str(tmp_path / "service"), "--device", "cpu"], cwd=ROOT)
     try:
         wait_for(f"http://127.0.0.1:{port}/readyz", serve)
-        children = open(f"/proc/{serve.pid}/task/{serve.pid}/children").read().split()
+        children = _children(serve.pid)
         assert len(children) == 1
-        worker = int(children[0])
+        os.kill(int(children[0]), signal.SIGKILL)  # a dead worker is reaped (no zombie) and replaced
+        deadline = time.monotonic() + 30
+        while (now := _children(serve.pid)) in ([], children):
+            assert time.monotonic() < deadline, "owrt serve did not replace its dead worker"
+            time.sleep(0.2)
+        assert not _alive(int(children[0])) and len(now) == 1
+        wait_for(f"http://127.0.0.1:{port}/readyz", serve)
+        worker = int(now[0])
         serve.terminate()
         serve.wait(timeout=30)
         deadline = time.monotonic() + 30
@@ -266,6 +274,11 @@ def test_serve_takes_its_worker_down_with_it(tmp_path):
     finally:
         if serve.poll() is None:
             serve.kill()
+
+
+def _children(pid: int) -> list[str]:
+    """The child pids of every thread of ``pid`` (owrt serve starts replacements from a monitor thread)."""
+    return sorted(c for task in Path(f"/proc/{pid}/task").iterdir() for c in (task / "children").read_text().split())
 
 
 def _alive(pid: int) -> bool:
