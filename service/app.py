@@ -111,7 +111,7 @@ def create_app(settings: Settings) -> FastAPI:
     @app.exception_handler(InvalidSpecError)
     def invalid_spec(request: Request, exc: InvalidSpecError):
         return JSONResponse({"code": "invalid_request", "detail": [{"field": exc.field, "message": short(str(exc))}]},
-                            status_code=422)
+                            status_code=outcome(exc)[1])
 
     @app.exception_handler(StoreUnavailable)
     def store_unavailable(request: Request, exc: StoreUnavailable):
