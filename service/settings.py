@@ -39,6 +39,7 @@ class Settings:
     max_attempts: int = 3
     retry_after_s: int = 5
     poll_s: float = 0.2  # an idle worker looks for jobs this often
+    max_job_s: float = 6 * 3600.0  # a job still running after this is stopped and fails (a hung engine)
     record_ttl_s: float = 7 * 86400.0  # finished job records are forgotten after this
     auto_ttl_s: float = 86400.0  # ... and those with an "auto" layer after this: a new submit takes the newest release
 

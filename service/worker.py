@@ -215,10 +215,17 @@ class Supervisor:
 
     def run_job(self, job: dict) -> None:
         lease_s, stage, renewed = self.settings.stale_after_s, "starting", time.monotonic()
+        deadline = renewed + self.settings.max_job_s
         try:
             self.conn.send((job["kind"], job["id"], job["request"]))
             while True:
                 self.check_parent()
+                if time.monotonic() > deadline:  # a hung engine would renew the lease for ever
+                    self.stop_engine()
+                    error = {"code": "deadline_exceeded", "stage": stage,
+                             "detail": f"still running after {self.settings.max_job_s:g} s (max_job_s)"}
+                    self.write(job, finished("failed", time.time(), self.ttl_s(job), error=error))
+                    return
                 if self.conn.poll(self.settings.heartbeat_s):
                     message = self.conn.recv()
                     if message[0] != "progress":

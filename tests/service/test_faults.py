@@ -216,3 +216,19 @@ def test_a_failed_job_can_be_retried(tmp_path):
         assert httpx.post(f"{service.url}/scenes/{good['id']}/retry").json()["code"] == "not_failed"
     finally:
         service.stop()
+
+
+def test_a_job_past_its_deadline_fails_and_the_worker_goes_on(tmp_path):
+    service = Service(tmp_path / "service", OWRT_SERVICE_MAX_JOB_S=4, **FAST)
+    try:
+        service.start_worker()
+        scene = service.client.scene(timeout_s=120, **SMALL_SCENE)  # about 2 s
+        slow = service.client.submit_radiomap(scene_id=scene["id"], **{  # about 9 s of solving here
+            **RADIO, "samples_per_tx": 15_000_000, "lattices": 1, "diffraction": False})
+        [failed] = wait_all(service, [slow], timeout_s=120)
+        assert failed["status"] == "failed" and failed["error"]["code"] == "deadline_exceeded", failed
+        assert "max_job_s" in failed["error"]["detail"] and failed["error"]["stage"] == "solve"
+        quick = service.client.radiomap(timeout_s=120, scene_id=scene["id"], **{**RADIO, "lattices": 1})
+        assert quick["status"] == "succeeded"  # the worker carries on with a new engine
+    finally:
+        service.stop()
