@@ -138,8 +138,8 @@ def _layer(field: str, value, modes: Sequence[str]) -> str | tuple[str, ...]:
 def file_identity(path: str) -> str:
     """sha256 of a file, or of the sorted names and hashes of a directory's files."""
     p = Path(path)
-    digest = hashlib.sha256()
     if p.is_dir():
+        digest = hashlib.sha256()
         for child in sorted(c for c in p.rglob("*") if c.is_file()):
             digest.update(child.relative_to(p).as_posix().encode() + b"\0")
             digest.update(file_identity(str(child)).encode())

@@ -10,8 +10,9 @@ def resolve_sources(settings: Settings, field: str, value):
     once: they must exist, and building and surface layers must be files (a terrain source may be a
     directory of tiles)."""
     from owrt.errors import InvalidSpecError
+    from owrt.spec import LAYER_MODES
 
-    if isinstance(value, str) and value in ("auto", "none"):
+    if isinstance(value, str) and value in LAYER_MODES:
         return value
     names = [value] if isinstance(value, str) else list(value)
     if settings.source_dir is None:
