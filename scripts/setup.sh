@@ -2,7 +2,8 @@
 # Set up owrt on a fresh Debian machine; safe to run again (it skips what is done).
 #  - Mitsuba's LLVM backend needs libLLVM 19 (Debian's libllvm15 aborts with "Cannot select: fminimum");
 #    the tests also read GeoTIFFs back with Debian's GDAL command-line tools (gdal-bin) and start a
-#    real redis-server for the service's shared queue; benchmarks/service.py drives the service with wrk.
+#    real redis-server for the service's shared queue; benchmarks/service.py drives the service with wrk;
+#    npm fetches the map page's MapLibre GL JS and the page's tests drive Debian's chromium.
 #  - A virtual environment in .venv with owrt[rt,service] (sionna-rt 2.2, FastAPI, redis) and the test group.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,11 +13,27 @@ ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
 command -v gdalinfo >/dev/null 2>&1 || missing+=(gdal-bin)  # an independent GDAL that the tests read GeoTIFFs with
 command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)  # the service's shared-queue test starts one
 command -v wrk >/dev/null 2>&1 || missing+=(wrk)  # benchmarks/service.py's load generator (C: not the GIL's latency)
+command -v npm >/dev/null 2>&1 || missing+=(npm)  # fetches the map page's libraries (MapLibre GL JS) from the npm registry
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)  # the map page's tests drive Debian's headless Chromium
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing ${missing[*]} (Debian packages)" >&2
   sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}" >/dev/null
+fi
+
+# the map page's libraries, pinned by web/package-lock.json, copied into the package's static files
+# (served by the service itself: the page loads nothing from the internet)
+vendor=service/static/vendor
+lock=$(sha256sum web/package-lock.json | cut -c1-16)
+if [ "$(cat $vendor/.stamp 2>/dev/null)" != "$lock" ]; then
+  echo "setup: installing the map page's libraries (npm ci in web/)" >&2
+  npm ci --prefix web --no-audit --no-fund --loglevel=error
+  rm -rf $vendor.tmp && mkdir -p $vendor.tmp
+  dist=web/node_modules/maplibre-gl/dist
+  cp $dist/maplibre-gl.mjs $dist/maplibre-gl-worker.mjs $dist/maplibre-gl.css web/node_modules/maplibre-gl/LICENSE.txt $vendor.tmp/
+  echo "$lock" > $vendor.tmp/.stamp
+  rm -rf $vendor && mv $vendor.tmp $vendor
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv

@@ -10,9 +10,10 @@ import json
 import time
 from pathlib import Path
 
-from fastapi import Depends, FastAPI, Path as PathParam, Request
+from fastapi import Depends, FastAPI, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -22,12 +23,14 @@ from owrt.errors import InvalidSpecError, OwrtError, outcome
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
 from owrt.materials import check_frequency_ranges
+from service import maps
 from service.requests import scene_spec
 from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
 from service.settings import Settings
 from service.store import StoreUnavailable, open_store
 
 ID = PathParam(pattern=r"^[0-9a-f]{20}$", description="a job id: 20 hex digits of the request's hash")
+STATIC = Path(__file__).parent / "static"  # the map page; scripts/setup.sh puts its libraries in vendor/
 ERRORS = {
     400: {"model": ErrorBody, "description": "the body is not JSON"},
     401: {"model": ErrorBody, "description": "missing or wrong API key"},
@@ -130,8 +133,9 @@ def create_app(settings: Settings) -> FastAPI:
         """The Job body of a state (built as a plain dict: the status path is the hot one)."""
         links = {}
         if state["status"] == "succeeded":
-            links = ({"zip": f"{base}.zip", "provenance": f"{base}/provenance.json"} if state["kind"] == "scene"
-                     else {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json"})
+            links = ({"zip": f"{base}.zip", "provenance": f"{base}/provenance.json", "map": f"{base}/map.json"}
+                     if state["kind"] == "scene" else
+                     {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json", "map": f"{base}/map.json"})
         return {"id": state["id"], "kind": state["kind"], "status": state["status"], "stage": state.get("stage"),
                 "progress": state.get("progress"), "attempt": state["attempt"], "error": state.get("error"), "links": links}
 
@@ -242,6 +246,86 @@ def create_app(settings: Settings) -> FastAPI:
              responses=errors(404, 422), dependencies=guarded)
     async def radiomap_status(job_id: str = ID):
         return JSONResponse(job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}"))
+
+    @app.get("/scenes/{job_id}/buildings.geojson", operation_id="get_scene_buildings",
+             responses={200: {"content": {"application/geo+json": {}}}, **file_errors}, dependencies=guarded)
+    async def scene_buildings(job_id: str = ID):
+        state = find(job_id, "scene")
+        return artifact(state, Path((state.get("result") or {}).get("path", "")) / "buildings.geojson", "application/geo+json")
+
+    def finished_directory(state: dict) -> Path:
+        if state["status"] != "succeeded":
+            raise ApiError(409, "not_ready", f"the job is {state['status']}")
+        directory = Path(state["result"]["path"])
+        if not directory.is_dir():
+            raise ApiError(404, "not_found", "the job's files are gone from the data directory")
+        return directory
+
+    @app.get("/scenes/{job_id}/map.json", operation_id="get_scene_map",
+             summary="What the map page draws of a scene: its square, centre and buildings", responses=file_errors,
+             dependencies=guarded)
+    async def scene_map(job_id: str = ID):
+        return maps.scene_view(job_id, finished_directory(find(job_id, "scene")))
+
+    def map_raster(job_id: str) -> tuple[dict, maps.MapRaster]:
+        state = find(job_id, "radiomap")
+        path = finished_directory(state) / "map.tif"
+        if not path.is_file():
+            raise ApiError(404, "not_found", "the job's GeoTIFF is gone from the data directory")
+        return state, maps.read(path)
+
+    @app.get("/radiomaps/{job_id}/map.json", operation_id="get_radiomap_map",
+             summary="What the map page draws of a radio map: bands, colours, legend range, transmitters",
+             responses=file_errors, dependencies=guarded)
+    def radiomap_map(job_id: str = ID):
+        state, raster = map_raster(job_id)
+        return maps.radiomap_view(job_id, state["request"], raster)
+
+    Band = Query(default=None, min_length=1, max_length=100, description="a value band; default: the strongest")
+
+    @app.get("/radiomaps/{job_id}/tiles/{z}/{x}/{y}.png", operation_id="get_radiomap_tile",
+             summary="A Web Mercator tile of a band, coloured over the map.json range, transparent where no value",
+             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
+    def radiomap_tile(job_id: str = ID, z: int = PathParam(ge=0, le=maps.MAX_ZOOM), x: int = PathParam(ge=0),
+                      y: int = PathParam(ge=0), band: str | None = Band):
+        _, raster = map_raster(job_id)
+        png = maps.tile_png(raster, raster.band(band), z, x, y)
+        return Response(png, media_type="image/png", headers={"cache-control": "private, max-age=3600"})
+
+    @app.get("/radiomaps/{job_id}/value", operation_id="get_radiomap_value",
+             summary="The value (and sigma) of a band at a point: the GeoTIFF cell the point lies in",
+             responses=file_errors, dependencies=guarded)
+    def radiomap_value(job_id: str = ID, longitude: float = Query(ge=-180, le=180), latitude: float = Query(ge=-90, le=90),
+                       band: str | None = Band):
+        _, raster = map_raster(job_id)
+        return maps.point_value(raster, raster.band(band), longitude, latitude)
+
+    @app.get("/jobs", operation_id="list_jobs", summary="The newest jobs first, with their status",
+             responses=errors(422), dependencies=guarded)
+    async def jobs(limit: int = Query(default=50, ge=1, le=500)):
+        listed = []
+        for state in store.recent(time.time(), limit):
+            view = job_view(state, f"/{state['kind']}s/{state['id']}")
+            request = state["request"] or {}
+            view["created"] = state["created"]
+            view["scene_id"] = request.get("scene_id")
+            view["place"] = ({k: request[k] for k in ("latitude", "longitude", "radius_m")}
+                             if state["kind"] == "scene" else None)
+            listed.append(view)
+        return {"jobs": listed}
+
+    @app.get("/config.json", operation_id="page_config", summary="The map page's settings: whether keys are needed, the basemap")
+    async def page_config():
+        return {"auth": bool(keys), "basemap_url": settings.basemap_url}
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    async def page():
+        index = STATIC / "index.html"
+        if not (STATIC / "vendor" / "maplibre-gl.mjs").is_file():
+            raise ApiError(404, "not_found", "the map page's libraries are not installed: run scripts/setup.sh (it needs npm)")
+        return HTMLResponse(index.read_text())
+
+    app.mount("/static", StaticFiles(directory=STATIC, check_dir=False), name="static")
 
     def retried(job_id: str, kind: str) -> JSONResponse:
         state = find(job_id, kind)

@@ -117,6 +117,7 @@ class SqliteStore(Store):
         request TEXT, result TEXT, error TEXT);
     CREATE INDEX IF NOT EXISTS jobs_ready ON jobs (status, ready_at);
     CREATE INDEX IF NOT EXISTS jobs_lease ON jobs (status, lease_until);
+    CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
     CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value REAL);
     """
 
@@ -187,6 +188,12 @@ class SqliteStore(Store):
         with self._cursor() as db:
             return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'failed' "
                               "AND expires_at > ?", (*fields.values(), job_id, now)).rowcount == 1
+
+    def recent(self, now: float, limit: int) -> list[dict]:
+        with self._cursor() as db:
+            rows = db.execute("SELECT * FROM jobs WHERE expires_at IS NULL OR expires_at > ? ORDER BY created DESC LIMIT ?",
+                              (now, limit)).fetchall()
+        return [self._row(r) for r in rows]
 
     def queued(self) -> int:
         with self._cursor() as db:
@@ -282,6 +289,7 @@ class RedisStore(Store):
 
     PREFIX = "owrt:job:"
     QUEUED, RUNNING, SEEN = "owrt:queued", "owrt:running", "owrt:workers_seen"
+    CREATED = "owrt:created"  # every job id by creation time, for listings only (never for the queue)
 
     def __init__(self, url: str, ttl_s: float):
         import redis
@@ -315,6 +323,8 @@ class RedisStore(Store):
     def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
         with self._guard():
             created = self._create(keys=self._keys(job_id), args=[job_id, *self._pairs(self.new_job(job_id, kind, request, now))])
+            if created:
+                self.redis.zadd(self.CREATED, {job_id: now})
         return self.get(job_id, now), bool(created)
 
     def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
@@ -336,6 +346,18 @@ class RedisStore(Store):
     def retry(self, job_id: str, now: float) -> bool:
         with self._guard():
             return bool(self._retry(keys=self._keys(job_id), args=[job_id, repr(now), *self._pairs(retried(now))]))
+
+    def recent(self, now: float, limit: int) -> list[dict]:
+        with self._guard():
+            ids = [i.decode() for i in self.redis.zrevrange(self.CREATED, 0, limit - 1)]
+            with self.redis.pipeline(transaction=False) as pipe:
+                for job_id in ids:
+                    pipe.hgetall(self.PREFIX + job_id)
+                raws = pipe.execute()
+            gone = [i for i, raw in zip(ids, raws) if not raw]
+            if gone:  # records that expired: their ids leave the index too
+                self.redis.zrem(self.CREATED, *gone)
+        return [_decode({k.decode(): v for k, v in raw.items()}) for raw in raws if raw]
 
     def queued(self) -> int:
         with self._guard():

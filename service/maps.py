@@ -1,0 +1,173 @@
+"""What the map page draws: a scene's square, a radio map's Web Mercator tiles and its value at a point.
+
+Tiles are cut from the radio map's GeoTIFF per request, so a browser fetches only what it shows,
+at the zoom it shows, however large the map. Each tile pixel takes the value of the GeoTIFF cell
+its centre falls in (nearest, through pyproj, never blended), so colours and the readout are the
+cells' own values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+from pyproj import CRS, Transformer
+
+from owrt.errors import InvalidSpecError
+from owrt.frame import SceneFrame
+
+TILE_PX = 256
+MAX_ZOOM = 24
+EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
+# viridis at nine stops: the tiles' colours and the page's legend both come from these
+COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
+LEGEND_STEP_DB = 5.0  # the colour range is the map's range widened to multiples of this
+
+
+def _lut() -> np.ndarray:
+    """256 RGB colours interpolated between the COLORMAP stops."""
+    stops = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in COLORMAP], dtype=float)
+    at = np.linspace(0, 1, len(stops))
+    t = np.linspace(0, 1, 256)
+    return np.stack([np.interp(t, at, stops[:, k]) for k in range(3)], axis=1).round().astype(np.uint8)
+
+
+LUT = _lut()
+
+
+@dataclasses.dataclass(frozen=True)
+class MapRaster:
+    """A radio map's GeoTIFF in memory: value bands and their sigma bands (rows north to south)."""
+
+    values: dict[str, np.ndarray]
+    sigma: dict[str, np.ndarray]
+    units: str
+    inverse: object  # affine: file CRS -> (column, row)
+    to_file: Transformer  # lon/lat -> file CRS
+    bounds_lonlat: tuple[float, float, float, float]
+    range_db: tuple[float, float]
+
+    def band(self, name: str | None) -> str:
+        """``name``, or the last value band (the strongest) when None; an error names the field."""
+        names = list(self.values)
+        if name is None:
+            return names[-1]
+        if name not in self.values:
+            raise InvalidSpecError("band", f"must be one of {names}, got {name[:60]!r}")
+        return name
+
+    def lookup(self, band: str, longitude, latitude, sigma: bool = False) -> np.ndarray:
+        """The band's cell values at (lon, lat) in degrees; NaN outside the map or where it has none."""
+        array = (self.sigma if sigma else self.values)[band]
+        x, y = self.to_file.transform(np.asarray(longitude, float), np.asarray(latitude, float))
+        column, row = self.inverse * (np.asarray(x), np.asarray(y))
+        column, row = np.floor(column), np.floor(row)
+        rows, columns = array.shape
+        inside = np.isfinite(column) & np.isfinite(row) & (0 <= row) & (row < rows) & (0 <= column) & (column < columns)
+        out = np.full(np.shape(column), np.nan, dtype=np.float32)
+        out[inside] = array[row[inside].astype(int), column[inside].astype(int)]
+        return out
+
+
+@functools.lru_cache(maxsize=16)
+def _read(path: str, modified_ns: int) -> MapRaster:
+    import rasterio
+    import rasterio.warp
+
+    with rasterio.open(path) as dataset:
+        data = dataset.read()
+        names = list(dataset.descriptions)
+        units = next((u for u in dataset.units if u), "dB")
+        crs = CRS.from_wkt(dataset.crs.to_wkt())
+        inverse = ~dataset.transform
+        west, south, east, north = rasterio.warp.transform_bounds(dataset.crs, "EPSG:4326", *dataset.bounds, densify_pts=64)
+    values = {n: a for n, a in zip(names, data) if not n.endswith(" sigma")}
+    sigma = {n[:-len(" sigma")]: a for n, a in zip(names, data) if n.endswith(" sigma")}
+    finite = np.concatenate([a[np.isfinite(a)] for a in values.values()])
+    low, high = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 0.0)
+    step = LEGEND_STEP_DB
+    range_db = (math.floor(low / step) * step, max(math.ceil(high / step) * step, math.floor(low / step) * step + step))
+    to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db)
+
+
+def read(path: Path) -> MapRaster:
+    """The GeoTIFF at ``path``, read once per version of the file."""
+    return _read(str(path), path.stat().st_mtime_ns)
+
+
+def point_value(raster: MapRaster, band: str, longitude: float, latitude: float) -> dict:
+    """The band's value and sigma (None where there is none) at one point, as the page reads it out."""
+    def at(sigma: bool) -> float | None:
+        value = raster.lookup(band, longitude, latitude, sigma)
+        return float(value) if np.isfinite(value) else None
+
+    return {"band": band, "units": raster.units, "longitude": longitude, "latitude": latitude, "value": at(False),
+            "sigma_db": at(True) if band in raster.sigma else None}
+
+
+def tile_lonlat(z: int, x: int, y: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) in degrees of the pixel centres of Web Mercator tile z/x/y (rows north to south)."""
+    scale = 2.0 ** z
+    if not 0 <= z <= MAX_ZOOM:
+        raise InvalidSpecError("z", f"must be within 0..{MAX_ZOOM}, got {z}")
+    for field, value in (("x", x), ("y", y)):
+        if not 0 <= value < scale:
+            raise InvalidSpecError(field, f"must be within 0..{int(scale) - 1} at zoom {z}, got {value}")
+    offsets = (np.arange(TILE_PX) + 0.5) / TILE_PX
+    lon = (x + offsets) / scale * 360.0 - 180.0
+    lat = np.degrees(np.arctan(np.sinh(np.pi * (1 - 2 * (y + offsets) / scale))))
+    return np.meshgrid(lon, lat)
+
+
+def tile_png(raster: MapRaster, band: str, z: int, x: int, y: int) -> bytes:
+    """Tile z/x/y of ``band`` coloured over the raster's range_db; transparent where there is no value."""
+    from PIL import Image
+
+    lon, lat = tile_lonlat(z, x, y)
+    west, south, east, north = raster.bounds_lonlat
+    rgba = np.zeros((TILE_PX, TILE_PX, 4), dtype=np.uint8)
+    if lon[0, -1] >= west and lon[0, 0] <= east and lat[0, 0] >= south and lat[-1, 0] <= north:
+        values = raster.lookup(band, lon, lat)
+        low, high = raster.range_db
+        valued = np.isfinite(values)
+        index = np.clip((values[valued] - low) / (high - low) * 255, 0, 255).round().astype(int)
+        rgba[valued, :3] = LUT[index]
+        rgba[valued, 3] = 255
+    buffer = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def square_lonlat(frame: SceneFrame) -> list[list[float]]:
+    """The scene square's outline in (lon, lat), closed, with EDGE_POINTS per side."""
+    r = frame.radius_m
+    edge = np.linspace(-r, r, EDGE_POINTS)
+    east = np.concatenate([edge, np.full(EDGE_POINTS - 1, r), edge[::-1][1:], np.full(EDGE_POINTS - 1, -r)])
+    north = np.concatenate([np.full(EDGE_POINTS, -r), edge[1:], np.full(EDGE_POINTS - 1, r), edge[::-1][1:]])
+    lon, lat, _ = frame.to_geographic(east, north)
+    return [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat)]
+
+
+def scene_view(job_id: str, directory: Path) -> dict:
+    """What the page needs to draw a compiled scene."""
+    frame = SceneFrame.of_directory(directory)
+    ring = square_lonlat(frame)
+    lons, lats = zip(*ring)
+    return {"id": job_id, "center": [frame.longitude, frame.latitude], "radius_m": frame.radius_m,
+            "bounds": [min(lons), min(lats), max(lons), max(lats)],
+            "square": {"type": "Polygon", "coordinates": [ring]},
+            "buildings": f"/scenes/{job_id}/buildings.geojson"}
+
+
+def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
+    """What the page needs to draw a finished radio map: bands, colours, legend range, transmitters."""
+    return {"id": job_id, "scene_id": request["scene_id"], "metric": request["metric"], "units": raster.units,
+            "frequency_hz": request["frequency_hz"], "bands": list(raster.values),
+            "sigma_bands": list(raster.sigma), "range_db": list(raster.range_db), "colormap": list(COLORMAP),
+            "bounds": list(raster.bounds_lonlat), "transmitters": request["transmitters"],
+            "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png", "max_zoom": MAX_ZOOM}

@@ -1,0 +1,294 @@
+// owrt's map page: open any scene or radio map of this service (#scene=<id>, #radiomap=<id>),
+// read values under the pointer, place a transmitter and compute a radio map.
+import * as maplibregl from "./vendor/maplibre-gl.mjs";
+
+const $ = (id) => document.getElementById(id);
+// what the page shows now; tests and the browser console read it as window.owrt
+const state = { key: localStorage.getItem("owrt.key") || "", scene: null, radiomap: null, site: null, ready: null };
+window.owrt = state;
+
+class ApiError extends Error {
+  constructor(status, body) {
+    const detail = Array.isArray(body?.detail)
+      ? body.detail.map((d) => `${d.field}: ${d.message}`).join("; ") : (body?.detail ?? "");
+    super(`${status} ${body?.code ?? "error"}: ${detail}`);
+    this.status = status;
+  }
+}
+
+function authHeaders() { return state.key ? { Authorization: `Bearer ${state.key}` } : {}; }
+
+async function api(path, options = {}) {
+  const response = await fetch(path, { ...options, headers: { ...authHeaders(), ...(options.headers || {}) } });
+  const body = (response.headers.get("content-type") || "").includes("json") ? await response.json() : null;
+  if (!response.ok) throw new ApiError(response.status, body);
+  return body;
+}
+
+function say(text) { $("message").textContent = text || ""; }
+const absolute = (path) => location.origin + path; // not new URL(): it would escape the {z}/{x}/{y} of tile templates
+
+function format(value, digits) { return value === null || value === undefined ? "no value" : value.toFixed(digits); }
+
+// --- the map --------------------------------------------------------------------------------
+async function createMap() {
+  const config = await api("/config.json");
+  $("key-field").hidden = !config.auth;
+  $("key").value = state.key;
+  const style = { version: 8, sources: {}, layers: [{ id: "background", type: "background", paint: { "background-color": "#e6eaee" } }] };
+  if (config.basemap_url) {
+    style.sources.basemap = { type: "raster", tiles: [config.basemap_url], tileSize: 256 };
+    style.layers.push({ id: "basemap", type: "raster", source: "basemap" });
+  }
+  const map = new maplibregl.Map({
+    container: "map", style, center: [0, 20], zoom: 1, maxPitch: 70,
+    // the service's own tiles and GeoJSON carry the API key; nothing else does
+    transformRequest: (url) => (url.startsWith(location.origin) ? { url, headers: authHeaders() } : { url }),
+  });
+  map.addControl(new maplibregl.NavigationControl({ visualizePitch: true }));
+  map.addControl(new maplibregl.ScaleControl({ unit: "metric" }));
+  map.on("error", (event) => { console.error(event.error); say(String(event.error?.message || event.error)); });
+  await new Promise((resolve) => map.on("load", resolve));
+  return map;
+}
+
+function removeLayers(map, ids) {
+  for (const id of ids) {
+    if (map.getLayer(id)) map.removeLayer(id);
+    if (map.getSource(id)) map.removeSource(id);
+  }
+}
+
+async function showScene(map, id) {
+  if (state.scene?.id === id) return state.scene;
+  const view = await api(`/scenes/${id}/map.json`);
+  removeLayers(map, ["buildings", "square", "radiomap"]);
+  map.addSource("square", { type: "geojson", data: { type: "Feature", geometry: view.square, properties: {} } });
+  map.addLayer({ id: "square", type: "line", source: "square", paint: { "line-color": "#c2185b", "line-width": 2 } });
+  map.addSource("buildings", { type: "geojson", data: absolute(view.buildings) });
+  map.addLayer({
+    id: "buildings", type: "fill-extrusion", source: "buildings",
+    paint: {
+      "fill-extrusion-color": "#b9bcc4", "fill-extrusion-opacity": 0.85, "fill-extrusion-base": 0,
+      "fill-extrusion-height": ["-", ["get", "top_z_m"], ["get", "base_z_m"]],
+    },
+  });
+  map.fitBounds([view.bounds.slice(0, 2), view.bounds.slice(2)], { padding: 30, duration: 0 });
+  state.scene = view;
+  $("new-map").hidden = false;
+  return view;
+}
+
+function showLegend(view) {
+  const [low, high] = view.range_db;
+  const name = { rss: "RSS", path_gain: "path gain", sinr: "SINR" }[view.metric] || view.metric;
+  $("legend-title").textContent = `${name} [${view.units}], ${(view.frequency_hz / 1e9).toPrecision(4)} GHz`;
+  $("legend-bar").style.background = `linear-gradient(to right, ${view.colormap.join(", ")})`;
+  const labels = $("legend-labels").children;
+  [low, (low + high) / 2, high].forEach((v, i) => { labels[i].textContent = `${v.toFixed(0)}`; });
+  $("legend").hidden = false;
+}
+
+const markers = [];
+function showTransmitters(transmitters) {
+  markers.splice(0).forEach((m) => m.remove());
+  transmitters.forEach((tx, i) => {
+    const element = document.createElement("div");
+    element.className = "tx-marker";
+    element.innerHTML = `<div class="arrow"></div><div class="label">tx${i}</div>`;
+    element.title = `tx${i}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm`;
+    markers.push(new maplibregl.Marker({ element, anchor: "bottom" }).setLngLat([tx.longitude, tx.latitude]).addTo(state.map));
+  });
+}
+
+async function showRadiomap(map, id) {
+  const view = await api(`/radiomaps/${id}/map.json`);
+  await showScene(map, view.scene_id);
+  removeLayers(map, ["radiomap"]);
+  const [west, south, east, north] = view.bounds;
+  map.addSource("radiomap", {
+    type: "raster", tiles: [absolute(view.tiles)], tileSize: 256, bounds: [west, south, east, north], maxzoom: 19,
+  });
+  map.addLayer({
+    id: "radiomap", type: "raster", source: "radiomap",
+    paint: { "raster-resampling": "nearest", "raster-opacity": 0.85, "raster-fade-duration": 0 },
+  }, "buildings");
+  state.radiomap = view;
+  showLegend(view);
+  showTransmitters(view.transmitters);
+  return view;
+}
+
+// --- the readout under the pointer ------------------------------------------------------------
+let readoutTimer = null;
+let readoutAsked = 0;
+function readout(lngLat) {
+  clearTimeout(readoutTimer);
+  readoutTimer = setTimeout(async () => {
+    const view = state.radiomap;
+    if (!view) return;
+    const asked = ++readoutAsked;
+    const { lng, lat } = lngLat;
+    const point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}`);
+    if (asked !== readoutAsked) return; // a newer position was asked meanwhile
+    const box = $("readout");
+    const sigma = point.sigma_db === null ? "" : ` ± ${point.sigma_db.toFixed(2)}`;
+    box.textContent = `${format(point.value, 2)}${point.value === null ? "" : " " + point.units}${sigma}  `
+      + `${lat.toFixed(6)}°, ${lng.toFixed(6)}°`;
+    Object.assign(box.dataset, { value: point.value ?? "", latitude: lat, longitude: lng, radiomap: view.id });
+    box.hidden = false;
+  }, 40);
+}
+
+// --- jobs, downloads, opening by hash ------------------------------------------------------------
+async function refreshJobs() {
+  let listed;
+  try {
+    listed = (await api("/jobs?limit=50")).jobs;
+  } catch (error) {
+    say(error.message);
+    return [];
+  }
+  const list = $("jobs");
+  list.replaceChildren(...listed.map((job) => {
+    const item = document.createElement("li");
+    item.dataset.id = job.id;
+    item.dataset.kind = job.kind;
+    item.dataset.status = job.status;
+    const open = state.radiomap?.id === job.id || (!state.radiomap && state.scene?.id === job.id);
+    item.className = open ? "open" : "";
+    const what = job.kind === "scene" && job.place
+      ? `scene ${job.place.latitude.toFixed(4)}, ${job.place.longitude.toFixed(4)} ±${job.place.radius_m} m` : job.kind;
+    const progress = job.status === "running" ? ` ${job.stage || ""} ${job.progress || ""}` : "";
+    item.innerHTML = `<span>${what} <span class="id">${job.id.slice(0, 8)}</span></span>`
+      + `<span class="status-${job.status}">${job.status}${progress}</span>`;
+    if (job.status === "succeeded") item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
+    return item;
+  }));
+  return listed;
+}
+
+async function showDownloads(kind, id) {
+  const job = await api(`/${kind}s/${id}`);
+  const names = { zip: "scene zip", provenance: "provenance", geotiff: "GeoTIFF", png: "PNG", statistics: "statistics" };
+  $("downloads").replaceChildren(...Object.entries(job.links).filter(([k]) => names[k]).map(([k, href]) => {
+    const item = document.createElement("li");
+    const link = document.createElement("a");
+    link.href = href;
+    link.textContent = names[k];
+    link.download = "";
+    if (state.key) link.onclick = (event) => { event.preventDefault(); download(href); };
+    item.append(link);
+    return item;
+  }));
+}
+
+async function download(href) { // with a key, a plain link cannot send it: fetch, then save the blob
+  const response = await fetch(href, { headers: authHeaders() });
+  const url = URL.createObjectURL(await response.blob());
+  const link = Object.assign(document.createElement("a"), { href: url, download: href.split("/").pop() });
+  link.click();
+  URL.revokeObjectURL(url);
+}
+
+async function openFromHash(map) {
+  const match = location.hash.match(/^#(scene|radiomap)=([0-9a-f]{20})$/);
+  let kind, id;
+  if (match) {
+    [, kind, id] = match;
+  } else { // nothing asked for: the newest finished radio map, else the newest scene
+    const done = (await refreshJobs()).filter((j) => j.status === "succeeded");
+    const pick = done.find((j) => j.kind === "radiomap") || done.find((j) => j.kind === "scene");
+    if (!pick) return;
+    [kind, id] = [pick.kind, pick.id];
+  }
+  state.ready = null;
+  say("");
+  try {
+    if (kind === "radiomap") await showRadiomap(map, id);
+    else {
+      removeLayers(map, ["radiomap"]);
+      state.radiomap = null;
+      $("legend").hidden = true;
+      showTransmitters([]);
+      await showScene(map, id);
+    }
+    $("current").textContent = `${kind} ${id}`;
+    await showDownloads(kind, id);
+  } catch (error) {
+    say(error.message);
+    return;
+  }
+  map.once("idle", () => { state.ready = id; });
+  map.triggerRepaint();
+  refreshJobs();
+}
+
+// --- placing a transmitter and computing a radio map ----------------------------------------
+let siteMarker = null;
+function placeSite(lngLat) {
+  if (!state.scene) return;
+  state.site = { longitude: lngLat.lng, latitude: lngLat.lat };
+  if (!siteMarker) {
+    const element = Object.assign(document.createElement("div"), { className: "site-marker" });
+    siteMarker = new maplibregl.Marker({ element }).setLngLat(lngLat).addTo(state.map);
+  }
+  siteMarker.setLngLat(lngLat);
+  $("site").textContent = `transmitter at ${lngLat.lat.toFixed(6)}°, ${lngLat.lng.toFixed(6)}°`;
+  $("submit").disabled = false;
+}
+
+async function submitRadiomap(event) {
+  event.preventDefault();
+  const form = new FormData(event.target);
+  const number = (name) => Number(form.get(name));
+  const body = {
+    scene_id: state.scene.id,
+    transmitters: [{ ...state.site, height_agl: number("height_agl"), power_dbm: number("power_dbm") }],
+    frequency_hz: number("frequency_ghz") * 1e9, cell_size: number("cell_size"),
+    samples_per_tx: Math.round(number("samples_per_tx")), max_depth: Math.round(number("max_depth")),
+    diffraction: form.get("diffraction") === "on", metric: form.get("metric"),
+  };
+  const status = $("submit-status");
+  let job;
+  try {
+    job = await api("/radiomaps", { method: "POST", body: JSON.stringify(body), headers: { "content-type": "application/json" } });
+  } catch (error) {
+    status.textContent = error.message;
+    return;
+  }
+  status.dataset.id = job.id;
+  while (job.status === "queued" || job.status === "running") {
+    status.textContent = `${job.id.slice(0, 8)}: ${job.status} ${job.stage || ""} ${job.progress || ""}`;
+    await new Promise((resolve) => setTimeout(resolve, 1000));
+    try {
+      job = await api(`/radiomaps/${job.id}`);
+    } catch (error) {
+      status.textContent = error.message; // the store or the network is away for now: keep asking
+    }
+  }
+  status.textContent = job.status === "succeeded" ? `${job.id.slice(0, 8)}: done`
+    : `${job.id.slice(0, 8)}: failed: ${job.error?.code}: ${job.error?.detail}`;
+  status.dataset.status = job.status;
+  if (job.status === "succeeded") location.hash = `radiomap=${job.id}`;
+}
+
+// --- start ------------------------------------------------------------------------------
+async function main() {
+  const map = await createMap();
+  state.map = map;
+  map.on("mousemove", (event) => readout(event.lngLat));
+  map.on("click", (event) => placeSite(event.lngLat));
+  $("radiomap-form").addEventListener("submit", submitRadiomap);
+  $("key").addEventListener("change", (event) => {
+    state.key = event.target.value;
+    localStorage.setItem("owrt.key", state.key);
+    openFromHash(map);
+  });
+  window.addEventListener("hashchange", () => openFromHash(map));
+  await openFromHash(map);
+  await refreshJobs();
+  setInterval(() => { if (document.visibilityState === "visible") refreshJobs(); }, 2000);
+}
+
+main().catch((error) => { console.error(error); say(error.message); });

@@ -1,0 +1,217 @@
+"""The map page in Debian's headless Chromium against a live ``owrt serve`` with a finished Monaco radio map.
+
+Where the page puts a colour is checked against the GeoTIFF read with rasterio and placed with
+pyproj (cell centres to lon/lat, independently of the service), and its readout against the
+GeoTIFF's value at the latitude and longitude the page reports.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import rasterio
+from PIL import Image
+from pyproj import CRS, Transformer
+
+from scripts.map_screenshot import launch_chromium
+from service.maps import LUT
+from tests.service.conftest import MONACO_SCENE, Service
+
+BACKGROUND = np.array([0xE6, 0xEA, 0xEE])  # the page's background colour
+OPACITY = 0.85  # of the radio-map layer
+COLOUR_TOLERANCE = 6  # per channel of 255: blending and PNG rounding, well below one LUT step of 16 levels
+RADIO = {"transmitters": [{"latitude": 43.7362, "longitude": 7.4193, "height_agl": 30.0, "power_dbm": 30.0}],
+         "frequency_hz": 3.5e9, "cell_size": 5.0, "samples_per_tx": 200_000, "max_depth": 2, "diffraction": False,
+         "metric": "rss"}
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """A service, one worker, a compiled Monaco scene and a finished radio map (with sigma bands)."""
+    service = Service(tmp_path_factory.mktemp("page") / "service")
+    try:
+        service.start_worker()
+        service.wait_ready()
+        scene = service.client.scene(timeout_s=300, **MONACO_SCENE)
+        radio = service.client.radiomap(scene_id=scene["id"], timeout_s=300, **RADIO)
+        tif = service.client.download(radio["links"]["geotiff"], tmp_path_factory.mktemp("tif") / "map.tif")
+        yield service, scene, radio, tif
+    finally:
+        service.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        chromium = launch_chromium(playwright)
+        yield chromium
+        chromium.close()
+
+
+class Page:
+    """One tab on the service, collecting every console error and uncaught exception."""
+
+    def __init__(self, browser, url: str):
+        self.page = browser.new_page(viewport={"width": 1200, "height": 800})
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.url = url
+
+    def open(self, fragment: str, ready: str, timeout_s: float = 60) -> None:
+        self.page.goto(f"{self.url}/#{fragment}")
+        self.wait_ready(ready, timeout_s)
+
+    def wait_ready(self, ready: str, timeout_s: float = 60) -> None:
+        self.page.wait_for_function(f"window.owrt && window.owrt.ready === '{ready}'", timeout=timeout_s * 1000)
+
+    def settle(self, script: str) -> None:
+        """Run ``script`` on the map, then wait until the map has drawn everything again."""
+        self.page.evaluate(f"window.owrt.ready = null; {script}; "
+                           "window.owrt.map.once('idle', () => { window.owrt.ready = 'settled'; }); window.owrt.map.triggerRepaint()")
+        self.wait_ready("settled")
+
+    def project(self, lonlat: np.ndarray) -> np.ndarray:
+        """(lon, lat) -> page pixels (x, y), by the map's own projection."""
+        box = self.page.locator("#map").bounding_box()
+        xy = np.array(self.page.evaluate("p => p.map(q => { const s = window.owrt.map.project(q); return [s.x, s.y]; })",
+                                         lonlat.tolist()))
+        return xy + [box["x"], box["y"]]
+
+    def screenshot(self) -> np.ndarray:
+        return np.asarray(Image.open(io.BytesIO(self.page.screenshot())).convert("RGB")).astype(int)
+
+
+def cells(tif) -> tuple[np.ndarray, np.ndarray]:
+    """(lon/lat of every cell centre, its 'strongest' value) from the GeoTIFF alone."""
+    with rasterio.open(tif) as dataset:
+        values = dataset.read(dataset.descriptions.index("strongest") + 1)
+        rows, columns = np.mgrid[0:dataset.height, 0:dataset.width]
+        x, y = rasterio.transform.xy(dataset.transform, rows.ravel(), columns.ravel())
+        to_lonlat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True)
+    lon, lat = to_lonlat.transform(np.asarray(x), np.asarray(y))
+    return np.stack([lon, lat], axis=1), values.ravel()
+
+
+def tif_value(tif, longitude: float, latitude: float) -> float:
+    """The 'strongest' value of the GeoTIFF cell holding (lon, lat), read with rasterio."""
+    with rasterio.open(tif) as dataset:
+        x, y = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(longitude, latitude)
+        row, column = dataset.index(x, y)
+        return float(dataset.read(dataset.descriptions.index("strongest") + 1)[row, column])
+
+
+def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, browser):
+    service, scene, radio, tif = live
+    page = Page(browser, service.url)
+    page.open(f"radiomap={radio['id']}", radio["id"])
+    view = page.page.evaluate("window.owrt.radiomap")
+    low, high = view["range_db"]
+    assert page.page.locator("#legend-title").inner_text().startswith("RSS [dBm]")
+
+    # colours: every valued cell's centre pixel is its value's colour over the background, and cells
+    # without a value, and the ground beyond the square, show the background (buildings hidden here)
+    page.settle("window.owrt.map.setLayoutProperty('buildings', 'visibility', 'none'); "
+                "document.querySelectorAll('.tx-marker, #legend').forEach(e => e.style.visibility = 'hidden')")
+    image = page.screenshot()
+    lonlat, values = cells(tif)
+    xy = np.round(page.project(lonlat)).astype(int)
+    on_screen = (xy[:, 0] >= 0) & (xy[:, 0] < image.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < image.shape[0])
+    assert on_screen.mean() > 0.99  # the page fitted the scene
+    shown = image[xy[on_screen, 1], xy[on_screen, 0]]
+    valued = np.isfinite(values[on_screen])
+    index = np.clip((values[on_screen][valued] - low) / (high - low) * 255, 0, 255).round().astype(int)
+    expected = OPACITY * LUT[index] + (1 - OPACITY) * BACKGROUND
+    matches = np.all(np.abs(shown[valued] - expected) <= COLOUR_TOLERANCE, axis=1)
+    assert valued.sum() > 2000 and matches.mean() > 0.97, f"{matches.mean():.3f} of {valued.sum()} cells in colour"
+    empty = np.all(np.abs(shown[~valued] - BACKGROUND) <= COLOUR_TOLERANCE, axis=1)
+    assert (~valued).sum() > 500 and empty.mean() > 0.97, f"{empty.mean():.3f} of {(~valued).sum()} empty cells clear"
+    # a wrong georeference would not pass: the same colours shifted by 2 cells (10 m) east do not match
+    shifted = image[xy[on_screen, 1], np.clip(xy[on_screen, 0] + 2 * (xy[1, 0] - xy[0, 0]), 0, image.shape[1] - 1)]
+    assert np.all(np.abs(shifted[valued] - expected) <= COLOUR_TOLERANCE, axis=1).mean() < 0.6
+
+    # the readout under the pointer: the GeoTIFF's value at the latitude and longitude the page reports
+    rng = np.random.default_rng(7)
+    for k in rng.choice(np.flatnonzero(np.isfinite(values)), size=6, replace=False):
+        [[x, y]] = page.project(lonlat[k:k + 1])
+        x, y = round(x + rng.uniform(-1.5, 1.5)), round(y + rng.uniform(-1.5, 1.5))  # whole pixels, as mouse events have
+        page.page.mouse.move(x, y)
+        page.page.wait_for_function(
+            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
+            "const box = document.getElementById('map').getBoundingClientRect();"
+            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
+            "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
+            arg=[x, y], timeout=10_000)
+        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        lon, lat, value = float(data["longitude"]), float(data["latitude"]), float(data["value"])
+        assert abs(value - tif_value(tif, lon, lat)) <= 0.1
+        assert f"{value:.2f} dBm" in page.page.locator("#readout").inner_text()
+        assert abs(lon - lonlat[k, 0]) < 3e-5 and abs(lat - lonlat[k, 1]) < 3e-5  # within 2.5 m: the cell aimed at
+    assert page.errors == []
+
+
+def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
+    service, scene, radio, tif = live
+    page = Page(browser, service.url)
+    page.open(f"scene={scene['id']}", scene["id"])
+    assert page.page.locator("#legend").is_hidden()  # a scene alone: no colour layer
+    assert page.page.evaluate("window.owrt.map.getLayer('buildings').type") == "fill-extrusion"
+    # place the transmitter 40 m east and 30 m north of the centre, set the form, submit
+    centre = page.page.evaluate("window.owrt.scene.center")
+    lonlat = np.array([[centre[0] + 40 / (111_320 * np.cos(np.radians(centre[1]))), centre[1] + 30 / 111_320]])
+    [[x, y]] = page.project(lonlat)
+    page.page.mouse.click(x, y)
+    site = page.page.evaluate("window.owrt.site")
+    form = page.page.locator("#radiomap-form")
+    for name, value in (("height_agl", "12"), ("power_dbm", "20"), ("frequency_ghz", "2.4"), ("cell_size", "10"),
+                        ("samples_per_tx", "100000"), ("max_depth", "1")):
+        form.locator(f"[name={name}]").fill(value)
+    form.locator("[name=metric]").select_option("path_gain")
+    form.locator("[name=diffraction]").uncheck()
+    page.page.locator("#submit").click()
+    page.page.wait_for_function("document.getElementById('submit-status').dataset.status === 'succeeded'", timeout=180_000)
+    new_id = page.page.locator("#submit-status").get_attribute("data-id")
+    page.wait_ready(new_id)
+    job = service.client.job("radiomap", new_id)
+    request = service.store().get(new_id, 0)["request"]
+    assert job["status"] == "succeeded" and request["scene_id"] == scene["id"]
+    [tx] = request["transmitters"]
+    assert (tx["longitude"], tx["latitude"]) == (site["longitude"], site["latitude"])
+    assert abs(tx["longitude"] - lonlat[0, 0]) < 2e-5 and abs(tx["latitude"] - lonlat[0, 1]) < 2e-5
+    assert (tx["height_agl"], tx["power_dbm"], request["frequency_hz"], request["cell_size"]) == (12, 20, 2.4e9, 10)
+    assert request["metric"] == "path_gain" and request["diffraction"] is False and request["max_depth"] == 1
+    # the page now shows the new map: its legend, its marker, its colours
+    assert page.page.evaluate("window.owrt.radiomap.id") == new_id and f"radiomap={new_id}" in page.page.url
+    assert page.page.locator("#legend-title").inner_text().startswith("path gain [dB], 2.400 GHz")
+    assert page.page.locator(".tx-marker").count() == 1
+    image = page.screenshot()
+    square = page.project(np.array(page.page.evaluate("window.owrt.scene.square.coordinates[0]")))
+    (left, top), (right, bottom) = square.min(axis=0).astype(int) + 3, square.max(axis=0).astype(int) - 3
+    inside = image[top:bottom, left:right].reshape(-1, 3)
+    coloured = np.abs(inside - BACKGROUND).max(axis=1) > 40
+    assert coloured.mean() > 0.2
+    assert page.errors == []
+
+
+def test_any_job_id_opens_and_a_missing_one_is_named(live, browser):
+    service, scene, radio, tif = live
+    page = Page(browser, service.url)
+    jobs = service.client.http.get("/jobs").json()["jobs"]
+    newest = next(j for j in jobs if j["kind"] == "radiomap" and j["status"] == "succeeded")
+    assert [j["created"] for j in jobs] == sorted((j["created"] for j in jobs), reverse=True)
+    page.open("", newest["id"])  # no id: the newest finished radio map
+    links = page.page.locator("#downloads a")
+    assert sorted(links.evaluate_all("a => a.map(l => l.getAttribute('href'))")) == sorted(
+        newest["links"][k] for k in ("geotiff", "png", "statistics"))
+    listed = page.page.locator("#jobs li").evaluate_all("l => l.map(i => [i.dataset.kind, i.dataset.id, i.dataset.status])")
+    assert ["scene", scene["id"], "succeeded"] in listed and ["radiomap", radio["id"], "succeeded"] in listed
+    page.page.locator(f"#jobs li[data-id='{scene['id']}']").click()
+    page.wait_ready(scene["id"])
+    assert page.page.locator("#legend").is_hidden()
+    assert page.errors == []
+    page.page.goto(f"{service.url}/#radiomap={'0' * 20}")
+    page.page.wait_for_function("document.getElementById('message').textContent.includes('404 not_found')")
