@@ -64,8 +64,8 @@ def main() -> int:
                 page = browser.new_page(viewport={"width": 1400, "height": 860})
                 page.goto(f"{url}/#radiomap={radio['id']}")
                 page.wait_for_function(f"window.owrt && window.owrt.ready === '{radio['id']}'", timeout=120_000)
-                page.evaluate("window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})")
-                page.evaluate("window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; })")
+                page.evaluate("window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; });"
+                              "window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})")
                 page.wait_for_function("window.owrt.ready === 'shot'", timeout=120_000)
                 box = page.locator("#map").bounding_box()
                 page.mouse.move(box["x"] + box["width"] * 0.55, box["y"] + box["height"] * 0.6)

@@ -22,19 +22,7 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-# the map page's libraries, pinned by web/package-lock.json, copied into the package's static files
-# (served by the service itself: the page loads nothing from the internet)
-vendor=service/static/vendor
-lock=$(sha256sum web/package-lock.json | cut -c1-16)
-if [ "$(cat $vendor/.stamp 2>/dev/null)" != "$lock" ]; then
-  echo "setup: installing the map page's libraries (npm ci in web/)" >&2
-  npm ci --prefix web --no-audit --no-fund --loglevel=error
-  rm -rf $vendor.tmp && mkdir -p $vendor.tmp
-  dist=web/node_modules/maplibre-gl/dist
-  cp $dist/maplibre-gl.mjs $dist/maplibre-gl-worker.mjs $dist/maplibre-gl.css web/node_modules/maplibre-gl/LICENSE.txt $vendor.tmp/
-  echo "$lock" > $vendor.tmp/.stamp
-  rm -rf $vendor && mv $vendor.tmp $vendor
-fi
+bash scripts/build_page.sh  # the map page's libraries (npm), into service/static/vendor
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
 stamp=$(sha256sum pyproject.toml | cut -c1-16)

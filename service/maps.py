@@ -25,7 +25,8 @@ MAX_ZOOM = 24
 EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
 COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
-LEGEND_STEP_DB = 5.0  # the colour range is the map's range widened to multiples of this
+LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
+LEGEND_LOW_PERCENTILE = 2  # ... from this percentile of the values (a few deep shadows do not squash the scale) to the top
 
 
 def _lut() -> np.ndarray:
@@ -88,9 +89,9 @@ def _read(path: str, modified_ns: int) -> MapRaster:
     values = {n: a for n, a in zip(names, data) if not n.endswith(" sigma")}
     sigma = {n[:-len(" sigma")]: a for n, a in zip(names, data) if n.endswith(" sigma")}
     finite = np.concatenate([a[np.isfinite(a)] for a in values.values()])
-    low, high = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 0.0)
-    step = LEGEND_STEP_DB
-    range_db = (math.floor(low / step) * step, max(math.ceil(high / step) * step, math.floor(low / step) * step + step))
+    low, high = (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
+    low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
+    range_db = (low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB))
     to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
     return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db)
 

@@ -85,7 +85,8 @@ function showLegend(view) {
   $("legend-title").textContent = `${name} [${view.units}], ${(view.frequency_hz / 1e9).toPrecision(4)} GHz`;
   $("legend-bar").style.background = `linear-gradient(to right, ${view.colormap.join(", ")})`;
   const labels = $("legend-labels").children;
-  [low, (low + high) / 2, high].forEach((v, i) => { labels[i].textContent = `${v.toFixed(0)}`; });
+  // values below the range take its lowest colour
+  [`≤ ${low.toFixed(0)}`, ((low + high) / 2).toFixed(0), high.toFixed(0)].forEach((text, i) => { labels[i].textContent = text; });
   $("legend").hidden = false;
 }
 

@@ -85,6 +85,14 @@ class Page:
     def screenshot(self) -> np.ndarray:
         return np.asarray(Image.open(io.BytesIO(self.page.screenshot())).convert("RGB")).astype(int)
 
+    def coloured_in_square(self) -> float:
+        """The fraction of the scene square's pixels in colour (the background and the buildings are grey)."""
+        image = self.screenshot()
+        square = self.project(np.array(self.page.evaluate("window.owrt.scene.square.coordinates[0]")))
+        (left, top), (right, bottom) = square.min(axis=0).astype(int) + 3, square.max(axis=0).astype(int) - 3
+        inside = image[top:bottom, left:right].reshape(-1, 3)
+        return float((inside.max(axis=1) - inside.min(axis=1) > 30).mean())
+
 
 def cells(tif) -> tuple[np.ndarray, np.ndarray]:
     """(lon/lat of every cell centre, its 'strongest' value) from the GeoTIFF alone."""
@@ -158,7 +166,7 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     service, scene, radio, tif = live
     page = Page(browser, service.url)
     page.open(f"scene={scene['id']}", scene["id"])
-    assert page.page.locator("#legend").is_hidden()  # a scene alone: no colour layer
+    assert page.page.locator("#legend").is_hidden() and page.coloured_in_square() < 0.01  # a scene alone: no colour
     assert page.page.evaluate("window.owrt.map.getLayer('buildings').type") == "fill-extrusion"
     # place the transmitter 40 m east and 30 m north of the centre, set the form, submit
     centre = page.page.evaluate("window.owrt.scene.center")
@@ -188,12 +196,7 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     assert page.page.evaluate("window.owrt.radiomap.id") == new_id and f"radiomap={new_id}" in page.page.url
     assert page.page.locator("#legend-title").inner_text().startswith("path gain [dB], 2.400 GHz")
     assert page.page.locator(".tx-marker").count() == 1
-    image = page.screenshot()
-    square = page.project(np.array(page.page.evaluate("window.owrt.scene.square.coordinates[0]")))
-    (left, top), (right, bottom) = square.min(axis=0).astype(int) + 3, square.max(axis=0).astype(int) - 3
-    inside = image[top:bottom, left:right].reshape(-1, 3)
-    coloured = np.abs(inside - BACKGROUND).max(axis=1) > 40
-    assert coloured.mean() > 0.2
+    assert page.coloured_in_square() > 0.1  # against < 0.01 for the scene alone
     assert page.errors == []
 
 
@@ -215,3 +218,21 @@ def test_any_job_id_opens_and_a_missing_one_is_named(live, browser):
     assert page.errors == []
     page.page.goto(f"{service.url}/#radiomap={'0' * 20}")
     page.page.wait_for_function("document.getElementById('message').textContent.includes('404 not_found')")
+
+
+def test_with_api_keys_the_page_asks_for_one_and_sends_it(live, browser):
+    service, scene, radio, tif = live
+    keyed = Service(service.data_dir, api_key="page-key")  # a second API process on the same data and job store
+    try:
+        page = Page(browser, keyed.url)
+        page.page.goto(f"{keyed.url}/#radiomap={radio['id']}")
+        page.page.wait_for_function("document.getElementById('message').textContent.includes('401 unauthorized')")
+        assert page.page.locator("#key-field").is_visible()
+        page.errors.clear()  # the refused requests' console lines
+        page.page.locator("#key").fill("page-key")
+        page.page.locator("#key").press("Tab")
+        page.wait_ready(radio["id"])  # map.json, the buildings and every tile, each sent with the key
+        assert page.coloured_in_square() > 0.1  # against < 0.01 for the scene alone
+        assert page.errors == []
+    finally:
+        keyed.stop()

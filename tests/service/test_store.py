@@ -106,3 +106,16 @@ def test_settings_come_from_the_environment_by_field_type(monkeypatch, tmp_path)
     with pytest.raises(InvalidSpecError) as caught:
         Settings.from_env()
     assert caught.value.field == "OWRT_SERVICE_STALE_AFTER_S"
+
+
+def test_the_listing_is_newest_first_and_forgets_expired_records(tmp_path, request):
+    for store in (SqliteStore(tmp_path / "list.sqlite3", ttl_s=1), RedisStore(request.getfixturevalue("redis_url"), ttl_s=1)):
+        now = time.time()
+        ids = [f"{i:020x}" for i in range(3)]
+        for i, job_id in enumerate(ids):
+            store.create(job_id, "scene", {"i": i}, now + i * 1e-3)
+        assert [j["id"] for j in store.recent(now, 2)] == [ids[2], ids[1]]
+        job = store.claim("w", time.time(), lease_s=10)  # the oldest
+        store.finish(job["id"], job["lease"], "succeeded", time.time(), result={})
+        time.sleep(1.2)
+        assert [j["id"] for j in store.recent(time.time(), 10)] == [ids[2], ids[1]]
