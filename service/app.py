@@ -267,6 +267,12 @@ def create_app(settings: Settings) -> FastAPI:
     async def scene_map(job_id: str = ID):
         return maps.scene_view(job_id, finished_directory(find(job_id, "scene")))
 
+    @app.get("/scenes/{job_id}/ground.geojson", operation_id="get_scene_ground",
+             summary="The scene's ground classes (water, vegetation, pavement) as meshed, in longitude and latitude",
+             responses={200: {"content": {"application/geo+json": {}}}, **file_errors}, dependencies=guarded)
+    def scene_ground(job_id: str = ID):
+        return JSONResponse(maps.ground_classes(finished_directory(find(job_id, "scene"))), media_type="application/geo+json")
+
     def map_raster(job_id: str) -> tuple[dict, maps.MapRaster]:
         state = find(job_id, "radiomap")
         path = finished_directory(state) / "map.tif"

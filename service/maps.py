@@ -19,10 +19,12 @@ from pyproj import CRS, Transformer
 
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
+from owrt.writer import read_ply
 
 TILE_PX = 256
 MAX_ZOOM = 24
 EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
+GROUND_CLASSES = ("water", "vegetation", "pavement")  # drawn over the rest, bare ground
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
 COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
 LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
@@ -162,7 +164,27 @@ def scene_view(job_id: str, directory: Path) -> dict:
     return {"id": job_id, "center": [frame.longitude, frame.latitude], "radius_m": frame.radius_m,
             "bounds": [min(lons), min(lats), max(lons), max(lats)],
             "square": {"type": "Polygon", "coordinates": [ring]},
-            "buildings": f"/scenes/{job_id}/buildings.geojson"}
+            "buildings": f"/scenes/{job_id}/buildings.geojson", "ground": f"/scenes/{job_id}/ground.geojson"}
+
+
+@functools.lru_cache(maxsize=8)
+def ground_classes(directory: Path) -> dict:
+    """The scene's ground classes as they were meshed: per class, the union of its triangles in (lon, lat)."""
+    import shapely
+
+    frame = SceneFrame.of_directory(directory)
+    features = []
+    for name in GROUND_CLASSES:
+        path = directory / "meshes" / f"terrain-{name}.ply"
+        mesh = read_ply(path) if path.is_file() else None
+        if mesh is None or not len(mesh.faces):
+            continue
+        lon, lat, _ = frame.to_geographic(*mesh.vertices.T)
+        triangles = shapely.polygons(np.stack([lon, lat], axis=1)[mesh.faces])
+        merged = shapely.coverage_union_all(triangles)  # the triangles of one class tile it without overlap
+        features.append({"type": "Feature", "properties": {"class": name, "triangles": len(mesh.faces)},
+                         "geometry": shapely.geometry.mapping(merged)})
+    return {"type": "FeatureCollection", "features": features}
 
 
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:

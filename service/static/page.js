@@ -28,6 +28,8 @@ async function api(path, options = {}) {
 function say(text) { $("message").textContent = text || ""; }
 const absolute = (path) => location.origin + path; // not new URL(): it would escape the {z}/{x}/{y} of tile templates
 
+const GROUND_COLOURS = { water: "#3b7fc4", vegetation: "#4f9d4a", pavement: "#8d8f94" }; // as the chips in page.css
+
 function format(value, digits) { return value === null || value === undefined ? "no value" : value.toFixed(digits); }
 
 // --- the map --------------------------------------------------------------------------------
@@ -62,12 +64,18 @@ function removeLayers(map, ids) {
 async function showScene(map, id) {
   if (state.scene?.id === id) return state.scene;
   const view = await api(`/scenes/${id}/map.json`);
-  removeLayers(map, ["buildings", "square", "radiomap"]);
+  removeLayers(map, ["buildings", "square", "radiomap", "ground"]);
+  map.addSource("ground", { type: "geojson", data: absolute(view.ground) });
+  map.addLayer({
+    id: "ground", type: "fill", source: "ground", layout: { visibility: $("show-ground").checked ? "visible" : "none" },
+    paint: { "fill-color": ["match", ["get", "class"], ...Object.entries(GROUND_COLOURS).flat(), "#000"], "fill-opacity": 0.65 },
+  });
   map.addSource("square", { type: "geojson", data: { type: "Feature", geometry: view.square, properties: {} } });
   map.addLayer({ id: "square", type: "line", source: "square", paint: { "line-color": "#c2185b", "line-width": 2 } });
   map.addSource("buildings", { type: "geojson", data: absolute(view.buildings) });
   map.addLayer({
     id: "buildings", type: "fill-extrusion", source: "buildings",
+    layout: { visibility: $("show-buildings").checked ? "visible" : "none" },
     paint: {
       "fill-extrusion-color": "#b9bcc4", "fill-extrusion-opacity": 0.85, "fill-extrusion-base": 0,
       "fill-extrusion-height": ["-", ["get", "top_z_m"], ["get", "base_z_m"]],
@@ -76,6 +84,7 @@ async function showScene(map, id) {
   map.fitBounds([view.bounds.slice(0, 2), view.bounds.slice(2)], { padding: 30, duration: 0 });
   state.scene = view;
   $("new-map").hidden = false;
+  $("layers").hidden = false;
   return view;
 }
 
@@ -105,19 +114,29 @@ function showTransmitters(transmitters) {
 async function showRadiomap(map, id) {
   const view = await api(`/radiomaps/${id}/map.json`);
   await showScene(map, view.scene_id);
-  removeLayers(map, ["radiomap"]);
-  const [west, south, east, north] = view.bounds;
-  map.addSource("radiomap", {
-    type: "raster", tiles: [absolute(view.tiles)], tileSize: 256, bounds: [west, south, east, north], maxzoom: 19,
-  });
-  map.addLayer({
-    id: "radiomap", type: "raster", source: "radiomap",
-    paint: { "raster-resampling": "nearest", "raster-opacity": 0.85, "raster-fade-duration": 0 },
-  }, "buildings");
   state.radiomap = view;
+  const bands = $("band");
+  bands.replaceChildren(...view.bands.map((name) => new Option(name, name)));
+  bands.value = view.bands[view.bands.length - 1]; // the strongest
+  $("band-field").hidden = view.bands.length <= 2; // one transmitter: its band is the strongest
+  showBand(map, bands.value);
   showLegend(view);
   showTransmitters(view.transmitters);
   return view;
+}
+
+function showBand(map, band) {
+  const view = state.radiomap;
+  state.band = band;
+  removeLayers(map, ["radiomap"]);
+  map.addSource("radiomap", {
+    type: "raster", tiles: [`${absolute(view.tiles)}?band=${encodeURIComponent(band)}`], tileSize: 256, bounds: view.bounds,
+    maxzoom: 19,
+  });
+  map.addLayer({
+    id: "radiomap", type: "raster", source: "radiomap",
+    paint: { "raster-resampling": "nearest", "raster-opacity": Number($("opacity").value), "raster-fade-duration": 0 },
+  }, "square");
 }
 
 // --- the readout under the pointer ------------------------------------------------------------
@@ -130,13 +149,14 @@ function readout(lngLat) {
     if (!view) return;
     const asked = ++readoutAsked;
     const { lng, lat } = lngLat;
-    const point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}`);
+    const band = encodeURIComponent(state.band);
+    const point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}&band=${band}`);
     if (asked !== readoutAsked) return; // a newer position was asked meanwhile
     const box = $("readout");
     const sigma = point.sigma_db === null ? "" : ` ± ${point.sigma_db.toFixed(2)}`;
     box.textContent = `${format(point.value, 2)}${point.value === null ? "" : " " + point.units}${sigma}  `
       + `${lat.toFixed(6)}°, ${lng.toFixed(6)}°`;
-    Object.assign(box.dataset, { value: point.value ?? "", latitude: lat, longitude: lng, radiomap: view.id });
+    Object.assign(box.dataset, { value: point.value ?? "", latitude: lat, longitude: lng, radiomap: view.id, band: point.band });
     box.hidden = false;
   }, 40);
 }
@@ -286,6 +306,13 @@ async function main() {
     localStorage.setItem("owrt.key", state.key);
     openFromHash(map);
   });
+  const visible = (id, on) => { if (map.getLayer(id)) map.setLayoutProperty(id, "visibility", on ? "visible" : "none"); };
+  $("show-buildings").addEventListener("change", (event) => visible("buildings", event.target.checked));
+  $("show-ground").addEventListener("change", (event) => visible("ground", event.target.checked));
+  $("opacity").addEventListener("input", (event) => {
+    if (map.getLayer("radiomap")) map.setPaintProperty("radiomap", "raster-opacity", Number(event.target.value));
+  });
+  $("band").addEventListener("change", (event) => showBand(map, event.target.value));
   window.addEventListener("hashchange", () => openFromHash(map));
   await openFromHash(map);
   await refreshJobs();

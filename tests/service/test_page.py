@@ -8,12 +8,17 @@ GeoTIFF's value at the latitude and longitude the page reports.
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
 import rasterio
+import shapely
 from PIL import Image
 from pyproj import CRS, Transformer
+
+from owrt.frame import SceneFrame
+from owrt.writer import read_ply
 
 from scripts.map_screenshot import launch_chromium
 from service.maps import LUT
@@ -236,3 +241,36 @@ def test_with_api_keys_the_page_asks_for_one_and_sends_it(live, browser):
         assert page.errors == []
     finally:
         keyed.stop()
+
+
+def test_ground_classes_are_the_meshed_classes_and_the_toggles_work(live, browser):
+    service, scene, radio, tif = live
+    ground = service.client.http.get(f"/scenes/{scene['id']}/ground.geojson").json()
+    directory = Path(service.store().get(scene["id"], 0)["result"]["path"])
+    frame = SceneFrame.of_directory(directory)
+    shapes = {}
+    for feature in ground["features"]:
+        name = feature["properties"]["class"]
+        mesh = read_ply(directory / "meshes" / f"terrain-{name}.ply")
+        a, b, c = (mesh.vertices[mesh.faces][:, k, :2] for k in range(3))
+        (ux, uy), (vx, vy) = (b - a).T, (c - a).T
+        meshed_m2 = 0.5 * np.abs(ux * vy - uy * vx).sum()
+        shapes[name] = shapely.geometry.shape(feature["geometry"])
+        local = shapely.transform(shapes[name], lambda xy: np.stack(frame.to_local(xy[:, 0], xy[:, 1])[:2], axis=1))
+        assert abs(local.area - meshed_m2) <= 1e-4 * meshed_m2, name  # the same ground, read back through pyproj
+    assert set(shapes) == {"water", "vegetation", "pavement"}  # La Condamine has all three
+    # on the page: buildings off, the radio map faded out, ground classes on: water is drawn where it is
+    page = Page(browser, service.url)
+    page.open(f"radiomap={radio['id']}", radio["id"])
+    page.page.locator("#show-buildings").uncheck()
+    page.page.locator("#opacity").fill("0")
+    page.page.locator("#show-ground").check()
+    page.settle("")
+    water = max(shapely.get_parts(shapes["water"]), key=lambda p: p.area)
+    points = np.array(water.buffer(-2e-5).exterior.coords)[:-1][:20]  # about 2 m inside its edge
+    assert len(points) >= 3
+    image = page.screenshot()
+    xy = np.round(page.project(points)).astype(int)
+    expected = 0.65 * np.array([0x3B, 0x7F, 0xC4]) + 0.35 * BACKGROUND
+    assert np.all(np.abs(image[xy[:, 1], xy[:, 0]] - expected) <= COLOUR_TOLERANCE)
+    assert page.errors == []
