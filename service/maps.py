@@ -23,6 +23,9 @@ from owrt.writer import read_ply
 
 TILE_PX = 256
 MAX_ZOOM = 24
+NODE_PX = 16  # tile pixels are placed in the file's CRS through pyproj every this many pixels, bilinearly between,
+NODE_TOLERANCE_M = 1e-3  # ... where that is this close to pyproj: only a pixel within 1 mm of a cell border may take its neighbour's value
+PNG_COMPRESS_LEVEL = 3  # zlib: tiles of a few KiB either way, and a third of the time of the default 6
 EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
 GROUND_CLASSES = ("water", "vegetation", "pavement")  # drawn over the rest, bare ground
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
@@ -42,9 +45,26 @@ def _lut() -> np.ndarray:
 LUT = _lut()
 
 
+def colours(values: np.ndarray, range_db: tuple[float, float]) -> np.ndarray:
+    """RGBA per value over ``range_db`` (below it the lowest colour, above it the highest); transparent where NaN."""
+    low, high = range_db
+    valued = np.isfinite(values)
+    rgba = np.zeros(values.shape + (4,), dtype=np.uint8)
+    rgba[valued, :3] = LUT[np.clip((values[valued] - low) / (high - low) * 255, 0, 255).round().astype(int)]
+    rgba[valued, 3] = 255
+    return rgba
+
+
+def _bordered(array: np.ndarray, fill) -> np.ndarray:
+    """``array`` with one cell of ``fill`` around it: whatever lies outside the map reads as that cell."""
+    return np.pad(array, [(1, 1), (1, 1)] + [(0, 0)] * (array.ndim - 2), constant_values=fill)
+
+
 @dataclasses.dataclass(frozen=True)
 class MapRaster:
-    """A radio map's GeoTIFF in memory: value bands and their sigma bands (rows north to south)."""
+    """A radio map's GeoTIFF in memory: value bands and their sigma bands (rows north to south), and for
+    lookups the same with a border of NaN (``padded``, sigma as "<band> sigma") and, as RGBA packed in
+    one uint32 per cell, of transparent colour (``colours``)."""
 
     values: dict[str, np.ndarray]
     sigma: dict[str, np.ndarray]
@@ -53,6 +73,9 @@ class MapRaster:
     to_file: Transformer  # lon/lat -> file CRS
     bounds_lonlat: tuple[float, float, float, float]
     range_db: tuple[float, float]
+    padded: dict[str, np.ndarray]
+    colours: dict[str, np.ndarray]
+    cell_m: float  # the side of a cell in the file's CRS units
 
     def band(self, name: str | None) -> str:
         """``name``, or the last value band (the strongest) when None; an error names the field."""
@@ -63,17 +86,25 @@ class MapRaster:
             raise InvalidSpecError("band", f"must be one of {names}, got {name[:60]!r}")
         return name
 
+    def cells(self, column: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) into the bordered arrays of the cells at fractional (column, row) of the file; the
+        border cell for points off the map (or that pyproj could not place)."""
+        rows, columns = next(iter(self.values.values())).shape
+
+        def index(v: np.ndarray, n: int) -> np.ndarray:
+            v = np.nan_to_num(np.floor(v), nan=-1.0, posinf=-1.0, neginf=-1.0)
+            return np.clip(v, -1, n).astype(np.intp) + 1
+
+        return index(row, rows), index(column, columns)
+
+    def place(self, longitude, latitude) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional (column, row) in the file of (lon, lat) in degrees, through pyproj."""
+        x, y = self.to_file.transform(np.asarray(longitude, float), np.asarray(latitude, float))
+        return self.inverse * (np.asarray(x), np.asarray(y))
+
     def lookup(self, band: str, longitude, latitude, sigma: bool = False) -> np.ndarray:
         """The band's cell values at (lon, lat) in degrees; NaN outside the map or where it has none."""
-        array = (self.sigma if sigma else self.values)[band]
-        x, y = self.to_file.transform(np.asarray(longitude, float), np.asarray(latitude, float))
-        column, row = self.inverse * (np.asarray(x), np.asarray(y))
-        column, row = np.floor(column), np.floor(row)
-        rows, columns = array.shape
-        inside = np.isfinite(column) & np.isfinite(row) & (0 <= row) & (row < rows) & (0 <= column) & (column < columns)
-        out = np.full(np.shape(column), np.nan, dtype=np.float32)
-        out[inside] = array[row[inside].astype(int), column[inside].astype(int)]
-        return out
+        return self.padded[f"{band} sigma" if sigma else band][self.cells(*self.place(longitude, latitude))]
 
 
 @functools.lru_cache(maxsize=16)
@@ -95,7 +126,10 @@ def _read(path: str, modified_ns: int) -> MapRaster:
     low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
     range_db = (low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB))
     to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db)
+    padded = {n: _bordered(a, np.nan) for n, a in zip(names, data)}
+    coloured = {n: _bordered(colours(a, range_db).view(np.uint32)[..., 0], 0) for n, a in values.items()}
+    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db, padded, coloured,
+                     abs(1 / inverse.a))
 
 
 def read(path: Path) -> MapRaster:
@@ -113,37 +147,83 @@ def point_value(raster: MapRaster, band: str, longitude: float, latitude: float)
             "sigma_db": at(True) if band in raster.sigma else None}
 
 
-def tile_lonlat(z: int, x: int, y: int) -> tuple[np.ndarray, np.ndarray]:
-    """(lon, lat) in degrees of the pixel centres of Web Mercator tile z/x/y (rows north to south)."""
-    scale = 2.0 ** z
+def _check_tile(z: int, x: int, y: int) -> None:
     if not 0 <= z <= MAX_ZOOM:
         raise InvalidSpecError("z", f"must be within 0..{MAX_ZOOM}, got {z}")
     for field, value in (("x", x), ("y", y)):
-        if not 0 <= value < scale:
-            raise InvalidSpecError(field, f"must be within 0..{int(scale) - 1} at zoom {z}, got {value}")
-    offsets = (np.arange(TILE_PX) + 0.5) / TILE_PX
-    lon = (x + offsets) / scale * 360.0 - 180.0
-    lat = np.degrees(np.arctan(np.sinh(np.pi * (1 - 2 * (y + offsets) / scale))))
+        if not 0 <= value < 2 ** z:
+            raise InvalidSpecError(field, f"must be within 0..{2 ** z - 1} at zoom {z}, got {value}")
+
+
+def _tile_lonlat_at(z: int, x: int, y: int, across: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) in degrees at fractions ``across`` (west to east) x ``down`` (north to south) of tile z/x/y."""
+    scale = 2.0 ** z
+    lon = (x + across) / scale * 360.0 - 180.0
+    lat = np.degrees(np.arctan(np.sinh(np.pi * (1 - 2 * (y + down) / scale))))
     return np.meshgrid(lon, lat)
+
+
+def tile_lonlat(z: int, x: int, y: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) in degrees of the pixel centres of Web Mercator tile z/x/y (rows north to south)."""
+    _check_tile(z, x, y)
+    centres = (np.arange(TILE_PX) + 0.5) / TILE_PX
+    return _tile_lonlat_at(z, x, y, centres, centres)
+
+
+def tile_place(raster: MapRaster, z: int, x: int, y: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional (column, row) in the file of the tile's pixel centres: through pyproj every NODE_PX pixels
+    and bilinearly between, where that is within NODE_TOLERANCE_M of pyproj at every block's centre and edges; else
+    pyproj everywhere. (The file's grid is affine in its CRS, so interpolating cells is interpolating metres.)"""
+    _check_tile(z, x, y)
+    nodes = np.arange(0, TILE_PX + 1, NODE_PX) / TILE_PX
+    weights = _node_weights()
+    column, row = (weights @ grid @ weights.T for grid in raster.place(*_tile_lonlat_at(z, x, y, nodes, nodes)))
+    # bilinear errors peak mid-block and mid-edge (there, the two directions' curvatures need not cancel)
+    middle, first = np.arange(NODE_PX // 2, TILE_PX, NODE_PX), np.arange(0, TILE_PX, NODE_PX)
+    for rows, columns in ((middle, middle), (middle, first), (first, middle)):
+        exact_column, exact_row = raster.place(*_tile_lonlat_at(z, x, y, (columns + 0.5) / TILE_PX, (rows + 0.5) / TILE_PX))
+        error_cells = np.hypot(column[rows][:, columns] - exact_column, row[rows][:, columns] - exact_row)
+        if not np.all(error_cells * raster.cell_m <= NODE_TOLERANCE_M):
+            return raster.place(*tile_lonlat(z, x, y))
+    return column, row
+
+
+@functools.cache
+def _node_weights() -> np.ndarray:
+    """(TILE_PX, nodes): linear interpolation from the nodes every NODE_PX pixels to the pixel centres."""
+    t = (np.arange(TILE_PX) + 0.5) / NODE_PX
+    i = np.minimum(t.astype(int), TILE_PX // NODE_PX - 1)
+    weights = np.zeros((TILE_PX, TILE_PX // NODE_PX + 1))
+    weights[np.arange(TILE_PX), i] = 1 - (t - i)
+    weights[np.arange(TILE_PX), i + 1] = t - i
+    return weights
+
+
+@functools.cache
+def _empty_tile() -> bytes:
+    return _png(np.zeros((TILE_PX, TILE_PX, 4), dtype=np.uint8))
+
+
+def _png(rgba: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return buffer.getvalue()
 
 
 def tile_png(raster: MapRaster, band: str, z: int, x: int, y: int) -> bytes:
     """Tile z/x/y of ``band`` coloured over the raster's range_db; transparent where there is no value."""
-    from PIL import Image
-
-    lon, lat = tile_lonlat(z, x, y)
+    _check_tile(z, x, y)
     west, south, east, north = raster.bounds_lonlat
-    rgba = np.zeros((TILE_PX, TILE_PX, 4), dtype=np.uint8)
-    if lon[0, -1] >= west and lon[0, 0] <= east and lat[0, 0] >= south and lat[-1, 0] <= north:
-        values = raster.lookup(band, lon, lat)
-        low, high = raster.range_db
-        valued = np.isfinite(values)
-        index = np.clip((values[valued] - low) / (high - low) * 255, 0, 255).round().astype(int)
-        rgba[valued, :3] = LUT[index]
-        rgba[valued, 3] = 255
-    buffer = io.BytesIO()
-    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG")
-    return buffer.getvalue()
+    lon, lat = _tile_lonlat_at(z, x, y, np.array([0.0, 1.0]), np.array([1.0, 0.0]))
+    tile_west, tile_south, tile_east, tile_north = lon[0, 0], lat[0, 0], lon[0, 1], lat[1, 0]
+    if tile_east < west or tile_west > east or tile_south > north or tile_north < south:
+        return _empty_tile()
+    row, column = raster.cells(*tile_place(raster, z, x, y))
+    packed = raster.colours[band]
+    rgba = np.take(packed, row * packed.shape[1] + column).view(np.uint8).reshape(TILE_PX, TILE_PX, 4)
+    return _png(rgba)
 
 
 def square_lonlat(frame: SceneFrame) -> list[list[float]]:

@@ -44,3 +44,51 @@ def test_colour_table_runs_through_the_legend_stops():
     assert maps.LUT.shape == (256, 3)
     assert maps.LUT[0].tolist() == stops[0] and maps.LUT[-1].tolist() == stops[-1]
     assert maps.LUT[128].tolist() == pytest.approx(stops[4], abs=3)  # the middle stop, at the legend's middle label
+
+
+def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
+    """A tile's pixels against pyproj at every pixel centre, on a GeoTIFF in a scene CRS at 60 degrees north."""
+    import io
+    import math
+
+    import rasterio
+    from PIL import Image
+    from rasterio.transform import from_origin
+
+    from owrt.radiomap import scene_crs
+
+    frame = SceneFrame(latitude=60.17, longitude=24.94, height_m=0.0, radius_m=250.0)
+    values = np.random.default_rng(1).uniform(-120, -40, (100, 100)).astype(np.float32)
+    values[::7, ::3] = np.nan
+    path = tmp_path / "map.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=100, height=100, count=1, dtype="float32", nodata=float("nan"),
+                       crs=rasterio.crs.CRS.from_wkt(scene_crs(frame).to_wkt()), transform=from_origin(-250, 250, 5, 5)) as out:
+        out.write(values, 1)
+        out.set_band_description(1, "strongest")
+        out.set_band_unit(1, "dBm")
+    raster = maps.read(path)
+    assert raster.range_db == (-120.0, -40.0)
+    for z in range(12, 20):
+        n = 2**z
+        x = int((frame.longitude + 180) / 360 * n)
+        y = int((1 - math.asinh(math.tan(math.radians(frame.latitude))) / math.pi) / 2 * n)
+        shown = np.asarray(Image.open(io.BytesIO(maps.tile_png(raster, "strongest", z, x, y))))
+        exact = maps.colours(raster.lookup("strongest", *maps.tile_lonlat(z, x, y)), raster.range_db)
+        differ = np.any(shown != exact, axis=2)
+        # only a pixel centre within the interpolation's tolerance of a cell border may show the neighbour
+        column, row = raster.place(*maps.tile_lonlat(z, x, y))
+        fast_column, fast_row = maps.tile_place(raster, z, x, y)
+        assert np.hypot(fast_column - column, fast_row - row).max() * raster.cell_m <= 1e-3, z  # within 1 mm of pyproj
+        to_border_m = np.minimum(np.abs(column - np.round(column)), np.abs(row - np.round(row))) * raster.cell_m
+        assert np.all(to_border_m[differ] <= 1e-3) and differ.mean() < 1e-3, z  # 1 mm
+        covered = (np.abs(column - 50) < 50) & (np.abs(row - 50) < 50)
+        assert (shown[..., 3] > 0).sum() > 0.8 * covered.sum() * (1 - 1 / 21)  # the map's pixels are drawn (1 in 21 cells NaN)
+    far = np.asarray(Image.open(io.BytesIO(maps.tile_png(raster, "strongest", 12, 0, 0))))
+    assert not far.any()
+    # a point lookup is the cell rasterio names for it
+    with rasterio.open(path) as dataset:
+        for east, north in ((-247.5, 3.0), (101.0, -249.0), (0.1, 0.1)):
+            lon, lat, _ = frame.to_geographic(east, north)
+            row, column = dataset.index(*Transformer.from_crs("EPSG:4326", scene_crs(frame), always_xy=True).transform(lon, lat))
+            assert np.array_equal(raster.lookup("strongest", lon, lat), values[row, column], equal_nan=True)
+    assert np.isnan(raster.lookup("strongest", 24.0, 60.0))  # off the map
