@@ -322,7 +322,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/config.json", operation_id="page_config", summary="The map page's settings: whether keys are needed, the basemap")
     async def page_config():
-        return {"auth": bool(keys), "basemap_url": settings.basemap_url}
+        return {"auth": bool(keys), "basemap_url": settings.basemap_url, "basemap_attribution": settings.basemap_attribution}
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def page():

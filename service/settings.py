@@ -42,6 +42,7 @@ class Settings:
     max_job_s: float = 6 * 3600.0  # a job still running after this is stopped and fails (a hung engine)
     record_ttl_s: float = 7 * 86400.0  # finished job records are forgotten after this
     basemap_url: str | None = None  # a {z}/{x}/{y} raster tile URL the map page draws under the scene; none: no request leaves the page
+    basemap_attribution: str | None = None  # shown on the map with that basemap (its provider's terms usually ask for it)
     auto_ttl_s: float = 86400.0  # ... and those with an "auto" layer after this: a new submit takes the newest release
 
     @classmethod

@@ -39,7 +39,7 @@ async function createMap() {
   $("key").value = state.key;
   const style = { version: 8, sources: {}, layers: [{ id: "background", type: "background", paint: { "background-color": "#e6eaee" } }] };
   if (config.basemap_url) {
-    style.sources.basemap = { type: "raster", tiles: [config.basemap_url], tileSize: 256 };
+    style.sources.basemap = { type: "raster", tiles: [config.basemap_url], tileSize: 256, attribution: config.basemap_attribution || "" };
     style.layers.push({ id: "basemap", type: "raster", source: "basemap" });
   }
   const map = new maplibregl.Map({

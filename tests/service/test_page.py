@@ -65,7 +65,13 @@ class Page:
         self.errors: list[str] = []
         self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.requests: list[str] = []
+        self.page.on("request", lambda r: self.requests.append(r.url))
         self.url = url
+
+    def elsewhere(self) -> list[str]:
+        """Requests that went anywhere but the service (data: and blob: URLs stay in the page)."""
+        return [u for u in self.requests if not u.startswith((self.url + "/", "data:", "blob:"))]
 
     def open(self, fragment: str, ready: str, timeout_s: float = 60) -> None:
         self.page.goto(f"{self.url}/#{fragment}")
@@ -164,7 +170,7 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
         assert abs(value - tif_value(tif, lon, lat)) <= 0.1
         assert f"{value:.2f} dBm" in page.page.locator("#readout").inner_text()
         assert abs(lon - lonlat[k, 0]) < 3e-5 and abs(lat - lonlat[k, 1]) < 3e-5  # within 2.5 m: the cell aimed at
-    assert page.errors == []
+    assert page.errors == [] and page.elsewhere() == []  # no basemap configured: nothing leaves the machine
 
 
 def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
@@ -274,3 +280,54 @@ def test_ground_classes_are_the_meshed_classes_and_the_toggles_work(live, browse
     expected = 0.65 * np.array([0x3B, 0x7F, 0xC4]) + 0.35 * BACKGROUND
     assert np.all(np.abs(image[xy[:, 1], xy[:, 0]] - expected) <= COLOUR_TOLERANCE)
     assert page.errors == []
+
+
+class TileServer:
+    """A loopback basemap: the same opaque magenta 256 px PNG for every tile, counting requests."""
+
+    def __init__(self):
+        import http.server
+        import threading
+
+        buffer = io.BytesIO()
+        Image.new("RGB", (256, 256), (255, 0, 255)).save(buffer, format="PNG")
+        png, self.requests = buffer.getvalue(), []
+        server = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):
+                server.requests.append(self.path)
+                self.send_response(200)
+                self.send_header("content-type", "image/png")
+                self.send_header("access-control-allow-origin", "*")  # as public tile servers answer: WebGL needs CORS
+                self.send_header("content-length", str(len(png)))
+                self.end_headers()
+                self.wfile.write(png)
+
+            def log_message(self, *args):
+                pass
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}"
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+
+def test_a_configured_basemap_is_drawn_under_the_scene_with_its_attribution(live, browser):
+    service, scene, radio, tif = live
+    tiles = TileServer()
+    mapped = Service(service.data_dir, OWRT_SERVICE_BASEMAP_URL=tiles.url + "/{z}/{x}/{y}.png",
+                     OWRT_SERVICE_BASEMAP_ATTRIBUTION="Test tiles contributors")
+    try:
+        page = Page(browser, mapped.url)
+        page.open(f"radiomap={radio['id']}", radio["id"])
+        assert tiles.requests and all(p.endswith(".png") and p.count("/") == 3 for p in tiles.requests)
+        assert "Test tiles contributors" in page.page.locator(".maplibregl-ctrl-attrib").inner_text()
+        image = page.screenshot()
+        square = page.project(np.array(page.page.evaluate("window.owrt.scene.square.coordinates[0]")))
+        left = int(square[:, 0].min())
+        beside = image[300:500, max(left - 40, 310):left - 5].reshape(-1, 3)  # west of the square, on the map
+        assert len(beside) and np.all(np.abs(beside - [255, 0, 255]) <= 2)
+        assert page.errors == []
+    finally:
+        mapped.stop()
+        tiles.httpd.shutdown()
