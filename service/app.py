@@ -30,7 +30,7 @@ from service.settings import Settings
 from service.store import StoreUnavailable, open_store
 
 ID = PathParam(pattern=r"^[0-9a-f]{20}$", description="a job id: 20 hex digits of the request's hash")
-STATIC = Path(__file__).parent / "static"  # the map page; scripts/setup.sh puts its libraries in vendor/
+STATIC = Path(__file__).parent / "static"  # the map page; scripts/build_page.sh puts its libraries in vendor/
 ERRORS = {
     400: {"model": ErrorBody, "description": "the body is not JSON"},
     401: {"model": ErrorBody, "description": "missing or wrong API key"},

@@ -83,6 +83,11 @@ async function showScene(map, id) {
   });
   map.fitBounds([view.bounds.slice(0, 2), view.bounds.slice(2)], { padding: 30, duration: 0 });
   state.scene = view;
+  state.site = null; // a transmitter placed on another scene does not carry over
+  siteMarker?.remove();
+  siteMarker = null;
+  $("site").textContent = "no transmitter placed";
+  $("submit").disabled = true;
   $("new-map").hidden = false;
   $("layers").hidden = false;
   return view;
