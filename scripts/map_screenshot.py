@@ -1,4 +1,4 @@
-"""A screenshot of the map page on a real run: Monaco, 3D buildings, a radio map with its legend.
+"""A screenshot of the map page on a real run: Monaco, terrain and buildings in 3D, a radio map with its legend.
 
 Starts ``owrt serve`` (one worker) on a temporary data directory, compiles La Condamine from
 ../shared/data, computes an RSS map with diffraction, opens the page in Debian's headless Chromium
@@ -33,8 +33,6 @@ def launch_chromium(playwright):
 
 
 def main() -> int:
-    from playwright.sync_api import sync_playwright
-
     from owrt.client import Client
 
     data = Path(os.environ.get("OWRT_TEST_DATA", ROOT.parent / "shared" / "data"))
@@ -59,25 +57,36 @@ def main() -> int:
                 print("solving the radio map (2e6 rays, diffraction) ...", file=sys.stderr)
                 radio = client.radiomap(scene_id=scene["id"], transmitters=[SITE], frequency_hz=3.5e9, cell_size=2.5,
                                         samples_per_tx=2 * 10**6, metric="rss", diffraction=True)
-            with sync_playwright() as playwright:
-                browser = launch_chromium(playwright)
-                page = browser.new_page(viewport={"width": 1400, "height": 860})
-                page.goto(f"{url}/#radiomap={radio['id']}")
-                page.wait_for_function(f"window.owrt && window.owrt.ready === '{radio['id']}'", timeout=120_000)
-                page.evaluate("window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; });"
-                              "window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})")
-                page.wait_for_function("window.owrt.ready === 'shot'", timeout=120_000)
-                box = page.locator("#map").bounding_box()
-                page.mouse.move(box["x"] + box["width"] * 0.55, box["y"] + box["height"] * 0.6)
-                page.wait_for_function("!document.getElementById('readout').hidden", timeout=30_000)
-                target = ROOT / "docs" / "map-monaco.png"
-                page.screenshot(path=str(target))
-                browser.close()
-            print(f"wrote {target}", file=sys.stderr)
+                shoot(client, url, radio)
+            print(f"wrote {ROOT / 'docs' / 'map-monaco.png'}", file=sys.stderr)
         finally:
             serve.terminate()
             serve.wait(timeout=30)
     return 0
+
+
+def shoot(client, url: str, radio: dict) -> None:
+    """The page on ``radio``, tilted, terrain on, the pointer on a street near the site: docs/map-monaco.png."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = launch_chromium(playwright)
+        page = browser.new_page(viewport={"width": 1400, "height": 860})
+        page.goto(f"{url}/#radiomap={radio['id']}")
+        page.wait_for_function(f"window.owrt && window.owrt.ready === '{radio['id']}'", timeout=120_000)
+        page.locator("#show-terrain").check()
+        page.evaluate("window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; });"
+                      "window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})")
+        page.wait_for_function("window.owrt.ready === 'shot'", timeout=120_000)
+        near = ((SITE["longitude"] + k * 1e-4, SITE["latitude"] - k * 1e-4) for k in range(1, 30))
+        point = next(p for p in near if client.http.get(f"/radiomaps/{radio['id']}/value", params={
+            "longitude": p[0], "latitude": p[1]}).json()["value"] is not None)
+        box = page.locator("#map").bounding_box()
+        pixel = page.evaluate("p => window.owrt.map.project(p)", list(point))
+        page.mouse.move(box["x"] + pixel["x"], box["y"] + pixel["y"])
+        page.wait_for_function("!document.getElementById('readout').hidden", timeout=30_000)
+        page.screenshot(path=str(ROOT / "docs" / "map-monaco.png"))
+        browser.close()
 
 
 if __name__ == "__main__":

@@ -273,6 +273,14 @@ def create_app(settings: Settings) -> FastAPI:
     def scene_ground(job_id: str = ID):
         return JSONResponse(maps.ground_classes(finished_directory(find(job_id, "scene"))), media_type="application/geo+json")
 
+    @app.get("/scenes/{job_id}/terrain/{z}/{x}/{y}.png", operation_id="get_scene_terrain_tile",
+             summary="A Web Mercator tile of the scene's ground heights, terrarium-encoded (beyond the square: its edge)",
+             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
+    def scene_terrain_tile(job_id: str = ID, z: int = PathParam(ge=0, le=maps.MAX_ZOOM), x: int = PathParam(ge=0),
+                           y: int = PathParam(ge=0)):
+        png = maps.terrain_png(finished_directory(find(job_id, "scene")), z, x, y)
+        return Response(png, media_type="image/png", headers={"cache-control": "private, max-age=3600"})
+
     def map_raster(job_id: str) -> tuple[dict, maps.MapRaster]:
         state = find(job_id, "radiomap")
         path = finished_directory(state) / "map.tif"

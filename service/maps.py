@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import io
+import json
 import math
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from pyproj import CRS, Transformer
 
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
+from owrt.geometry.mesh import Mesh
 from owrt.writer import read_ply
 
 TILE_PX = 256
@@ -28,6 +30,7 @@ NODE_TOLERANCE_M = 1e-3  # ... where that is this close to pyproj: only a pixel 
 PNG_COMPRESS_LEVEL = 3  # zlib: tiles of a few KiB either way, and a third of the time of the default 6
 EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
 GROUND_CLASSES = ("water", "vegetation", "pavement")  # drawn over the rest, bare ground
+HEIGHT_GRID_NODES = 1025  # at most, per side of the grid that terrain tiles are drawn from
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
 COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
 LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
@@ -237,11 +240,13 @@ def square_lonlat(frame: SceneFrame) -> list[list[float]]:
 
 
 def scene_view(job_id: str, directory: Path) -> dict:
-    """What the page needs to draw a compiled scene."""
+    """What the page needs to draw a compiled scene (terrain tiles only where it has elevation)."""
     frame = SceneFrame.of_directory(directory)
     ring = square_lonlat(frame)
     lons, lats = zip(*ring)
+    terrain = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("terrain")
     return {"id": job_id, "center": [frame.longitude, frame.latitude], "radius_m": frame.radius_m,
+            "terrain": f"/scenes/{job_id}/terrain/{{z}}/{{x}}/{{y}}.png" if terrain == "elevation" else None,
             "bounds": [min(lons), min(lats), max(lons), max(lats)],
             "square": {"type": "Polygon", "coordinates": [ring]},
             "buildings": f"/scenes/{job_id}/buildings.geojson", "ground": f"/scenes/{job_id}/ground.geojson"}
@@ -265,6 +270,56 @@ def ground_classes(directory: Path) -> dict:
         features.append({"type": "Feature", "properties": {"class": name, "triangles": len(mesh.faces)},
                          "geometry": shapely.geometry.mapping(merged)})
     return {"type": "FeatureCollection", "features": features}
+
+
+@functools.lru_cache(maxsize=4)
+def _ground_heights(directory: Path) -> tuple[SceneFrame, float, np.ndarray]:
+    """(frame, spacing_m, heights): the meshed ground (every terrain mesh, with the ground cut out under
+    buildings) sampled on a square grid over the scene, rows south to north, linear on each triangle;
+    the terrain grid's spacing, or coarser so that a side has at most HEIGHT_GRID_NODES nodes."""
+    import shapely
+
+    frame = SceneFrame.of_directory(directory)
+    files = [*sorted((directory / "meshes").glob("terrain-*.ply")), directory / "terrain" / "under-buildings.ply"]
+    mesh = Mesh.concat([read_ply(f) for f in files if f.is_file()])
+    corners = mesh.vertices[mesh.faces]
+    grid = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("grid") or {}
+    side = 2 * frame.radius_m
+    nodes = min(int(round(side / grid.get("spacing_m", side))) + 1, HEIGHT_GRID_NODES)
+    axis = np.linspace(-frame.radius_m, frame.radius_m, nodes) * (1 - 1e-9)  # inside the outer edge
+    east, north = (a.ravel() for a in np.meshgrid(axis, axis))
+    tree = shapely.STRtree(shapely.polygons(corners[:, :, :2]))
+    point, triangle = tree.query(shapely.points(east, north), predicate="intersects")
+    point, first = np.unique(point, return_index=True)  # a point on a shared edge meets two: either will do
+    a, b, c = (corners[triangle[first], k] for k in range(3))
+    px, py = east[point], north[point]
+    det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+    wa = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
+    wb = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
+    up = np.zeros(east.size)  # a node no triangle holds (none should) is at the centre's height
+    up[point] = wa * a[:, 2] + wb * b[:, 2] + (1 - wa - wb) * c[:, 2]
+    return frame, side / (nodes - 1), (frame.height_m + up).reshape(nodes, nodes)
+
+
+def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
+    """Tile z/x/y of the scene's ground heights (metres above the DEM's datum) in Mapbox's terrarium
+    encoding, bilinear on the grid of :func:`_ground_heights`; beyond the square, the height at its edge."""
+    from PIL import Image
+
+    frame, spacing_m, heights = _ground_heights(directory)
+    lon, lat = tile_lonlat(z, x, y)
+    east, north, _ = frame.to_local(lon, lat)
+    last = heights.shape[0] - 1
+    u, v = (np.clip((a + frame.radius_m) / spacing_m, 0, last) for a in (east, north))
+    i, j = np.minimum(v.astype(int), last - 1), np.minimum(u.astype(int), last - 1)
+    fv, fu = v - i, u - j
+    height = ((heights[i, j] * (1 - fu) + heights[i, j + 1] * fu) * (1 - fv)
+              + (heights[i + 1, j] * (1 - fu) + heights[i + 1, j + 1] * fu) * fv)
+    code = np.clip(np.round((height + 32768.0) * 256), 0, 2**24 - 1).astype(np.uint32)
+    rgb = np.stack([code >> 16, (code >> 8) & 255, code & 255], axis=-1).astype(np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(rgb, "RGB").save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return buffer.getvalue()
 
 
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:

@@ -64,7 +64,13 @@ function removeLayers(map, ids) {
 async function showScene(map, id) {
   if (state.scene?.id === id) return state.scene;
   const view = await api(`/scenes/${id}/map.json`);
-  removeLayers(map, ["buildings", "square", "radiomap", "ground"]);
+  map.setTerrain(null);
+  removeLayers(map, ["buildings", "square", "radiomap", "ground", "terrain"]);
+  if (view.terrain) { // the meshed ground's heights, terrarium-encoded: the radio map and buildings drape on it
+    map.addSource("terrain", { type: "raster-dem", tiles: [absolute(view.terrain)], tileSize: 256, encoding: "terrarium", maxzoom: 18 });
+    if ($("show-terrain").checked) map.setTerrain({ source: "terrain" });
+  }
+  $("terrain-field").hidden = !view.terrain;
   map.addSource("ground", { type: "geojson", data: absolute(view.ground) });
   map.addLayer({
     id: "ground", type: "fill", source: "ground", layout: { visibility: $("show-ground").checked ? "visible" : "none" },
@@ -314,6 +320,9 @@ async function main() {
   const visible = (id, on) => { if (map.getLayer(id)) map.setLayoutProperty(id, "visibility", on ? "visible" : "none"); };
   $("show-buildings").addEventListener("change", (event) => visible("buildings", event.target.checked));
   $("show-ground").addEventListener("change", (event) => visible("ground", event.target.checked));
+  $("show-terrain").addEventListener("change", (event) => {
+    if (map.getSource("terrain")) map.setTerrain(event.target.checked ? { source: "terrain" } : null);
+  });
   $("opacity").addEventListener("input", (event) => {
     if (map.getLayer("radiomap")) map.setPaintProperty("radiomap", "raster-opacity", Number(event.target.value));
   });

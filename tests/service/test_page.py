@@ -331,3 +331,39 @@ def test_a_configured_basemap_is_drawn_under_the_scene_with_its_attribution(live
     finally:
         mapped.stop()
         tiles.httpd.shutdown()
+
+
+def test_terrain_tiles_are_the_meshed_ground(live, browser):
+    """Terrain tiles against Mitsuba casting rays down on the scene's meshes, and as MapLibre reads them."""
+    from owrt import rt
+    from service import maps
+
+    service, scene, radio, tif = live
+    directory = Path(service.store().get(scene["id"], 0)["result"]["path"])
+    frame = SceneFrame.of_directory(directory)
+    z = 17
+    x = int((frame.longitude + 180) / 360 * 2**z)
+    y = int((1 - np.arcsinh(np.tan(np.radians(frame.latitude))) / np.pi) / 2 * 2**z)
+    tile = service.client.http.get(f"/scenes/{scene['id']}/terrain/{z}/{x}/{y}.png")
+    assert tile.status_code == 200 and tile.headers["content-type"] == "image/png"
+    rgb = np.asarray(Image.open(io.BytesIO(tile.content))).astype(float)
+    decoded = rgb[..., 0] * 256 + rgb[..., 1] + rgb[..., 2] / 256 - 32768
+    lon, lat = maps.tile_lonlat(z, x, y)
+    east, north, _ = frame.to_local(lon, lat)
+    inside = (np.abs(east) < frame.radius_m - 1) & (np.abs(north) < frame.radius_m - 1)
+    loaded = rt.load_scene(directory)
+    expected = frame.height_m + rt.terrain_elevation(loaded, east[inside], north[inside])
+    error = np.abs(decoded[inside] - expected)
+    # terrarium steps of 1/256 m, and bilinear on the 2 m height grid where a grid cell spans a crease of the
+    # mesh (measured: median 1.1 mm, p99 7 mm, max 25 mm on La Condamine's slopes)
+    assert inside.sum() > 10_000 and np.median(error) < 0.005 and np.percentile(error, 99) < 0.03 and error.max() < 0.1
+    # the page drapes the map on it, and MapLibre reads the heights back
+    page = Page(browser, service.url)
+    page.open(f"radiomap={radio['id']}", radio["id"])
+    page.page.locator("#show-terrain").check()
+    page.settle("")
+    probe = [[float(lon[r, c]), float(lat[r, c])] for r, c in ((40, 60), (128, 128), (200, 220))]
+    read = page.page.evaluate("p => p.map(q => window.owrt.map.queryTerrainElevation(q))", probe)
+    want = [frame.height_m + float(rt.terrain_elevation(loaded, *frame.to_local(*q)[:2])[0]) for q in probe]
+    assert np.allclose(read, want, atol=0.5), (read, want)
+    assert page.errors == []
