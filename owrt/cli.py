@@ -87,7 +87,12 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--fast", action="store_true",
                        help="solve on all CPU threads: faster, but the last bits vary from run to run")
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
-    radio.add_argument("--polarization", default="V", help="V | H: isotropic antennas of this polarization")
+    radio.add_argument("--polarization", default="V", help="V | H | VH | cross: the antennas' polarization")
+    radio.add_argument("--pattern", default="iso", help="iso | dipole | hw_dipole | tr38901: every transmitter's antenna")
+    radio.add_argument("--azimuth", type=float, action="append", default=None,
+                       help="boresight, degrees from north, clockwise (one, or one per transmitter)")
+    radio.add_argument("--downtilt", type=float, action="append", default=None,
+                       help="boresight below the horizon, degrees (one, or one per transmitter)")
     radio.add_argument("--device", default="auto", help="auto | cuda | cpu")
     radio.add_argument("--crs", default=None, help="reproject the GeoTIFF, e.g. EPSG:4326 (default: the scene's own CRS)")
     radio.add_argument("--output", required=True, help="the GeoTIFF to write")
@@ -141,9 +146,13 @@ def _radiomap(args) -> int:
     count = len(args.tx_lat)
     if not len(args.tx_lon) == len(args.tx_height_agl) == count:
         raise InvalidSpecError("tx-lon", "give --tx-lat, --tx-lon and --tx-height-agl once per transmitter")
-    powers = args.power_dbm or [30.0]
-    if len(powers) not in (1, count):
-        raise InvalidSpecError("power-dbm", f"give one value or {count}, got {len(powers)}")
+    per_tx = {}
+    for field, given, default in (("power-dbm", args.power_dbm, 30.0), ("azimuth", args.azimuth, 0.0),
+                                  ("downtilt", args.downtilt, 0.0)):
+        values = given or [default]
+        if len(values) not in (1, count):
+            raise InvalidSpecError(field, f"give one value or {count}, got {len(values)}")
+        per_tx[field] = values * count if len(values) == 1 else values
     if not float(args.samples).is_integer():
         raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
     started = time.perf_counter()
@@ -155,8 +164,9 @@ def _radiomap(args) -> int:
     scene = rt.load_scene(args.scene, device=args.device)
     for i in range(count):
         rt.add_transmitter(scene, f"tx{i}", latitude=args.tx_lat[i], longitude=args.tx_lon[i],
-                           height_agl=args.tx_height_agl[i], power_dbm=powers[i if len(powers) > 1 else 0],
-                           polarization=args.polarization)
+                           height_agl=args.tx_height_agl[i], power_dbm=per_tx["power-dbm"][i],
+                           polarization=args.polarization, pattern=args.pattern, azimuth_deg=per_tx["azimuth"][i],
+                           downtilt_deg=per_tx["downtilt"][i])
     step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each over {args.lattices} lattice(s), depth "
          f"{args.max_depth}, diffraction {'off' if args.no_diffraction else 'on'}")
     radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,

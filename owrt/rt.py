@@ -20,13 +20,14 @@ from owrt.compile import Progress, compile_scene
 from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
 from owrt.materials import check_frequency_ranges
-from owrt.spec import make_spec
+from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, make_spec
 
 LATTICES = 4
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
 TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
+_antennas: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
 _terrain_scenes: "collections.OrderedDict[Path, object]" = collections.OrderedDict()  # the latest few only
 TERRAIN_SCENES_KEPT = 4
@@ -451,7 +452,7 @@ def _stored_name(surface) -> str:
 
 
 def transmitters(scene) -> list[dict]:
-    """Name, frame position, geographic position, height above ground and power of each transmitter."""
+    """Name, frame position, geographic position, height above ground, power and antenna of each transmitter."""
     frame = scene_frame(scene)
     result = []
     for name, tx in scene.transmitters.items():
@@ -459,21 +460,29 @@ def transmitters(scene) -> list[dict]:
         lon, lat, h = frame.to_geographic(x, y, z)
         ground = float(terrain_elevation(scene, np.clip(x, -frame.radius_m, frame.radius_m),
                                          np.clip(y, -frame.radius_m, frame.radius_m))[0])
+        yaw, pitch = (float(np.degrees(np.asarray(a).ravel()[0])) for a in (tx.orientation.x, tx.orientation.y))
+        pattern, polarization = _antennas.get(scene, ("iso", "V"))
         result.append({
             "name": name, "position_m": [x, y, z], "longitude": float(lon), "latitude": float(lat),
             "height_m": float(h), "height_agl_m": z - ground, "power_dbm": float(np.asarray(tx.power_dbm).ravel()[0]),
+            "pattern": pattern, "polarization": polarization,  # angles to 1e-4 degrees: Mitsuba keeps them in float32
+            "azimuth_deg": round((90.0 - yaw) % 360.0, 4) % 360.0, "downtilt_deg": round(pitch, 4) + 0.0,
         })
     return result
 
 
 def add_transmitter(
     scene, name: str, *, latitude: float, longitude: float, height_agl: float, power_dbm: float = 30.0,
-    polarization: str = "V",
+    polarization: str = "V", pattern: str = "iso", azimuth_deg: float = 0.0, downtilt_deg: float = 0.0,
 ):
     """Place a ``sionna.rt.Transmitter`` ``height_agl`` metres above the ground at a geographic point.
 
-    When the scene has no arrays yet, both become one isotropic element of ``polarization``.
+    Its antenna (``pattern``, one of ANTENNA_PATTERNS, of ``polarization``) points its boresight at
+    ``azimuth_deg`` (degrees from north, clockwise) and ``downtilt_deg`` below the horizon. Sionna
+    holds one transmit array per scene, so every transmitter of a scene has the first one's pattern
+    and polarization; receivers are isotropic of that polarization.
     """
+    import mitsuba as mi
     import sionna.rt
 
     frame = scene_frame(scene)
@@ -482,16 +491,28 @@ def add_transmitter(
         raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
     if not float(height_agl) >= 0:
         raise InvalidSpecError("height_agl", f"must be >= 0 m above the ground, got {height_agl!r}")
+    if pattern not in ANTENNA_PATTERNS:
+        raise InvalidSpecError("pattern", f"must be one of {', '.join(ANTENNA_PATTERNS)}, got {pattern!r}")
+    if polarization not in POLARIZATIONS:
+        raise InvalidSpecError("polarization", f"must be one of {', '.join(POLARIZATIONS)}, got {polarization!r}")
+    if not 0 <= float(azimuth_deg) < 360:
+        raise InvalidSpecError("azimuth_deg", f"must be within [0, 360) degrees from north, got {azimuth_deg!r}")
+    if not -90 <= float(downtilt_deg) <= 90:
+        raise InvalidSpecError("downtilt_deg", f"must be within [-90, 90] degrees below the horizon, got {downtilt_deg!r}")
     _refuse_inside_building(scene, frame, float(east), float(north), float(height_agl))
-    if scene.tx_array is None or scene.rx_array is None:
-        if polarization not in ("V", "H", "VH", "cross"):
-            raise InvalidSpecError("polarization", f"must be 'V', 'H', 'VH' or 'cross', got {polarization!r}")
-        array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=polarization)
-        scene.tx_array = scene.tx_array or array
-        scene.rx_array = scene.rx_array or array
+    antenna = _antennas.get(scene)
+    if antenna is None:
+        scene.tx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern=pattern, polarization=polarization)
+        scene.rx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=polarization)
+        _antennas[scene] = antenna = (pattern, polarization)
+    elif antenna != (pattern, polarization):
+        raise InvalidSpecError("pattern", f"every transmitter of a scene has one antenna (Sionna's scene-wide array): "
+                                          f"this scene's is {antenna[0]!r} {antenna[1]!r}, got {pattern!r} {polarization!r}")
+    # Sionna turns the antenna by yaw about z (from east, anticlockwise), then pitch about y (down positive)
+    orientation = mi.Point3f(float(np.radians(90.0 - float(azimuth_deg))), float(np.radians(float(downtilt_deg))), 0.0)
     transmitter = sionna.rt.Transmitter(
         name, position=position(scene, latitude=latitude, longitude=longitude, height_agl=height_agl),
-        power_dbm=float(power_dbm),
+        orientation=orientation, power_dbm=float(power_dbm),
     )
     scene.add(transmitter)
     return transmitter

@@ -15,6 +15,8 @@ from pathlib import Path
 from owrt import COMPILER_VERSION
 from owrt.errors import InvalidSpecError
 
+ANTENNA_PATTERNS = ("iso", "dipole", "hw_dipole", "tr38901")  # Sionna's; tr38901 is 3GPP TR 38.901 Table 7.3-1
+POLARIZATIONS = ("V", "H", "VH", "cross")
 TERRAIN_MODES = ("elevation", "flat", "none")
 MATERIAL_PROFILES = ("itu", "uniform")
 LAYER_MODES = ("auto", "none")

@@ -1,7 +1,7 @@
 """A screenshot of the map page on a real run: Monaco, terrain and buildings in 3D, a radio map with its legend.
 
 Starts ``owrt serve`` (one worker) on a temporary data directory, compiles La Condamine from
-../shared/data, computes an RSS map with diffraction, opens the page in Debian's headless Chromium
+../shared/data, computes an RSS map of one 3GPP sector with diffraction, opens the page in Debian's headless Chromium
 and writes docs/map-monaco.png. Run: ``.venv/bin/python scripts/map_screenshot.py``.
 """
 
@@ -22,7 +22,8 @@ CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swi
                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 MONACO = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
           "terrain_source": "monaco/N43E007.hgt.zip"}
-SITE = {"latitude": 43.7365, "longitude": 7.4195, "height_agl": 25.0, "power_dbm": 40.0}
+SITE = {"latitude": 43.7365, "longitude": 7.4195, "height_agl": 25.0, "power_dbm": 40.0, "pattern": "tr38901",
+        "azimuth_deg": 200.0, "downtilt_deg": 6.0}
 
 
 def launch_chromium(playwright):

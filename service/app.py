@@ -210,6 +210,11 @@ def create_app(settings: Settings) -> FastAPI:
             if not frame.covers(east, north):
                 raise InvalidSpecError(f"transmitters.{i}", f"lies outside the scene square (+-{frame.radius_m:g} m "
                                                             f"around its centre): {float(east):.0f} m east, {float(north):.0f} m north")
+        first = body.transmitters[0]
+        for i, tx in enumerate(body.transmitters):  # Sionna holds one transmit array per scene
+            if (tx.pattern, tx.polarization) != (first.pattern, first.polarization):
+                raise InvalidSpecError(f"transmitters.{i}.pattern", f"every transmitter of a radio map has the first one's "
+                                                                    f"pattern and polarization ({first.pattern} {first.polarization})")
         cells = Grid.covering(radius_m, cell_size_m).cells ** 2
         limits = (("cell_size", cells, settings.max_cells, "cells"),
                   ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),

@@ -6,8 +6,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from owrt.spec import (DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M, MIN_TERRAIN_RESOLUTION_M,
-                       STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
+from owrt.spec import (ANTENNA_PATTERNS, DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M,
+                       MIN_TERRAIN_RESOLUTION_M, POLARIZATIONS, STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
 
 # strict JSON types ("43.7" is not a number, true is not a radius), finite numbers, unknown fields refused
 REQUEST = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
@@ -48,6 +48,11 @@ class Transmitter(BaseModel):
     longitude: float = Field(ge=-180, le=180)
     height_agl: float = Field(ge=0, le=1000, description="metres above the modelled ground")
     power_dbm: float = Field(default=30.0, ge=-50, le=90)
+    pattern: Literal[ANTENNA_PATTERNS] = Field(default="iso", description="Sionna's antenna pattern; tr38901: a 3GPP "
+                                               "TR 38.901 sector (8 dBi, 65 degree beams); one pattern per request")
+    polarization: Literal[POLARIZATIONS] = Field(default="V", description="one polarization per request")
+    azimuth_deg: float = Field(default=0.0, ge=0, lt=360, description="boresight, degrees from north, clockwise")
+    downtilt_deg: float = Field(default=0.0, ge=-90, le=90, description="boresight below the horizon, degrees")
 
 
 class RadioMapRequest(BaseModel):

@@ -111,14 +111,23 @@ function showLegend(view) {
 }
 
 const markers = [];
+state.markers = markers;
 function showTransmitters(transmitters) {
   markers.splice(0).forEach((m) => m.remove());
   transmitters.forEach((tx, i) => {
+    const at = [tx.longitude, tx.latitude];
+    const pattern = tx.pattern || "iso";
+    if (pattern !== "iso") { // its boresight: a wedge on the ground, turned with the map
+      const beam = Object.assign(document.createElement("div"), { className: "beam" });
+      markers.push(new maplibregl.Marker({ element: beam, anchor: "center", rotation: tx.azimuth_deg || 0,
+        rotationAlignment: "map", pitchAlignment: "map" }).setLngLat(at).addTo(state.map));
+    }
     const element = document.createElement("div");
     element.className = "tx-marker";
     element.innerHTML = `<div class="arrow"></div><div class="label">tx${i}</div>`;
-    element.title = `tx${i}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm`;
-    markers.push(new maplibregl.Marker({ element, anchor: "bottom" }).setLngLat([tx.longitude, tx.latitude]).addTo(state.map));
+    element.title = `tx${i}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm, ${pattern}`
+      + (pattern === "iso" ? "" : `, azimuth ${tx.azimuth_deg || 0}°, downtilt ${tx.downtilt_deg || 0}°`);
+    markers.push(new maplibregl.Marker({ element, anchor: "bottom" }).setLngLat(at).addTo(state.map));
   });
 }
 
@@ -276,7 +285,10 @@ async function submitRadiomap(event) {
   const number = (name) => Number(form.get(name));
   const body = {
     scene_id: state.scene.id,
-    transmitters: [{ ...state.site, height_agl: number("height_agl"), power_dbm: number("power_dbm") }],
+    transmitters: [{
+      ...state.site, height_agl: number("height_agl"), power_dbm: number("power_dbm"), pattern: form.get("pattern"),
+      azimuth_deg: number("azimuth_deg"), downtilt_deg: number("downtilt_deg"),
+    }],
     frequency_hz: number("frequency_ghz") * 1e9, cell_size: number("cell_size"),
     samples_per_tx: Math.round(number("samples_per_tx")), max_depth: Math.round(number("max_depth")),
     diffraction: form.get("diffraction") === "on", metric: form.get("metric"),

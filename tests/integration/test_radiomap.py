@@ -183,12 +183,15 @@ def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
         "--tx-lat", "43.7345", "--tx-lon", "7.4180", "--tx-height-agl", "15",
         "--frequency", "3.5e9", "--power-dbm", "30", "--cell-size", "20", "--rx-height", "1.5",
         "--samples", "2e5", "--max-depth", "2", "--seed", "1", "--metric", "rss",
+        "--pattern", "tr38901", "--azimuth", "90", "--azimuth", "200", "--downtilt", "6",
         "--output", str(tif), "--png", str(png), "--stats", str(stats),
     ], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "solving: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
     with rasterio.open(tif) as dataset:
         assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
+        antennas = [(t["pattern"], t["azimuth_deg"], t["downtilt_deg"]) for t in json.loads(dataset.tags()["transmitters"])]
+    assert antennas == [("tr38901", 90.0, 6.0), ("tr38901", 200.0, 6.0)]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(stats.read_text())["units"] == "dBm"
     bad = subprocess.run([sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir), "--tx-lat", "43.7370",

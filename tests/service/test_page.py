@@ -187,8 +187,9 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     site = page.page.evaluate("window.owrt.site")
     form = page.page.locator("#radiomap-form")
     for name, value in (("height_agl", "12"), ("power_dbm", "20"), ("frequency_ghz", "2.4"), ("cell_size", "10"),
-                        ("samples_per_tx", "100000"), ("max_depth", "1")):
+                        ("samples_per_tx", "100000"), ("max_depth", "1"), ("azimuth_deg", "200"), ("downtilt_deg", "6")):
         form.locator(f"[name={name}]").fill(value)
+    form.locator("[name=pattern]").select_option("tr38901")
     form.locator("[name=metric]").select_option("path_gain")
     form.locator("[name=diffraction]").uncheck()
     page.page.locator("#submit").click()
@@ -202,11 +203,13 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     assert (tx["longitude"], tx["latitude"]) == (site["longitude"], site["latitude"])
     assert abs(tx["longitude"] - lonlat[0, 0]) < 2e-5 and abs(tx["latitude"] - lonlat[0, 1]) < 2e-5
     assert (tx["height_agl"], tx["power_dbm"], request["frequency_hz"], request["cell_size"]) == (12, 20, 2.4e9, 10)
+    assert (tx["pattern"], tx["azimuth_deg"], tx["downtilt_deg"]) == ("tr38901", 200, 6)
     assert request["metric"] == "path_gain" and request["diffraction"] is False and request["max_depth"] == 1
     # the page now shows the new map: its legend, its marker, its colours
     assert page.page.evaluate("window.owrt.radiomap.id") == new_id and f"radiomap={new_id}" in page.page.url
     assert page.page.locator("#legend-title").inner_text().startswith("path gain [dB], 2.400 GHz")
-    assert page.page.locator(".tx-marker").count() == 1
+    assert page.page.locator(".tx-marker").count() == 1 and page.page.locator(".beam").count() == 1
+    assert 200 in page.page.evaluate("window.owrt.markers.map(m => m.getRotation())")  # the sector's boresight
     assert page.coloured_in_square() > 0.1  # against < 0.01 for the scene alone
     assert page.errors == []
 

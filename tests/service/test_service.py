@@ -44,11 +44,14 @@ def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
     assert "ODbL-1.0" in provenance["licences"]
     text = json.dumps(provenance)  # source files named relative to the source directory, never the server's paths
     assert str(DATA) not in text and '"monaco/monaco-latest.osm.pbf"' in text
-    radio = client.radiomap(scene_id=job["id"], timeout_s=300, **RADIO)
+    sector = {**RADIO["transmitters"][0], "pattern": "tr38901", "azimuth_deg": 120.0, "downtilt_deg": 4.0}
+    radio = client.radiomap(scene_id=job["id"], timeout_s=300, **{**RADIO, "transmitters": [sector]})
     tif = client.download(radio["links"]["geotiff"], tmp_path / "map.tif")
     with rasterio.open(tif) as dataset:
         assert dataset.descriptions[:2] == ("tx0", "strongest") and np.isfinite(dataset.read(2)).mean() > 0.2
         assert dataset.tags()["seed"] == "3"
+        [tx] = json.loads(dataset.tags()["transmitters"])
+        assert (tx["pattern"], tx["azimuth_deg"], tx["downtilt_deg"]) == ("tr38901", 120.0, 4.0)
     stats = client.http.get(radio["links"]["statistics"]).json()
     assert 0 < stats["bands"]["strongest"]["covered_fraction"] <= 1
     assert client.http.get(radio["links"]["png"]).content[:4] == b"\x89PNG"
@@ -84,6 +87,10 @@ def refused_at_the_edge(service: Service) -> None:
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 300e9}, "frequency_hz"),  # beyond P.2040's concrete
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 10e6}, "frequency_hz"),
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "latitude": 43.7460}]}, "transmitters.0"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "azimuth_deg": 360.0}]}, "transmitters.0.azimuth_deg"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "pattern": "yagi"}]}, "transmitters.0.pattern"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO,  # one transmit array per scene in Sionna
+                        "transmitters": [{**tx, "pattern": "tr38901"}, {**tx, "longitude": 7.4195}]}, "transmitters.1.pattern"),
     ]
     for path, body, field in cases:
         answer = http.post(path, json=body)
