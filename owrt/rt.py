@@ -28,6 +28,7 @@ EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
 TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
 _antennas: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
+CUSTOM_ANTENNA = ("custom", "custom")  # arrays the caller set on the scene itself
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
 _terrain_scenes: "collections.OrderedDict[Path, object]" = collections.OrderedDict()  # the latest few only
 TERRAIN_SCENES_KEPT = 4
@@ -480,7 +481,9 @@ def add_transmitter(
     Its antenna (``pattern``, one of ANTENNA_PATTERNS, of ``polarization``) points its boresight at
     ``azimuth_deg`` (degrees from north, clockwise) and ``downtilt_deg`` below the horizon. Sionna
     holds one transmit array per scene, so every transmitter of a scene has the first one's pattern
-    and polarization; receivers are isotropic of that polarization.
+    and polarization; receivers are isotropic of that polarization. A scene whose arrays the caller set
+    before its first transmitter keeps them (``pattern`` and ``polarization`` are then not used, and
+    reported as "custom").
     """
     import mitsuba as mi
     import sionna.rt
@@ -502,10 +505,14 @@ def add_transmitter(
     _refuse_inside_building(scene, frame, float(east), float(north), float(height_agl))
     antenna = _antennas.get(scene)
     if antenna is None:
-        scene.tx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern=pattern, polarization=polarization)
-        scene.rx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=polarization)
-        _antennas[scene] = antenna = (pattern, polarization)
-    elif antenna != (pattern, polarization):
+        if scene.tx_array is None or scene.rx_array is None:
+            scene.tx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern=pattern, polarization=polarization)
+            scene.rx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=polarization)
+            antenna = (pattern, polarization)
+        else:
+            antenna = CUSTOM_ANTENNA  # the caller's own arrays, kept
+        _antennas[scene] = antenna
+    if antenna not in (CUSTOM_ANTENNA, (pattern, polarization)):
         raise InvalidSpecError("pattern", f"every transmitter of a scene has one antenna (Sionna's scene-wide array): "
                                           f"this scene's is {antenna[0]!r} {antenna[1]!r}, got {pattern!r} {polarization!r}")
     # Sionna turns the antenna by yaw about z (from east, anticlockwise), then pitch about y (down positive)

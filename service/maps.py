@@ -13,6 +13,7 @@ import functools
 import io
 import json
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +79,7 @@ class MapRaster:
     range_db: tuple[float, float]
     padded: dict[str, np.ndarray]
     colours: dict[str, np.ndarray]
-    cell_m: float  # the side of a cell in the file's CRS units
+    cell_m: float  # the side of a cell in the file's CRS units (metres: the service writes the scene's own CRS)
 
     def band(self, name: str | None) -> str:
         """``name``, or the last value band (the strongest) when None; an error names the field."""
@@ -110,7 +111,10 @@ class MapRaster:
         return self.padded[f"{band} sigma" if sigma else band][self.cells(*self.place(longitude, latitude))]
 
 
-@functools.lru_cache(maxsize=16)
+_READING, _SAMPLING = threading.Lock(), threading.Lock()
+
+
+@functools.lru_cache(maxsize=8)
 def _read(path: str, modified_ns: int) -> MapRaster:
     import rasterio
     import rasterio.warp
@@ -122,22 +126,23 @@ def _read(path: str, modified_ns: int) -> MapRaster:
         crs = CRS.from_wkt(dataset.crs.to_wkt())
         inverse = ~dataset.transform
         west, south, east, north = rasterio.warp.transform_bounds(dataset.crs, "EPSG:4326", *dataset.bounds, densify_pts=64)
-    values = {n: a for n, a in zip(names, data) if not n.endswith(" sigma")}
-    sigma = {n[:-len(" sigma")]: a for n, a in zip(names, data) if n.endswith(" sigma")}
+    padded = {n: _bordered(a, np.nan) for n, a in zip(names, data)}
+    values = {n: a[1:-1, 1:-1] for n, a in padded.items() if not n.endswith(" sigma")}  # views: one copy in memory
+    sigma = {n[:-len(" sigma")]: a[1:-1, 1:-1] for n, a in padded.items() if n.endswith(" sigma")}
     finite = np.concatenate([a[np.isfinite(a)] for a in values.values()])
     low, high = (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
     low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
     range_db = (low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB))
     to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-    padded = {n: _bordered(a, np.nan) for n, a in zip(names, data)}
     coloured = {n: _bordered(colours(a, range_db).view(np.uint32)[..., 0], 0) for n, a in values.items()}
     return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db, padded, coloured,
                      abs(1 / inverse.a))
 
 
 def read(path: Path) -> MapRaster:
-    """The GeoTIFF at ``path``, read once per version of the file."""
-    return _read(str(path), path.stat().st_mtime_ns)
+    """The GeoTIFF at ``path``, read once per version of the file (by one thread: a view's tiles arrive at once)."""
+    with _READING:
+        return _read(str(path), path.stat().st_mtime_ns)
 
 
 def point_value(raster: MapRaster, band: str, longitude: float, latitude: float) -> dict:
@@ -252,9 +257,14 @@ def scene_view(job_id: str, directory: Path) -> dict:
             "buildings": f"/scenes/{job_id}/buildings.geojson", "ground": f"/scenes/{job_id}/ground.geojson"}
 
 
-@functools.lru_cache(maxsize=8)
 def ground_classes(directory: Path) -> dict:
     """The scene's ground classes as they were meshed: per class, the union of its triangles in (lon, lat)."""
+    with _SAMPLING:
+        return _ground_classes(directory)
+
+
+@functools.lru_cache(maxsize=8)
+def _ground_classes(directory: Path) -> dict:
     import shapely
 
     frame = SceneFrame.of_directory(directory)
@@ -274,9 +284,9 @@ def ground_classes(directory: Path) -> dict:
 
 @functools.lru_cache(maxsize=4)
 def _ground_heights(directory: Path) -> tuple[SceneFrame, float, np.ndarray]:
-    """(frame, spacing_m, heights): the meshed ground (every terrain mesh, with the ground cut out under
-    buildings) sampled on a square grid over the scene, rows south to north, linear on each triangle;
-    the terrain grid's spacing, or coarser so that a side has at most HEIGHT_GRID_NODES nodes."""
+    """(frame, spacing_m, heights above the DEM's datum): the meshed ground (every terrain mesh, with the
+    ground cut out under buildings) sampled on a square grid over the scene, rows south to north, linear
+    on each triangle; the terrain grid's spacing, or coarser so that a side has at most HEIGHT_GRID_NODES nodes."""
     import shapely
 
     frame = SceneFrame.of_directory(directory)
@@ -298,7 +308,8 @@ def _ground_heights(directory: Path) -> tuple[SceneFrame, float, np.ndarray]:
     wb = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
     up = np.zeros(east.size)  # a node no triangle holds (none should) is at the centre's height
     up[point] = wa * a[:, 2] + wb * b[:, 2] + (1 - wa - wb) * c[:, 2]
-    return frame, side / (nodes - 1), (frame.height_m + up).reshape(nodes, nodes)
+    _, _, height = frame.to_geographic(east, north, up)  # not height_m + up: the frame's up drops away, d^2 / 2R
+    return frame, side / (nodes - 1), height.reshape(nodes, nodes)
 
 
 def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
@@ -306,7 +317,8 @@ def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
     encoding, bilinear on the grid of :func:`_ground_heights`; beyond the square, the height at its edge."""
     from PIL import Image
 
-    frame, spacing_m, heights = _ground_heights(directory)
+    with _SAMPLING:  # once per scene, however many tiles ask at once
+        frame, spacing_m, heights = _ground_heights(directory)
     lon, lat = tile_lonlat(z, x, y)
     east, north, _ = frame.to_local(lon, lat)
     last = heights.shape[0] - 1

@@ -364,7 +364,17 @@ class RedisStore(Store):
             return self.redis.zcard(self.QUEUED)
 
     def purge(self, now: float) -> int:
-        return 0  # finished records carry a Redis expiry
+        """Finished records carry a Redis expiry; this drops the listing's ids of those that expired."""
+        with self._guard():
+            ids = self.redis.zrange(self.CREATED, 0, -1)
+            with self.redis.pipeline(transaction=False) as pipe:
+                for job_id in ids:
+                    pipe.exists(self.PREFIX + job_id.decode())
+                alive = pipe.execute()
+            gone = [i for i, exists in zip(ids, alive) if not exists]
+            if gone:
+                self.redis.zrem(self.CREATED, *gone)
+        return len(gone)
 
     def mark_seen(self, now: float) -> None:
         with self._guard():

@@ -45,7 +45,7 @@ async function createMap() {
   const map = new maplibregl.Map({
     container: "map", style, center: [0, 20], zoom: 1, maxPitch: 70,
     // the service's own tiles and GeoJSON carry the API key; nothing else does
-    transformRequest: (url) => (url.startsWith(location.origin) ? { url, headers: authHeaders() } : { url }),
+    transformRequest: (url) => (new URL(url, location.href).origin === location.origin ? { url, headers: authHeaders() } : { url }),
   });
   map.addControl(new maplibregl.NavigationControl({ visualizePitch: true }));
   map.addControl(new maplibregl.ScaleControl({ unit: "metric" }));
@@ -61,9 +61,14 @@ function removeLayers(map, ids) {
   }
 }
 
-async function showScene(map, id) {
+class Superseded extends Error {} // a newer hash was opened while this one loaded
+
+function stillCurrent(generation) { if (generation !== undefined && generation !== opening) throw new Superseded(); }
+
+async function showScene(map, id, generation) {
   if (state.scene?.id === id) return state.scene;
   const view = await api(`/scenes/${id}/map.json`);
+  stillCurrent(generation);
   map.setTerrain(null);
   removeLayers(map, ["buildings", "square", "radiomap", "ground", "terrain"]);
   if (view.terrain) { // the meshed ground's heights, terrarium-encoded: the radio map and buildings drape on it
@@ -117,7 +122,7 @@ function showTransmitters(transmitters) {
   transmitters.forEach((tx, i) => {
     const at = [tx.longitude, tx.latitude];
     const pattern = tx.pattern || "iso";
-    if (pattern !== "iso") { // its boresight: a wedge on the ground, turned with the map
+    if (pattern === "tr38901") { // a sector's boresight: a wedge on the ground, turned with the map (dipoles are round)
       const beam = Object.assign(document.createElement("div"), { className: "beam" });
       markers.push(new maplibregl.Marker({ element: beam, anchor: "center", rotation: tx.azimuth_deg || 0,
         rotationAlignment: "map", pitchAlignment: "map" }).setLngLat(at).addTo(state.map));
@@ -126,14 +131,15 @@ function showTransmitters(transmitters) {
     element.className = "tx-marker";
     element.innerHTML = `<div class="arrow"></div><div class="label">tx${i}</div>`;
     element.title = `tx${i}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm, ${pattern}`
-      + (pattern === "iso" ? "" : `, azimuth ${tx.azimuth_deg || 0}°, downtilt ${tx.downtilt_deg || 0}°`);
+      + (pattern === "tr38901" ? `, azimuth ${tx.azimuth_deg || 0}°, downtilt ${tx.downtilt_deg || 0}°` : "");
     markers.push(new maplibregl.Marker({ element, anchor: "bottom" }).setLngLat(at).addTo(state.map));
   });
 }
 
-async function showRadiomap(map, id) {
+async function showRadiomap(map, id, generation) {
   const view = await api(`/radiomaps/${id}/map.json`);
-  await showScene(map, view.scene_id);
+  stillCurrent(generation);
+  await showScene(map, view.scene_id, generation);
   state.radiomap = view;
   const bands = $("band");
   bands.replaceChildren(...view.bands.map((name) => new Option(name, name)));
@@ -147,6 +153,7 @@ async function showRadiomap(map, id) {
 
 function showBand(map, band) {
   const view = state.radiomap;
+  if (!view) return;
   state.band = band;
   removeLayers(map, ["radiomap"]);
   map.addSource("radiomap", {
@@ -168,10 +175,16 @@ function readout(lngLat) {
     const view = state.radiomap;
     if (!view) return;
     const asked = ++readoutAsked;
-    const { lng, lat } = lngLat;
+    const { lng, lat } = lngLat.wrap(); // the map repeats the world east and west
     const band = encodeURIComponent(state.band);
-    const point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}&band=${band}`);
-    if (asked !== readoutAsked) return; // a newer position was asked meanwhile
+    let point;
+    try {
+      point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}&band=${band}`);
+    } catch (error) {
+      say(error.message);
+      return;
+    }
+    if (asked !== readoutAsked || state.radiomap?.id !== view.id) return; // asked again meanwhile, or another map
     const box = $("readout");
     const sigma = point.sigma_db === null ? "" : ` ± ${point.sigma_db.toFixed(2)}`;
     box.textContent = `${format(point.value, 2)}${point.value === null ? "" : " " + point.units}${sigma}  `
@@ -201,8 +214,10 @@ async function refreshJobs() {
     const what = job.kind === "scene" && job.place
       ? `scene ${job.place.latitude.toFixed(4)}, ${job.place.longitude.toFixed(4)} ±${job.place.radius_m} m` : job.kind;
     const progress = job.status === "running" ? ` ${job.stage || ""} ${job.progress || ""}` : "";
-    item.innerHTML = `<span>${what} <span class="id">${job.id.slice(0, 8)}</span></span>`
-      + `<span class="status-${job.status}">${job.status}${progress}</span>`;
+    const label = document.createElement("span");
+    label.append(`${what} `, Object.assign(document.createElement("span"), { className: "id", textContent: job.id.slice(0, 8) }));
+    const status = Object.assign(document.createElement("span"), { className: `status-${job.status}`, textContent: job.status + progress });
+    item.append(label, status);
     if (job.status === "succeeded") item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
     return item;
   }));
@@ -226,13 +241,19 @@ async function showDownloads(kind, id) {
 
 async function download(href) { // with a key, a plain link cannot send it: fetch, then save the blob
   const response = await fetch(href, { headers: authHeaders() });
+  if (!response.ok) {
+    say(`${response.status}: ${href} could not be downloaded`);
+    return;
+  }
   const url = URL.createObjectURL(await response.blob());
   const link = Object.assign(document.createElement("a"), { href: url, download: href.split("/").pop() });
   link.click();
   URL.revokeObjectURL(url);
 }
 
+let opening = 0; // the newest openFromHash call: an older one that finishes later draws nothing more
 async function openFromHash(map) {
+  const generation = ++opening;
   const match = location.hash.match(/^#(scene|radiomap)=([0-9a-f]{20})$/);
   let kind, id;
   if (match) {
@@ -240,26 +261,31 @@ async function openFromHash(map) {
   } else { // nothing asked for: the newest finished radio map, else the newest scene
     const done = (await refreshJobs()).filter((j) => j.status === "succeeded");
     const pick = done.find((j) => j.kind === "radiomap") || done.find((j) => j.kind === "scene");
-    if (!pick) return;
+    if (!pick || generation !== opening) return;
     [kind, id] = [pick.kind, pick.id];
   }
   state.ready = null;
   say("");
   try {
-    if (kind === "radiomap") await showRadiomap(map, id);
+    if (kind === "radiomap") await showRadiomap(map, id, generation);
     else {
       removeLayers(map, ["radiomap"]);
       state.radiomap = null;
       $("legend").hidden = true;
+      $("band-field").hidden = true;
+      $("readout").hidden = true;
       showTransmitters([]);
-      await showScene(map, id);
+      await showScene(map, id, generation);
     }
+    if (generation !== opening) return;
     $("current").textContent = `${kind} ${id}`;
     await showDownloads(kind, id);
   } catch (error) {
+    if (error instanceof Superseded) return;
     say(error.message);
     return;
   }
+  if (generation !== opening) return;
   map.once("idle", () => { state.ready = id; });
   map.triggerRepaint();
   refreshJobs();

@@ -77,7 +77,13 @@ def test_a_tr38901_sector_follows_its_pattern(empty_scene, azimuth_deg, downtilt
     assert (tx["pattern"], tx["azimuth_deg"], tx["downtilt_deg"]) == ("tr38901", azimuth_deg, downtilt_deg)
 
 
-def test_one_antenna_per_scene(empty_scene):
+def test_one_antenna_per_scene_and_a_callers_own_arrays_are_kept(empty_scene):
+    import sionna.rt
+
+    own = rt.load_scene(empty_scene)
+    own.tx_array = own.rx_array = sionna.rt.PlanarArray(num_rows=2, num_cols=2, pattern="dipole", polarization="H")
+    rt.add_transmitter(own, "mine", latitude=43.736, longitude=7.419, height_agl=10.0)
+    assert own.tx_array.num_ant == 4 and rt.transmitters(own)[0]["pattern"] == "custom"
     scene = rt.load_scene(empty_scene)
     rt.add_transmitter(scene, "a", latitude=43.736, longitude=7.419, height_agl=10.0, pattern="tr38901")
     with pytest.raises(rt.InvalidSpecError) as refused:

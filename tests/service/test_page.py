@@ -355,7 +355,8 @@ def test_terrain_tiles_are_the_meshed_ground(live, browser):
     east, north, _ = frame.to_local(lon, lat)
     inside = (np.abs(east) < frame.radius_m - 1) & (np.abs(north) < frame.radius_m - 1)
     loaded = rt.load_scene(directory)
-    expected = frame.height_m + rt.terrain_elevation(loaded, east[inside], north[inside])
+    up = rt.terrain_elevation(loaded, east[inside], north[inside])
+    expected = frame.to_geographic(east[inside], north[inside], up)[2]  # metres above the datum, as the DEM had them
     error = np.abs(decoded[inside] - expected)
     # terrarium steps of 1/256 m, and bilinear on the 2 m height grid where a grid cell spans a crease of the
     # mesh (measured: median 1.1 mm, p99 7 mm, max 25 mm on La Condamine's slopes)
@@ -367,6 +368,7 @@ def test_terrain_tiles_are_the_meshed_ground(live, browser):
     page.settle("")
     probe = [[float(lon[r, c]), float(lat[r, c])] for r, c in ((40, 60), (128, 128), (200, 220))]
     read = page.page.evaluate("p => p.map(q => window.owrt.map.queryTerrainElevation(q))", probe)
-    want = [frame.height_m + float(rt.terrain_elevation(loaded, *frame.to_local(*q)[:2])[0]) for q in probe]
+    at = [frame.to_local(*q)[:2] for q in probe]
+    want = [float(frame.to_geographic(e, n, rt.terrain_elevation(loaded, e, n)[0])[2]) for e, n in at]
     assert np.allclose(read, want, atol=0.5), (read, want)
     assert page.errors == []

@@ -118,4 +118,7 @@ def test_the_listing_is_newest_first_and_forgets_expired_records(tmp_path, reque
         job = store.claim("w", time.time(), lease_s=10)  # the oldest
         store.finish(job["id"], job["lease"], "succeeded", time.time(), result={})
         time.sleep(1.2)
+        store.purge(time.time())
+        if isinstance(store, RedisStore):  # the sweep's purge drops it from the listing's index too
+            assert store.redis.zcard(store.CREATED) == 2
         assert [j["id"] for j in store.recent(time.time(), 10)] == [ids[2], ids[1]]

@@ -79,6 +79,8 @@ def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
         column, row = raster.place(*maps.tile_lonlat(z, x, y))
         fast_column, fast_row = maps.tile_place(raster, z, x, y)
         assert np.hypot(fast_column - column, fast_row - row).max() * raster.cell_m <= 1e-3, z  # within 1 mm of pyproj
+        if z >= 14:  # and interpolated there, not pyproj at every pixel (which would be exact)
+            assert not np.array_equal(fast_column, column), z
         to_border_m = np.minimum(np.abs(column - np.round(column)), np.abs(row - np.round(row))) * raster.cell_m
         assert np.all(to_border_m[differ] <= 1e-3) and differ.mean() < 1e-3, z  # 1 mm
         covered = (np.abs(column - 50) < 50) & (np.abs(row - 50) < 50)
