@@ -293,8 +293,9 @@ async function openFromHash(map) {
 
 // --- placing a transmitter and computing a radio map ----------------------------------------
 let siteMarker = null;
-function placeSite(lngLat) {
+function placeSite(clicked) {
   if (!state.scene) return;
+  const lngLat = clicked.wrap(); // the map repeats the world east and west
   state.site = { longitude: lngLat.lng, latitude: lngLat.lat };
   if (!siteMarker) {
     const element = Object.assign(document.createElement("div"), { className: "site-marker" });

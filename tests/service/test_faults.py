@@ -223,8 +223,10 @@ def test_a_job_past_its_deadline_fails_and_the_worker_goes_on(tmp_path):
     try:
         service.start_worker()
         scene = service.client.scene(timeout_s=120, **SMALL_SCENE)  # about 2 s
-        slow = service.client.submit_radiomap(scene_id=scene["id"], **{  # about 9 s of solving here
-            **RADIO, "samples_per_tx": 15_000_000, "lattices": 1, "diffraction": False})
+        # 4e7 rays: 1.5e7 took 3-9 s of solving here and once finished inside the 4 s (an idle machine, warm
+        # kernel cache), so 2.7 times that; past the deadline it costs nothing more
+        slow = service.client.submit_radiomap(scene_id=scene["id"], **{
+            **RADIO, "samples_per_tx": 40_000_000, "lattices": 1, "diffraction": False})
         [failed] = wait_all(service, [slow], timeout_s=120)
         assert failed["status"] == "failed" and failed["error"]["code"] == "deadline_exceeded", failed
         assert "max_job_s" in failed["error"]["detail"] and failed["error"]["stage"] == "solve"
