@@ -107,6 +107,18 @@ def lowest_height(extent_m: float, rise_m: np.ndarray) -> float:
     return math.ceil(100 * max(2 * RAY_OFFSET * (1 + extent_m), rise)) / 100
 
 
+TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
+
+
+def ground_files(directory: Path) -> list[Path]:
+    """The meshes of a scene's modelled ground: every terrain object, and the ground cut out under
+    buildings (not traced, but heights are asked for there too)."""
+    info = json.loads((directory / "scene_info.json").read_text())
+    under = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("under_buildings")
+    files = [obj["file"] for name, obj in info["objects"].items() if name in TERRAIN_OBJECTS]
+    return [directory / f for f in files + ([under["file"]] if under else [])]
+
+
 def building_volumes(directory: Path, frame: SceneFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(footprints in the scene frame, base_z_m, top_z_m) of the exported buildings, one entry each."""
     features = json.loads((directory / "buildings.geojson").read_text())["features"]

@@ -26,7 +26,6 @@ LATTICES = 4
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
-TERRAIN_OBJECTS = ("terrain-ground", "terrain-vegetation", "terrain-pavement", "terrain-water")
 _antennas: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
 CUSTOM_ANTENNA = ("custom", "custom")  # arrays the caller set on the scene itself
 _scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
@@ -125,16 +124,13 @@ def scene_frame(scene) -> SceneFrame:
 def _terrain_scene(directory: Path):
     import mitsuba as mi
 
+    from owrt import measurement
+
     if directory in _terrain_scenes:
         _terrain_scenes.move_to_end(directory)
     else:
-        info = json.loads((directory / "scene_info.json").read_text())
-        files = [obj["file"] for name, obj in info["objects"].items() if name in TERRAIN_OBJECTS]
-        under = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("under_buildings")
-        shapes = {  # with the ground cut out under buildings: heights are asked for there too
-            f"s{i}": {"type": "ply", "filename": str(directory / file), "face_normals": True}
-            for i, file in enumerate(files + ([under["file"]] if under else []))
-        }
+        shapes = {f"s{i}": {"type": "ply", "filename": str(file), "face_normals": True}
+                  for i, file in enumerate(measurement.ground_files(directory))}
         _terrain_scenes[directory] = mi.load_dict({"type": "scene", **shapes}) if shapes else None
         while len(_terrain_scenes) > TERRAIN_SCENES_KEPT:
             _terrain_scenes.popitem(last=False)

@@ -19,8 +19,10 @@ from pathlib import Path
 import numpy as np
 from pyproj import CRS, Transformer
 
+from owrt import measurement
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
+from owrt.geometry import tin
 from owrt.geometry.mesh import Mesh
 from owrt.writer import read_ply
 
@@ -290,24 +292,18 @@ def _ground_heights(directory: Path) -> tuple[SceneFrame, float, np.ndarray]:
     import shapely
 
     frame = SceneFrame.of_directory(directory)
-    files = [*sorted((directory / "meshes").glob("terrain-*.ply")), directory / "terrain" / "under-buildings.ply"]
-    mesh = Mesh.concat([read_ply(f) for f in files if f.is_file()])
-    corners = mesh.vertices[mesh.faces]
+    mesh = Mesh.concat([read_ply(f) for f in measurement.ground_files(directory)])
     grid = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("grid") or {}
     side = 2 * frame.radius_m
     nodes = min(int(round(side / grid.get("spacing_m", side))) + 1, HEIGHT_GRID_NODES)
     axis = np.linspace(-frame.radius_m, frame.radius_m, nodes) * (1 - 1e-9)  # inside the outer edge
     east, north = (a.ravel() for a in np.meshgrid(axis, axis))
-    tree = shapely.STRtree(shapely.polygons(corners[:, :, :2]))
+    xy, z = mesh.vertices[:, :2], mesh.vertices[:, 2]
+    tree = shapely.STRtree(shapely.polygons(xy[mesh.faces]))
     point, triangle = tree.query(shapely.points(east, north), predicate="intersects")
     point, first = np.unique(point, return_index=True)  # a point on a shared edge meets two: either will do
-    a, b, c = (corners[triangle[first], k] for k in range(3))
-    px, py = east[point], north[point]
-    det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
-    wa = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
-    wb = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
     up = np.zeros(east.size)  # a node no triangle holds (none should) is at the centre's height
-    up[point] = wa * a[:, 2] + wb * b[:, 2] + (1 - wa - wb) * c[:, 2]
+    up[point] = tin.plane_z(xy, z, mesh.faces[triangle[first]], np.column_stack([east[point], north[point]]))
     _, _, height = frame.to_geographic(east, north, up)  # not height_m + up: the frame's up drops away, d^2 / 2R
     return frame, side / (nodes - 1), height.reshape(nodes, nodes)
 
