@@ -214,11 +214,12 @@ def _empty_tile() -> bytes:
     return _png(np.zeros((TILE_PX, TILE_PX, 4), dtype=np.uint8))
 
 
-def _png(rgba: np.ndarray) -> bytes:
+def _png(pixels: np.ndarray) -> bytes:
+    """A PNG of uint8 ``pixels``, rows x columns x 3 (RGB) or 4 (RGBA)."""
     from PIL import Image
 
     buffer = io.BytesIO()
-    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    Image.fromarray(pixels).save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buffer.getvalue()
 
 
@@ -311,8 +312,6 @@ def _ground_heights(directory: Path) -> tuple[SceneFrame, float, np.ndarray]:
 def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
     """Tile z/x/y of the scene's ground heights (metres above the DEM's datum) in Mapbox's terrarium
     encoding, bilinear on the grid of :func:`_ground_heights`; beyond the square, the height at its edge."""
-    from PIL import Image
-
     with _SAMPLING:  # once per scene, however many tiles ask at once
         frame, spacing_m, heights = _ground_heights(directory)
     lon, lat = tile_lonlat(z, x, y)
@@ -324,10 +323,7 @@ def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
     height = ((heights[i, j] * (1 - fu) + heights[i, j + 1] * fu) * (1 - fv)
               + (heights[i + 1, j] * (1 - fu) + heights[i + 1, j + 1] * fu) * fv)
     code = np.clip(np.round((height + 32768.0) * 256), 0, 2**24 - 1).astype(np.uint32)
-    rgb = np.stack([code >> 16, (code >> 8) & 255, code & 255], axis=-1).astype(np.uint8)
-    buffer = io.BytesIO()
-    Image.fromarray(rgb, "RGB").save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-    return buffer.getvalue()
+    return _png(np.stack([code >> 16, (code >> 8) & 255, code & 255], axis=-1).astype(np.uint8))
 
 
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
@@ -336,4 +332,4 @@ def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
             "frequency_hz": request["frequency_hz"], "bands": list(raster.values),
             "sigma_bands": list(raster.sigma), "range_db": list(raster.range_db), "colormap": list(COLORMAP),
             "bounds": list(raster.bounds_lonlat), "transmitters": request["transmitters"],
-            "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png", "max_zoom": MAX_ZOOM}
+            "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png"}
