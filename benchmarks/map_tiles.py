@@ -13,14 +13,13 @@ import io
 import math
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+from engine import ROOT, jobs
+
 SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 1000.0, "buildings": "monaco/monaco-latest.osm.pbf",
          "terrain_source": "monaco/N43E007.hgt.zip"}
 RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 30.0, "power_dbm": 40.0}],
@@ -44,21 +43,14 @@ def tiles_over(bounds, z: int) -> list[tuple[int, int]]:
 
 
 def main() -> None:
-    sys.path.insert(0, str(ROOT))
     from PIL import Image
 
-    from owrt.rt import select_device
-    from service import maps
-    from service.settings import Settings
-    from service.worker import execute
+    with jobs() as run:
+        from service import maps
 
-    select_device("cpu")
-    with tempfile.TemporaryDirectory() as data_dir:
-        settings = Settings(data_dir=Path(data_dir), source_dir=DATA)
-        run = execute(settings)
         print("compiling Monaco 1000 m and solving a 500 x 500 radio map ...", file=sys.stderr)
-        scene = run("scene", "s" * 20, SCENE, lambda stage, message: None)
-        radio = run("radiomap", "r" * 20, {**RADIO, "scene_path": scene["path"]}, lambda stage, message: None)
+        scene = run("scene", "s" * 20, SCENE)
+        radio = run("radiomap", "r" * 20, {**RADIO, "scene_path": scene["path"]})
         tif = Path(radio["path"]) / "map.tif"
         started = time.perf_counter()
         raster = maps.read(tif)

@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import gc
 import platform
-import sys
-import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+from engine import ROOT, jobs
+
 SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
          "terrain_source": "monaco/N43E007.hgt.zip", "terrain_resolution_m": 2.0}
 RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
@@ -33,19 +31,11 @@ def rss_mib() -> float:
 
 
 def main() -> None:
-    sys.path.insert(0, str(ROOT))
-    from owrt.rt import select_device
-    from service.settings import Settings
-    from service.worker import execute
-
-    select_device("cpu")
-    with tempfile.TemporaryDirectory() as data_dir:
-        settings = Settings(data_dir=Path(data_dir), source_dir=DATA)
-        run = execute(settings)
-        scene = run("scene", "s" * 20, SCENE, lambda stage, message: None)
+    with jobs() as run:
+        scene = run("scene", "s" * 20, SCENE)
         samples, started = [], time.perf_counter()
         for i in range(1, MAPS + 1):
-            run("radiomap", f"{i:020d}", {**RADIO, "seed": i, "scene_path": scene["path"]}, lambda stage, message: None)
+            run("radiomap", f"{i:020d}", {**RADIO, "seed": i, "scene_path": scene["path"]})
             if i == 10 or i % 50 == 0:
                 gc.collect()
                 samples.append((i, rss_mib(), time.perf_counter() - started))
