@@ -311,6 +311,10 @@ class RedisStore(Store):
         return [self.PREFIX + job_id, self.QUEUED, self.RUNNING]
 
     @staticmethod
+    def _from_hash(raw: dict) -> dict:
+        return _decode({k.decode(): v for k, v in raw.items()})
+
+    @staticmethod
     def _pairs(changes: dict) -> list:
         return [x for k, v in _encode(changes).items()
                 for x in (k, "" if v is None else repr(v) if isinstance(v, float) else v)]  # '' deletes the field
@@ -318,7 +322,7 @@ class RedisStore(Store):
     def get(self, job_id: str, now: float) -> dict | None:
         with self._guard():
             raw = self.redis.hgetall(self.PREFIX + job_id)
-        return _decode({k.decode(): v for k, v in raw.items()}) if raw else None
+        return self._from_hash(raw) if raw else None
 
     def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
         with self._guard():
@@ -354,10 +358,7 @@ class RedisStore(Store):
                 for job_id in ids:
                     pipe.hgetall(self.PREFIX + job_id)
                 raws = pipe.execute()
-            gone = [i for i, raw in zip(ids, raws) if not raw]
-            if gone:  # records that expired: their ids leave the index too
-                self.redis.zrem(self.CREATED, *gone)
-        return [_decode({k.decode(): v for k, v in raw.items()}) for raw in raws if raw]
+        return [self._from_hash(raw) for raw in raws if raw]  # an expired record's id stays until the next purge
 
     def queued(self) -> int:
         with self._guard():
