@@ -1,4 +1,4 @@
-"""Command line: ``owrt scene compile``, ``owrt radiomap``, ``owrt serve`` and ``owrt worker``."""
+"""Command line: ``owrt scene compile``, ``owrt radiomap``, ``owrt plan``, ``owrt serve`` and ``owrt worker``."""
 
 from __future__ import annotations
 
@@ -21,36 +21,10 @@ def _parser() -> argparse.ArgumentParser:
     compile_.add_argument("--lon", type=float, required=True, help="longitude of the centre, degrees")
     compile_.add_argument("--radius", type=float, required=True, help="half the side of the square, metres")
     compile_.add_argument("--output", required=True, help="cache root: the scene directory is made inside it")
-    compile_.add_argument("--buildings", nargs="+", default=[DEFAULTS["buildings"]],
-                          help="'auto', 'none', or OSM (.osm.pbf/.osm/.json) / Overture (.parquet) files")
-    compile_.add_argument("--surfaces", nargs="+", default=[DEFAULTS["surfaces"]],
-                          help="'auto' (the OSM building files), 'none', or OSM / Overture files")
-    compile_.add_argument("--terrain", default=DEFAULTS["terrain"], help=" | ".join(TERRAIN_MODES))
-    compile_.add_argument("--terrain-source", nargs="+", default=[DEFAULTS["terrain_source"]],
-                          help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
-                               "(z_x_y.png files or a directory), or a PMTiles archive of them")
-    compile_.add_argument("--terrain-resolution", type=float, default=DEFAULTS["terrain_resolution_m"],
-                          help="terrain grid spacing, metres")
-    compile_.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULTS["terrain_tolerance_m"],
-                          help="largest vertical error of the ground against the grid, metres, or 'full' for "
-                               f"the full grid (default {DEFAULTS['terrain_tolerance_m']:g})")
-    compile_.add_argument("--material-profile", default=DEFAULTS["material_profile"], help=" | ".join(MATERIAL_PROFILES))
-    compile_.add_argument("--storey-height", type=float, default=DEFAULTS["storey_height_m"], help="metres per level")
+    _scene_arguments(compile_)
     compile_.add_argument("--max-radius", type=float, default=None, help="largest radius accepted, metres")
     compile_.add_argument("--quiet", action="store_true", help="print only the scene directory")
-    network = compile_.add_argument_group("network sources (for 'auto')")
-    defaults = NetworkSources()
-    network.add_argument("--overture-root", default=defaults.overture_root,
-                         help="Overture release bucket (s3://...) or a local mirror in its release/<R>/theme=/type= layout")
-    network.add_argument("--overture-release", default=None, help="pin an Overture release (default: newest in the STAC catalogue)")
-    network.add_argument("--overture-stac-url", default=defaults.overture_stac_url)
-    network.add_argument("--overpass-url", default=defaults.overpass_url, help="Overpass API interpreter URL (fallback for buildings)")
-    network.add_argument("--terrain-tiles-url", default=defaults.terrain_tiles_url, help="terrarium PNG URL template with {z} {x} {y}")
-    network.add_argument("--terrain-tiles-max-zoom", type=int, default=defaults.terrain_tiles_max_zoom)
-    network.add_argument("--terrain-source-resolution", type=float, default=defaults.terrain_source_resolution_m,
-                         help="resolution of the data behind the tiles, metres: no finer zoom is fetched")
-    network.add_argument("--http-cache", default=None, help="raw-response cache directory (default <output>/.http)")
-    network.add_argument("--offline", action="store_true", help="use only cached responses; name what is missing")
+    _network_arguments(compile_)
 
     for name, text in (("serve", "run the HTTP service and one worker"), ("worker", "run one more worker")):
         sub = commands.add_parser(name, help=text)
@@ -98,7 +72,71 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--output", required=True, help="the GeoTIFF to write")
     radio.add_argument("--png", default=None, help="also write a PNG map here")
     radio.add_argument("--stats", default=None, help="also write statistics JSON here")
+
+    plan = commands.add_parser("plan", help="a network plan: best server, RSS and SINR over many sites' radio maps")
+    plan.add_argument("sites", help="the sites: a GeoJSON of Points or a CSV, one row per sector (see README)")
+    plan.add_argument("--output", required=True, help="directory for plan.tif, plan.json, the PNGs and sites/")
+    plan.add_argument("--cache", default=None, help="scene cache root (default <output>/scenes)")
+    plan.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz")
+    plan.add_argument("--bandwidth", type=float, default=20e6, help="carrier bandwidth, Hz (thermal noise)")
+    plan.add_argument("--noise-figure", type=float, default=7.0, help="receiver noise figure, dB")
+    plan.add_argument("--site-radius", type=float, default=500.0,
+                      help="each site's scene is the square of this half side around it; beyond it the site adds nothing")
+    plan.add_argument("--area-lat", type=float, default=None, help="centre of the plan area (default: around the sites)")
+    plan.add_argument("--area-lon", type=float, default=None)
+    plan.add_argument("--area-radius", type=float, default=None, help="half the side of the plan area, metres")
+    plan.add_argument("--bbox", type=float, nargs=4, default=None, metavar=("WEST", "SOUTH", "EAST", "NORTH"),
+                      help="the plan area as the square around this box, degrees")
+    plan.add_argument("--min-rss", type=float, default=-100.0, help="coverage threshold on the best server's RSS, dBm")
+    plan.add_argument("--min-sinr", type=float, default=0.0, help="coverage threshold on the SINR, dB")
+    plan.add_argument("--cell-size", type=float, default=10.0, help="cell size of the site maps and the plan grid, m")
+    plan.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
+    plan.add_argument("--pattern", default="tr38901", help="iso | dipole | hw_dipole | tr38901: every sector's antenna")
+    plan.add_argument("--polarization", default="V", help="V | H | VH | cross")
+    plan.add_argument("--samples", type=float, default=1e6, help="rays per sector")
+    plan.add_argument("--max-depth", type=int, default=3, help="interactions per path")
+    plan.add_argument("--lattices", type=int, default=4, help="ray lattices the rays are split over")
+    plan.add_argument("--seed", type=int, default=42)
+    plan.add_argument("--no-diffraction", action="store_true", help="leave out first-order diffraction")
+    plan.add_argument("--device", default="auto", help="auto | cuda | cpu")
+    _scene_arguments(plan)
+    _network_arguments(plan)
     return parser
+
+
+def _scene_arguments(parser: argparse.ArgumentParser) -> None:
+    """The scene options of ``scene compile`` (and of each site's scene in ``plan``)."""
+    parser.add_argument("--buildings", nargs="+", default=[DEFAULTS["buildings"]],
+                          help="'auto', 'none', or OSM (.osm.pbf/.osm/.json) / Overture (.parquet) files")
+    parser.add_argument("--surfaces", nargs="+", default=[DEFAULTS["surfaces"]],
+                          help="'auto' (the OSM building files), 'none', or OSM / Overture files")
+    parser.add_argument("--terrain", default=DEFAULTS["terrain"], help=" | ".join(TERRAIN_MODES))
+    parser.add_argument("--terrain-source", nargs="+", default=[DEFAULTS["terrain_source"]],
+                          help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
+                               "(z_x_y.png files or a directory), or a PMTiles archive of them")
+    parser.add_argument("--terrain-resolution", type=float, default=DEFAULTS["terrain_resolution_m"],
+                          help="terrain grid spacing, metres")
+    parser.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULTS["terrain_tolerance_m"],
+                          help="largest vertical error of the ground against the grid, metres, or 'full' for "
+                               f"the full grid (default {DEFAULTS['terrain_tolerance_m']:g})")
+    parser.add_argument("--material-profile", default=DEFAULTS["material_profile"], help=" | ".join(MATERIAL_PROFILES))
+    parser.add_argument("--storey-height", type=float, default=DEFAULTS["storey_height_m"], help="metres per level")
+
+
+def _network_arguments(parser: argparse.ArgumentParser) -> None:
+    network = parser.add_argument_group("network sources (for 'auto')")
+    defaults = NetworkSources()
+    network.add_argument("--overture-root", default=defaults.overture_root,
+                         help="Overture release bucket (s3://...) or a local mirror in its release/<R>/theme=/type= layout")
+    network.add_argument("--overture-release", default=None, help="pin an Overture release (default: newest in the STAC catalogue)")
+    network.add_argument("--overture-stac-url", default=defaults.overture_stac_url)
+    network.add_argument("--overpass-url", default=defaults.overpass_url, help="Overpass API interpreter URL (fallback for buildings)")
+    network.add_argument("--terrain-tiles-url", default=defaults.terrain_tiles_url, help="terrarium PNG URL template with {z} {x} {y}")
+    network.add_argument("--terrain-tiles-max-zoom", type=int, default=defaults.terrain_tiles_max_zoom)
+    network.add_argument("--terrain-source-resolution", type=float, default=defaults.terrain_source_resolution_m,
+                         help="resolution of the data behind the tiles, metres: no finer zoom is fetched")
+    network.add_argument("--http-cache", default=None, help="raw-response cache directory (default <output>/.http)")
+    network.add_argument("--offline", action="store_true", help="use only cached responses; name what is missing")
 
 
 def _tolerance(value: str) -> float | None:
@@ -109,31 +147,36 @@ def _layer(values: list[str]):
     return values[0] if len(values) == 1 and values[0] in ("auto", "none") else tuple(values)
 
 
+def _scene_options(args) -> dict:
+    """The keyword arguments of :func:`owrt.spec.make_spec` that the scene options give."""
+    return {"buildings": _layer(args.buildings), "surfaces": _layer(args.surfaces), "terrain": args.terrain,
+            "terrain_source": _layer(args.terrain_source), "material_profile": args.material_profile,
+            "terrain_resolution_m": args.terrain_resolution, "terrain_tolerance_m": args.terrain_tolerance,
+            "storey_height_m": args.storey_height}
+
+
+def _network(args) -> NetworkSources:
+    return NetworkSources(
+        overture_root=args.overture_root, overture_release=args.overture_release,
+        overture_stac_url=args.overture_stac_url, overpass_url=args.overpass_url,
+        terrain_tiles_url=args.terrain_tiles_url, terrain_tiles_max_zoom=args.terrain_tiles_max_zoom,
+        terrain_source_resolution_m=args.terrain_source_resolution, http_cache_dir=args.http_cache, offline=args.offline,
+    )
+
+
 def _compile(args) -> int:
     from owrt.compile import compile_scene
     from owrt.spec import DEFAULT_MAX_RADIUS_M, make_spec
 
-    spec = make_spec(
-        args.lat, args.lon, args.radius,
-        buildings=_layer(args.buildings), surfaces=_layer(args.surfaces), terrain=args.terrain,
-        terrain_source=_layer(args.terrain_source), material_profile=args.material_profile,
-        terrain_resolution_m=args.terrain_resolution, terrain_tolerance_m=args.terrain_tolerance,
-        storey_height_m=args.storey_height,
-        max_radius_m=args.max_radius or DEFAULT_MAX_RADIUS_M,
-    )
+    spec = make_spec(args.lat, args.lon, args.radius, **_scene_options(args),
+                     max_radius_m=args.max_radius or DEFAULT_MAX_RADIUS_M)
     started = time.perf_counter()
 
     def progress(stage: str, message: str) -> None:
         if not args.quiet:
             print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
 
-    network = NetworkSources(
-        overture_root=args.overture_root, overture_release=args.overture_release,
-        overture_stac_url=args.overture_stac_url, overpass_url=args.overpass_url,
-        terrain_tiles_url=args.terrain_tiles_url, terrain_tiles_max_zoom=args.terrain_tiles_max_zoom,
-        terrain_source_resolution_m=args.terrain_source_resolution, http_cache_dir=args.http_cache, offline=args.offline,
-    )
-    result = compile_scene(spec, cache_dir=args.output, progress=progress, network=network)
+    result = compile_scene(spec, cache_dir=args.output, progress=progress, network=_network(args))
     if result.cached and not args.quiet:
         print("scene found in the cache", file=sys.stderr)
     print(result.path)
@@ -179,6 +222,43 @@ def _radiomap(args) -> int:
     strongest = stats["bands"]["strongest"]
     step(f"covered {strongest['covered_fraction']:.1%}" + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else ""))
     print(args.output)
+    return 0
+
+
+def _plan(args) -> int:
+    from pathlib import Path
+
+    from owrt import plan, rt
+
+    if not float(args.samples).is_integer():
+        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
+    area = None
+    if any(v is not None for v in (args.area_lat, args.area_lon, args.area_radius)):
+        area = {"latitude": args.area_lat, "longitude": args.area_lon, "radius_m": args.area_radius}
+    network_plan = plan.make_plan(
+        plan.read_sites(args.sites), frequency_hz=args.frequency, area=area, bbox=args.bbox,
+        site_radius_m=args.site_radius, bandwidth_hz=args.bandwidth, noise_figure_db=args.noise_figure,
+        min_rss_dbm=args.min_rss, min_sinr_db=args.min_sinr, cell_size_m=args.cell_size, rx_height_m=args.rx_height,
+        pattern=args.pattern, polarization=args.polarization, samples_per_tx=int(args.samples),
+        max_depth=args.max_depth, diffraction=not args.no_diffraction, lattices=args.lattices, seed=args.seed,
+    )
+    started = time.perf_counter()
+
+    def progress(stage: str, message: str) -> None:
+        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+
+    if network_plan.skipped:
+        progress("plan", f"left out {len(network_plan.skipped)} site(s) whose square misses the area: "
+                         f"{', '.join(network_plan.skipped)}")
+    progress("plan", f"{len(network_plan.sites)} sites, area +-{network_plan.radius_m:.0f} m around "
+                     f"{network_plan.latitude:.5f}, {network_plan.longitude:.5f}, noise {network_plan.noise_dbm:.1f} dBm")
+    rt.select_device(args.device)
+    output = Path(args.output)
+    summary = plan.run(network_plan, _scene_options(args), output, cache_dir=args.cache or output / "scenes",
+                       network=_network(args), progress=progress)
+    progress("plan", f"covered {summary['covered_fraction']:.1%} of the cells outside buildings"
+                     + (f", median SINR {summary['sinr_db']['p50']:.1f} dB" if summary["sinr_db"] else ""))
+    print(output / "plan.tif")
     return 0
 
 
@@ -254,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in ("serve", "worker"):
             return _service(args)
-        return _compile(args) if args.command == "scene" else _radiomap(args)
+        return {"scene": _compile, "radiomap": _radiomap, "plan": _plan}[args.command](args)
     except OwrtError as exc:
         code, _, label = outcome(exc)
         print(f"owrt: {label}: {exc}", file=sys.stderr)

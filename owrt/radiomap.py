@@ -9,6 +9,8 @@ value has its sigma (dB).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.metadata
 import json
 from pathlib import Path
 
@@ -25,6 +27,7 @@ UNITS = {"path_gain": "dB", "rss": "dBm", "sinr": "dB"}
 MAX_PIXELS_PER_CELL = 16  # reprojected: about 4 pixels a cell at any rotation; more means a torn or distorted square
 REPROJECT_ROWS = 256
 PERCENTILES = (5, 25, 50, 75, 95)
+RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
 
 
 @dataclasses.dataclass
@@ -54,6 +57,12 @@ class Raster:
         west = grid.origin_m
         east = grid.origin_m + grid.cells * grid.spacing_m
         return west, west, east, east
+
+
+@functools.cache
+def software_versions() -> dict:
+    """owrt's and the ray tracer's versions: every one of them can change a radio map."""
+    return {"owrt": owrt.__version__, **{name: importlib.metadata.version(name) for name in RADIO_SOFTWARE}}
 
 
 def scene_crs(frame: SceneFrame) -> CRS:
@@ -110,8 +119,6 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
     nearest neighbour with every cell keeping at least one pixel: see :func:`_reproject`).
     """
     import rasterio
-    import rasterio.shutil
-    from rasterio.io import MemoryFile
     from rasterio.transform import from_origin
 
     data = raster(scene, radio_map, metric)
@@ -127,16 +134,26 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
     transform = from_origin(west, north, cell, cell)
     if crs is not None:
         array, transform, source_crs = _reproject(array, data.layout, data.frame, crs)
+    return write_cog(path, array, source_crs, transform, names, units, data.tags)
+
+
+def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: list[str], tags: dict) -> Path:
+    """``array`` (bands x rows north to south x columns) as a float32 Cloud-Optimized GeoTIFF, NaN
+    nodata, each band with its name and unit, ``tags`` as strings; written atomically."""
+    import rasterio
+    import rasterio.shutil
+    from rasterio.io import MemoryFile
+
     profile = {
         "driver": "GTiff", "width": array.shape[2], "height": array.shape[1], "count": array.shape[0],
-        "dtype": "float32", "crs": source_crs, "transform": transform, "nodata": float("nan"),
+        "dtype": "float32", "crs": rasterio.crs.CRS.from_user_input(crs), "transform": transform, "nodata": float("nan"),
     }
 
     def write(target: Path) -> None:
         with MemoryFile() as memory:
             with memory.open(**profile) as dataset:
-                dataset.write(array)
-                dataset.update_tags(**{k: str(v) for k, v in sorted(data.tags.items())})
+                dataset.write(array.astype(np.float32, copy=False))
+                dataset.update_tags(**{k: str(v) for k, v in sorted(tags.items())})
                 for band, (name, unit) in enumerate(zip(names, units), start=1):
                     dataset.set_band_description(band, name)
                     dataset.set_band_unit(band, unit)

@@ -93,7 +93,7 @@ class SceneSpec:
         return f"scene_{coord(self.latitude)}_{coord(self.longitude)}_{self.key}"
 
 
-def _number(field: str, value, low: float, high: float) -> float:
+def number_in(field: str, value, low: float, high: float) -> float:
     try:
         number = float(value)
     except (TypeError, ValueError):
@@ -103,7 +103,7 @@ def _number(field: str, value, low: float, high: float) -> float:
     return number
 
 
-def _choice(field: str, value, allowed: Sequence[str]) -> str:
+def one_of(field: str, value, allowed: Sequence[str]) -> str:
     if value not in allowed:
         raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
     return value
@@ -184,19 +184,19 @@ def make_spec(
     (they carry roads, water and land cover too); with ``terrain="none"`` there is no ground,
     so surfaces are not read and do not enter the key.
     """
-    latitude = _number("latitude", latitude, -90.0, 90.0)
-    longitude = _number("longitude", longitude, -180.0, 180.0)
-    radius_m = _number("radius_m", radius_m, MIN_RADIUS_M, float(max_radius_m))
-    terrain = _choice("terrain", terrain, TERRAIN_MODES)
+    latitude = number_in("latitude", latitude, -90.0, 90.0)
+    longitude = number_in("longitude", longitude, -180.0, 180.0)
+    radius_m = number_in("radius_m", radius_m, MIN_RADIUS_M, float(max_radius_m))
+    terrain = one_of("terrain", terrain, TERRAIN_MODES)
     if terrain_tolerance_m is not None:
-        terrain_tolerance_m = _number("terrain_tolerance_m", terrain_tolerance_m, *TERRAIN_TOLERANCE_RANGE_M)
-    material_profile = _choice("material_profile", material_profile, MATERIAL_PROFILES)
-    storey_height_m = _number("storey_height_m", storey_height_m, *STOREY_HEIGHT_RANGE_M)
+        terrain_tolerance_m = number_in("terrain_tolerance_m", terrain_tolerance_m, *TERRAIN_TOLERANCE_RANGE_M)
+    material_profile = one_of("material_profile", material_profile, MATERIAL_PROFILES)
+    storey_height_m = number_in("storey_height_m", storey_height_m, *STOREY_HEIGHT_RANGE_M)
     side_m = 2.0 * radius_m
     finest_m = max(MIN_TERRAIN_RESOLUTION_M, side_m / math.sqrt(max_terrain_cells))
     if terrain_resolution_m is None:
         terrain_resolution_m = max(1.0, finest_m)
-    terrain_resolution_m = _number(
+    terrain_resolution_m = number_in(
         "terrain_resolution_m", terrain_resolution_m, MIN_TERRAIN_RESOLUTION_M, MAX_TERRAIN_RESOLUTION_M
     )
     if (side_m / terrain_resolution_m) ** 2 > max_terrain_cells:

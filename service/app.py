@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import hmac
-import importlib.metadata
 import json
 import time
 from pathlib import Path
@@ -18,7 +16,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import owrt
-from owrt import measurement
+from owrt import measurement, radiomap
 from owrt.errors import InvalidSpecError, OwrtError, outcome
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
@@ -58,18 +56,10 @@ def short(text: str) -> str:
     return text if len(text) <= MESSAGE_CHARS else text[:MESSAGE_CHARS] + f"... ({len(text):,} characters)"
 
 
-RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
-
-
-@functools.cache
-def radio_software() -> dict:
-    return {"owrt": owrt.__version__, **{name: importlib.metadata.version(name) for name in RADIO_SOFTWARE}}
-
-
 def radio_map_id(request: dict, scene_directory: str) -> str:
     """A radio map's id: its request, its scene's directory (whose key covers the scene's data and
     compiler) and every version that changes the map."""
-    text = json.dumps({"request": request, "scene": scene_directory, "software": radio_software()}, sort_keys=True)
+    text = json.dumps({"request": request, "scene": scene_directory, "software": radiomap.software_versions()}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 

@@ -1,0 +1,135 @@
+"""Plans through owrt: two isotropic sites in free space against Friis (best server on the bisector,
+SINR cell by cell), and ``owrt plan`` on real Monaco data cross-checked against its own site maps."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import rasterio
+from pyproj import CRS, Transformer
+
+from owrt import plan
+from owrt.frame import SceneFrame
+from tests.conftest import DATA, ROOT, data_file
+from tests.integration.test_analytic import C, cell_mean_db
+
+FREQUENCY_HZ = 3.5e9
+TX_HEIGHT_M, RX_HEIGHT_M, CELL_M = 10.0, 1.5, 5.0
+POWER_DBM = -25.0  # the far site and the noise (-101 dBm over 20 MHz, NF 7 dB) both count: RSS -100 to -60 dBm
+CENTRE = (43.736, 7.419)
+FREE_SPACE = {"buildings": "none", "surfaces": "none", "terrain": "none", "terrain_resolution_m": CELL_M}
+
+
+def read(path):
+    with rasterio.open(path) as dataset:
+        return dataset.read()[:, ::-1], list(dataset.descriptions), dataset.tags(), dataset  # rows south to north
+
+
+@pytest.fixture(scope="module")
+def free_space_plan(tmp_path_factory):
+    frame = SceneFrame(*CENTRE, 0.0, 100.0)
+    sites = []
+    for name, east in (("A", -50.0), ("B", 50.0)):
+        lon, lat, _ = frame.to_geographic(east, 0.0)
+        sites.append({"name": name, "latitude": float(lat), "longitude": float(lon), "height_agl": TX_HEIGHT_M,
+                      "sectors": [{"power_dbm": POWER_DBM}]})
+    # each site's square (+-160 m) holds the whole area (+-100 m), so both sites reach every cell
+    made = plan.make_plan(sites, frequency_hz=FREQUENCY_HZ, area={"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 100.0},
+                          site_radius_m=160.0, cell_size_m=CELL_M, rx_height_m=RX_HEIGHT_M, pattern="iso",
+                          samples_per_tx=4 * 10**6, max_depth=0, diffraction=False, lattices=1, seed=1)
+    output = tmp_path_factory.mktemp("plan")
+    summary = plan.run(made, FREE_SPACE, output, cache_dir=output / "scenes")
+    return made, output, summary
+
+
+def test_two_equal_sites_in_free_space_meet_on_the_bisector_and_give_the_analytic_sinr(free_space_plan):
+    made, output, summary = free_space_plan
+    bands, names, tags, _ = read(output / "plan.tif")
+    assert names == ["rss", "server", "sinr", "covered"]
+    rss, server, sinr, covered = bands
+    east, north = (a.reshape(rss.shape) for a in made.grid().cell_centres())
+    assert np.isfinite(rss).all() and np.isfinite(server).all()
+
+    def friis(site_east):
+        return cell_mean_db(lambda e, n: (C / FREQUENCY_HZ / (4 * np.pi)) ** 2
+                            / ((e - site_east) ** 2 + n**2 + (TX_HEIGHT_M - RX_HEIGHT_M) ** 2), east, north, CELL_M) + POWER_DBM
+
+    a, b = friis(-50.0), friis(50.0)
+    # best server: A west of the bisector (east = 0), B east of it; only the cells along it (their centres
+    # 2.5 m from it) may go either way with the lattice noise
+    far = np.abs(east) > CELL_M
+    assert (server[far] == np.where(east[far] < 0, 0, 1)).all()
+    assert ((server == 0) == (east < 0)).mean() > 0.99
+    noise_mw = 10 ** (made.noise_dbm / 10)
+    assert made.noise_dbm == pytest.approx(-173.98 + 73.01 + 7.0, abs=0.01)
+    near, other = np.maximum(a, b), np.minimum(a, b)
+    oracle = 10 * np.log10(10 ** (near / 10) / (10 ** (other / 10) + noise_mw))
+    error = np.abs(sinr - oracle)
+    # measured: median 0.013 dB, p95 0.10, max 0.26 over the 1,600 cells (the lattice noise of two maps;
+    # 2 cells on the bisector went to the other site, whose SINR is the same there within that noise)
+    assert np.median(error) < 0.2 and np.percentile(error, 95) < 0.3, (np.median(error), np.percentile(error, 95), error.max())
+    assert np.median(np.abs(rss - near)) < 0.05
+    assert json.loads(tags["sectors"])[1]["name"] == "B-1"
+    # the summary says what the rasters say
+    assert summary["cells"] == rss.size and summary["cells_beyond_every_site"] == 0
+    assert summary["covered_fraction"] == pytest.approx(float((covered == 1).mean()))
+    served = {s["name"]: s["served_km2"] for s in summary["sectors"]}
+    assert served["A-1"] + served["B-1"] == pytest.approx(rss.size * CELL_M**2 / 1e6)
+    assert summary["sinr_db"]["p50"] == pytest.approx(float(np.percentile(sinr, 50)), abs=1e-3)
+    assert (output / "best_server.png").stat().st_size > 10_000 and (output / "sinr.png").stat().st_size > 10_000
+
+
+MONACO_SITES = """site,latitude,longitude,height_agl,azimuth_deg,downtilt_deg,power_dbm
+harbour,43.7355,7.4215,25,0,4,40
+harbour,43.7355,7.4215,25,120,4,40
+harbour,43.7355,7.4215,25,240,4,40
+palace,43.7310,7.4205,15,30,6,40
+palace,43.7310,7.4205,15,150,6,40
+palace,43.7310,7.4205,15,270,6,40
+nice,43.7000,7.2700,30,0,0,40
+"""
+
+
+def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
+    sites = tmp_path / "sites.csv"
+    sites.write_text(MONACO_SITES)
+    command = [sys.executable, "-m", "owrt.cli", "plan", str(sites), "--output", str(tmp_path / "out"),
+               "--frequency", "3.5e9", "--site-radius", "150", "--cell-size", "5", "--samples", "2e5",
+               "--max-depth", "1", "--no-diffraction", "--lattices", "1", "--area-lat", "43.7335", "--area-lon", "7.4210",
+               "--area-radius", "300", "--buildings", str(data_file("monaco/monaco-latest.osm.pbf")),
+               "--terrain-source", str(DATA / "monaco/N43E007.hgt.zip"), "--terrain-resolution", "5", "--device", "cpu"]
+    first = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert first.returncode == 0, first.stderr
+    assert "left out 1 site(s) whose square misses the area: nice" in first.stderr
+    assert "site 2/2 palace" in first.stderr and "solve" in first.stderr
+    bands, _, tags, dataset = read(tmp_path / "out" / "plan.tif")
+    rss, server, sinr, covered = bands
+    sectors = json.loads(tags["sectors"])
+    assert [s["name"] for s in sectors] == ["harbour-1", "harbour-2", "harbour-3", "palace-1", "palace-2", "palace-3"]
+    # a sample of plan cells, placed by pyproj from the plan file's own CRS, against the site maps read
+    # at the same longitude and latitude: the best server, its RSS and the SINR from the tags' noise
+    to_lonlat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True)
+    rows, columns = np.nonzero(np.isfinite(rss))
+    pick = np.random.default_rng(3).choice(len(rows), 300, replace=False)
+    n = rss.shape[0]
+    x = dataset.transform.c + (columns[pick] + 0.5) * dataset.transform.a
+    y = dataset.transform.f - (n - 1 - rows[pick] + 0.5) * dataset.transform.a
+    lon, lat = to_lonlat.transform(x, y)
+    site_maps = sorted((tmp_path / "out" / "sites").glob("*/map.tif"))
+    assert [p.parent.name.split("-")[0] for p in site_maps] == ["harbour", "palace"]
+    heard = np.zeros((6, len(pick)))
+    for k, path in enumerate(site_maps):
+        with rasterio.open(path) as site:
+            sx, sy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(site.crs.to_wkt()), always_xy=True).transform(lon, lat)
+            inside = (np.abs(sx) < 150) & (np.abs(sy) < 150)
+            values = np.array(list(site.sample(zip(sx, sy), indexes=[1, 2, 3]))).T
+            heard[3 * k:3 * k + 3] = np.where(inside & np.isfinite(values), 10 ** (values / 10), 0.0)
+    assert (server[rows[pick], columns[pick]] == heard.argmax(axis=0)).all()
+    assert np.allclose(rss[rows[pick], columns[pick]], 10 * np.log10(heard.max(axis=0)), atol=1e-3)
+    interference = heard.sum(axis=0) - heard.max(axis=0) + 10 ** (float(tags["noise_dbm"]) / 10)
+    assert np.allclose(sinr[rows[pick], columns[pick]], 10 * np.log10(heard.max(axis=0) / interference), atol=1e-3)
+    # a rerun finds every site's map and solves nothing
+    second = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert second.returncode == 0 and "solve" not in second.stderr, second.stderr
