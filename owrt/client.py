@@ -48,6 +48,15 @@ class Client:
         """POST /radiomaps: the job."""
         return self._checked(self.http.post("/radiomaps", json=request))
 
+    def submit_plan(self, **request) -> dict:
+        """POST /plans: the plan job with its site jobs; ``sites`` may be a GeoJSON or CSV path
+        (:func:`owrt.plan.read_sites`)."""
+        if isinstance(request.get("sites"), (str, Path)):
+            from owrt.plan import read_sites
+
+            request["sites"] = read_sites(request["sites"])
+        return self._checked(self.http.post("/plans", json=request))
+
     def job(self, kind: str, job_id: str) -> dict:
         return self._checked(self.http.get(f"/{kind}s/{job_id}"))
 
@@ -70,6 +79,10 @@ class Client:
     def radiomap(self, timeout_s: float = 600.0, **request) -> dict:
         """Submit a radio map and wait for it."""
         return self.wait(self.submit_radiomap(**request), timeout_s)
+
+    def plan(self, timeout_s: float = 3600.0, **request) -> dict:
+        """Submit a plan and wait for it (its sites run on every worker of the queue)."""
+        return self.wait(self.submit_plan(**request), timeout_s)
 
     def download(self, link: str, path: str | Path) -> Path:
         """Stream an artifact link (from ``job["links"]``) to ``path``."""

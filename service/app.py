@@ -22,8 +22,8 @@ from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
 from owrt.materials import check_frequency_ranges
 from service import maps
-from service.requests import scene_spec
-from service.schemas import ErrorBody, Health, Job, RadioMapRequest, SceneRequest
+from service.requests import make_plan, scene_spec, site_jobs
+from service.schemas import ErrorBody, Health, Job, PlanJob, PlanRequest, RadioMapRequest, SceneRequest
 from service.settings import Settings
 from service.store import StoreUnavailable, open_store
 
@@ -119,13 +119,18 @@ def create_app(settings: Settings) -> FastAPI:
         if store.queued() >= settings.max_queue:
             raise ApiError(503, "queue_full", f"{settings.max_queue} jobs are waiting", {"Retry-After": str(settings.retry_after_s)})
 
+    links_of = {
+        "scene": lambda base: {"zip": f"{base}.zip", "provenance": f"{base}/provenance.json", "map": f"{base}/map.json"},
+        "radiomap": lambda base: {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json",
+                                  "map": f"{base}/map.json"},
+        "site": lambda base: {"geotiff": f"{base}.tif", "statistics": f"{base}.json"},
+        "plan": lambda base: {"geotiff": f"{base}.tif", "png": f"{base}.png", "sinr_png": f"{base}/sinr.png",
+                              "summary": f"{base}.json"},
+    }
+
     def job_view(state: dict, base: str) -> dict:
         """The Job body of a state (built as a plain dict: the status path is the hot one)."""
-        links = {}
-        if state["status"] == "succeeded":
-            links = ({"zip": f"{base}.zip", "provenance": f"{base}/provenance.json", "map": f"{base}/map.json"}
-                     if state["kind"] == "scene" else
-                     {"geotiff": f"{base}.tif", "png": f"{base}.png", "statistics": f"{base}.json", "map": f"{base}/map.json"})
+        links = links_of[state["kind"]](base) if state["status"] == "succeeded" else {}
         return {"id": state["id"], "kind": state["kind"], "status": state["status"], "stage": state.get("stage"),
                 "progress": state.get("progress"), "attempt": state["attempt"], "error": state.get("error"), "links": links}
 
@@ -216,8 +221,8 @@ def create_app(settings: Settings) -> FastAPI:
         job_id = radio_map_id(request, Path(scene["result"]["path"]).name)
         return submitted("radiomap", job_id, {**request, "scene_path": scene["result"]["path"]}, f"/radiomaps/{job_id}")
 
-    def radiomap_file(job_id: str, name: str, media_type: str) -> Response:
-        state = find(job_id, "radiomap")
+    def job_file(kind: str, job_id: str, name: str, media_type: str) -> Response:
+        state = find(job_id, kind)
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / name, media_type)
 
     file_errors = errors(404, 409, 422)
@@ -225,22 +230,110 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/radiomaps/{job_id}.tif", operation_id="get_radiomap_geotiff",
              responses={200: {"content": {"image/tiff": {}}}, **file_errors}, dependencies=guarded)
     async def radiomap_tif(job_id: str = ID):
-        return radiomap_file(job_id, "map.tif", "image/tiff")
+        return job_file("radiomap", job_id, "map.tif", "image/tiff")
 
     @app.get("/radiomaps/{job_id}.png", operation_id="get_radiomap_png",
              responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
     async def radiomap_png(job_id: str = ID):
-        return radiomap_file(job_id, "map.png", "image/png")
+        return job_file("radiomap", job_id, "map.png", "image/png")
 
     @app.get("/radiomaps/{job_id}.json", operation_id="get_radiomap_statistics",
              responses={200: {"content": {"application/json": {}}}, **file_errors}, dependencies=guarded)
     async def radiomap_json(job_id: str = ID):
-        return radiomap_file(job_id, "stats.json", "application/json")
+        return job_file("radiomap", job_id, "stats.json", "application/json")
 
     @app.get("/radiomaps/{job_id}", response_model=Job, operation_id="get_radiomap",
              responses=errors(404, 422), dependencies=guarded)
     async def radiomap_status(job_id: str = ID):
         return JSONResponse(job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}"))
+
+    @app.post("/plans", status_code=202, response_model=PlanJob, operation_id="submit_plan",
+              summary="A network plan: a job per site (scene and sector maps, on any worker), then one that combines them",
+              responses={200: {"model": PlanJob, "description": "the plan is already done"}, **responses},
+              dependencies=guarded)
+    def submit_plan(body: PlanRequest):
+        request = body.model_dump()
+        plan = make_plan(settings, request)
+        cells = Grid.covering(plan.site_radius_m, plan.radio.cell_size_m).cells ** 2
+        for field, value, limit, what in (("cell_size_m", cells, settings.max_cells, "cells per site"),
+                                          ("samples_per_tx", plan.radio.samples_per_tx, settings.max_samples_per_tx,
+                                           "samples per sector")):
+            if value > limit:
+                raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
+        sites = site_jobs(settings, plan, request["scene"])
+        text = json.dumps({"sites": [s["id"] for s in sites], "plan": plan.arguments(), "scene": request["scene"]},
+                          sort_keys=True)
+        plan_id = hashlib.sha256(text.encode()).hexdigest()[:20]
+        base = f"/plans/{plan_id}"
+        state = store.get(plan_id, time.time())
+        if state is None:
+            now = time.time()
+            new = [s for s in sites if store.get(s["id"], now) is None]
+            if store.queued() + len(new) + 1 > settings.max_queue:
+                raise ApiError(503, "queue_full", f"{len(new) + 1} more jobs would exceed the {settings.max_queue} that may "
+                                                  "wait", {"Retry-After": str(settings.retry_after_s)})
+            for site in sites:
+                store.create(site["id"], "site", site["request"], now)
+            request = {"plan": plan.arguments(), "scene": request["scene"], "skipped": list(plan.skipped),
+                       "site_jobs": [{"name": s["name"], "id": s["id"]} for s in sites]}
+            state, _ = store.create(plan_id, "plan", request, time.time())
+        return JSONResponse(plan_view(state), status_code=200 if state["status"] == "succeeded" else 202,
+                            headers={"Location": base})
+
+    def plan_view(state: dict) -> dict:
+        """A plan's Job body with each site job's."""
+        now, sites = time.time(), []
+        for site in state["request"]["site_jobs"]:
+            site_state = store.get(site["id"], now)
+            view = (job_view(site_state, f"/sites/{site['id']}") if site_state else
+                    {"id": site["id"], "kind": "site", "status": "failed", "attempt": 0, "links": {},
+                     "error": {"code": "expired", "detail": "the site's record expired; retry the plan"}})
+            sites.append({"name": site["name"], **view})
+        return {**job_view(state, f"/plans/{state['id']}"), "sites": sites, "skipped_sites": state["request"]["skipped"]}
+
+    for kind, suffix, name, media_type, what in (  # before /plans/{job_id}: a route's path matches before its id is checked
+        ("plan", ".tif", "plan.tif", "image/tiff", "bands rss (dBm), server (sector index), sinr (dB), covered"),
+        ("plan", ".png", "best_server.png", "image/png", "a picture of the best server"),
+        ("plan", "/sinr.png", "sinr.png", "image/png", "a picture of the SINR"),
+        ("plan", ".json", "plan.json", "application/json", "coverage, RSS and SINR percentiles, each sector's area"),
+        ("site", ".tif", "map.tif", "image/tiff", "the site's RSS map, a band per sector (dBm)"),
+        ("site", ".json", "stats.json", "application/json", "the site map's statistics"),
+    ):
+        def route(job_id: str = ID, kind=kind, name=name, media_type=media_type):
+            return job_file(kind, job_id, name, media_type)
+
+        operation = f"get_{kind}_{name.replace('.', '_')}"
+        app.get(f"/{kind}s/{{job_id}}{suffix}", operation_id=operation, summary=what,
+                responses={200: {"content": {media_type: {}}}, **file_errors}, dependencies=guarded)(route)
+
+    @app.get("/plans/{job_id}", response_model=PlanJob, operation_id="get_plan",
+             responses=errors(404, 422), dependencies=guarded)
+    def plan_status(job_id: str = ID):
+        return JSONResponse(plan_view(find(job_id, "plan")))
+
+    @app.get("/sites/{job_id}", response_model=Job, operation_id="get_site",
+             responses=errors(404, 422), dependencies=guarded)
+    async def site_status(job_id: str = ID):
+        return JSONResponse(job_view(find(job_id, "site"), f"/sites/{job_id}"))
+
+    @app.post("/plans/{job_id}/retry", status_code=202, response_model=PlanJob, operation_id="retry_plan",
+              summary="Queue a failed plan again: its failed (or expired) sites run again, the others are kept",
+              responses=errors(404, 409, 422), dependencies=guarded)
+    def retry_plan(job_id: str = ID):
+        state = find(job_id, "plan")
+        if state["status"] != "failed":
+            raise ApiError(409, "not_failed", f"the plan is {state['status']}: only a failed plan can be retried")
+        request, now = state["request"], time.time()
+        plan = make_plan(settings, {**request["plan"], "scene": request["scene"]})
+        for site in site_jobs(settings, plan, request["scene"]):
+            site_state = store.get(site["id"], now)
+            if site_state is None:
+                store.create(site["id"], "site", site["request"], now)
+            elif site_state["status"] == "failed":
+                store.retry(site["id"], now)
+        if not store.retry(job_id, now):
+            raise ApiError(409, "not_failed", "the plan changed meanwhile")
+        return JSONResponse(plan_view(find(job_id, "plan")), status_code=202, headers={"Location": f"/plans/{job_id}"})
 
     @app.get("/scenes/{job_id}/buildings.geojson", operation_id="get_scene_buildings",
              responses={200: {"content": {"application/geo+json": {}}}, **file_errors}, dependencies=guarded)
@@ -318,8 +411,8 @@ def create_app(settings: Settings) -> FastAPI:
             request = state["request"] or {}
             view["created"] = state["created"]
             view["scene_id"] = request.get("scene_id")
-            view["place"] = ({k: request[k] for k in ("latitude", "longitude", "radius_m")}
-                             if state["kind"] == "scene" else None)
+            place = request.get("scene", request) if state["kind"] in ("scene", "site") else {}
+            view["place"] = {k: place[k] for k in ("latitude", "longitude", "radius_m")} if place else None
             listed.append(view)
         return {"jobs": listed}
 
@@ -352,6 +445,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     retry_route("scene")
     retry_route("radiomap")
+    retry_route("site")
 
     @app.get("/healthz", response_model=Health, operation_id="healthz")
     def healthz():

@@ -44,3 +44,31 @@ def scene_spec(settings: Settings, request: dict):
         if name in options:
             options[name] = resolve_sources(settings, name, options[name])
     return make_spec(**options, max_radius_m=settings.max_radius_m)
+
+
+def make_plan(settings: Settings, request: dict):
+    """The :class:`owrt.plan.Plan` of a plan request (without its scene options), in this service's limits."""
+    from owrt.errors import InvalidSpecError
+    from owrt.plan import make_plan as plan_of
+
+    arguments = {k: v for k, v in request.items() if k != "scene"}
+    if len(arguments["sites"]) > settings.max_plan_sites:
+        raise InvalidSpecError("sites", f"{len(arguments['sites']):,} sites exceed this service's limit of "
+                                        f"{settings.max_plan_sites:,}")
+    return plan_of(**arguments, max_area_radius_m=settings.max_plan_radius_m, max_site_radius_m=settings.max_radius_m)
+
+
+def site_jobs(settings: Settings, plan, scene_options: dict) -> list[dict]:
+    """A job per site of ``plan``: its name, id (:func:`owrt.plan.site_key`) and request (the site's
+    scene request, the site and the radio settings)."""
+    import dataclasses
+
+    from owrt.plan import site_key
+
+    jobs = []
+    for site in plan.sites:
+        scene = {"latitude": site.latitude, "longitude": site.longitude, "radius_m": plan.site_radius_m, **scene_options}
+        spec = scene_spec(settings, scene)
+        request = {"scene": scene, "site": dataclasses.asdict(site), "radio": dataclasses.asdict(plan.radio)}
+        jobs.append({"name": site.name, "id": site_key(spec.directory_name, site, plan.radio), "request": request})
+    return jobs

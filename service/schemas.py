@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
+from owrt.plan import MAX_SECTORS
 from owrt.spec import (ANTENNA_PATTERNS, DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M,
                        MIN_TERRAIN_RESOLUTION_M, POLARIZATIONS, STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
 
@@ -17,16 +18,13 @@ Sources = Source | Annotated[list[Source], Field(min_length=1, max_length=16)]
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
 
 
-class SceneRequest(BaseModel):
-    """A place and the scene options of :func:`owrt.spec.make_spec`.
+class SceneOptions(BaseModel):
+    """The scene options of :func:`owrt.spec.make_spec`.
 
     Local source files are named relative to the service's source directory.
     """
 
     model_config = REQUEST
-    latitude: float = Field(ge=-90, le=90)
-    longitude: float = Field(ge=-180, le=180)
-    radius_m: float = Field(ge=MIN_RADIUS_M)
     buildings: Sources = DEFAULTS["buildings"]
     surfaces: Sources = DEFAULTS["surfaces"]
     terrain: Literal[TERRAIN_MODES] = DEFAULTS["terrain"]
@@ -40,6 +38,14 @@ class SceneRequest(BaseModel):
         default=DEFAULTS["terrain_tolerance_m"], ge=TERRAIN_TOLERANCE_RANGE_M[0], le=TERRAIN_TOLERANCE_RANGE_M[1],
         description="largest vertical error of the ground against the terrain grid; null: the full grid",
     )
+
+
+class SceneRequest(SceneOptions):
+    """A place (the square of ``radius_m`` around it) and its scene options."""
+
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    radius_m: float = Field(ge=MIN_RADIUS_M)
 
 
 class Transmitter(BaseModel):
@@ -70,6 +76,56 @@ class RadioMapRequest(BaseModel):
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 
+class Sector(BaseModel):
+    model_config = REQUEST
+    azimuth_deg: float = Field(default=0.0, ge=0, lt=360, description="boresight, degrees from north, clockwise")
+    downtilt_deg: float = Field(default=0.0, ge=-90, le=90, description="boresight below the horizon, degrees")
+    power_dbm: float = Field(default=43.0, ge=-50, le=90)
+
+
+class Site(BaseModel):
+    model_config = REQUEST
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    height_agl: float = Field(ge=0, le=1000, description="the antennas' height above the modelled ground, metres")
+    sectors: list[Sector] = Field(min_length=1, max_length=MAX_SECTORS)
+
+
+class PlanArea(BaseModel):
+    model_config = REQUEST
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    radius_m: float = Field(gt=0, description="half the side of the plan's square")
+
+
+class PlanRequest(BaseModel):
+    """A network plan (:func:`owrt.plan.make_plan`): each site becomes a job of its own, on any worker."""
+
+    model_config = REQUEST
+    sites: list[Site] = Field(min_length=1, max_length=10_000)
+    frequency_hz: float = Field(gt=0, le=1e12)
+    area: PlanArea | None = Field(default=None, description="default: the square around the sites' squares")
+    bbox: list[float] | None = Field(default=None, min_length=4, max_length=4,
+                                     description="[west, south, east, north] degrees: the area is the square around it")
+    site_radius_m: float = Field(default=500.0, ge=MIN_RADIUS_M,
+                                 description="each site's scene is the square of this around it; beyond, it adds nothing")
+    bandwidth_hz: float = Field(default=20e6, ge=1e3, le=1e10)
+    noise_figure_db: float = Field(default=7.0, ge=0, le=30)
+    min_rss_dbm: float = Field(default=-100.0, ge=-200, le=100, description="coverage: the best server's RSS at least this")
+    min_sinr_db: float = Field(default=0.0, ge=-50, le=60, description="coverage: the SINR at least this")
+    cell_size_m: float = Field(default=10.0, gt=0, le=10_000)
+    rx_height_m: float = Field(default=1.5, gt=0, le=1000)
+    pattern: Literal[ANTENNA_PATTERNS] = "tr38901"
+    polarization: Literal[POLARIZATIONS] = "V"
+    samples_per_tx: int = Field(default=10**6, ge=1)
+    max_depth: int = Field(default=3, ge=0, le=10)
+    seed: int = Field(default=42, ge=0, le=2**31 - 1)
+    diffraction: bool = True
+    lattices: int = Field(default=4, ge=1, le=64)
+    scene: SceneOptions = Field(default_factory=SceneOptions, description="the options of every site's scene")
+
+
 class JobError(BaseModel):
     code: str
     detail: str
@@ -80,13 +136,24 @@ class Job(BaseModel):
     """A job's state; ``links`` name the artifacts once it has succeeded."""
 
     id: str
-    kind: Literal["scene", "radiomap"]
+    kind: Literal["scene", "radiomap", "site", "plan"]
     status: JobStatus
     stage: str | None = None
     progress: str | None = None
     attempt: int = 1
     error: JobError | None = None
     links: dict[str, str] = {}
+
+
+class SiteJob(Job):
+    name: str
+
+
+class PlanJob(Job):
+    """A plan's state, with each of its site jobs'."""
+
+    sites: list[SiteJob] = []
+    skipped_sites: list[str] = Field(default=[], description="given sites whose square misses the area")
 
 
 class ErrorBody(BaseModel):

@@ -33,7 +33,10 @@ class Settings:
     max_cells: int = 250_000
     max_samples_per_tx: int = 10**8
     max_transmitters: int = 16
-    max_queue: int = 100
+    max_queue: int = 1000  # a plan adds a job per site
+    max_plan_sites: int = 500
+    max_plan_radius_m: float = 10_000.0
+    plan_poll_s: float = 1.0  # a plan waiting for its sites looks again this often
     heartbeat_s: float = 1.0  # a worker renews its job's lease this often
     stale_after_s: float = 15.0  # the lease: a job whose worker was silent this long is queued again
     max_attempts: int = 3

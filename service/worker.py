@@ -25,8 +25,10 @@ log = logging.getLogger(__name__)
 def execute(settings: Settings):
     """What the engine calls for a job: (kind, id, request, progress) -> result."""
 
+    kinds = {"scene": _scene, "radiomap": _radiomap, "site": _site, "plan": _plan}
+
     def run(kind: str, job_id: str, request: dict, progress) -> dict:
-        return (_scene if kind == "scene" else _radiomap)(settings, job_id, request, progress)
+        return kinds[kind](settings, job_id, request, progress)
 
     return run
 
@@ -74,6 +76,37 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
     with staging_directory(final.parent) as staging:
         radiomap.export(scene, radio_map, staging / "map.tif", png=staging / "map.png", stats=staging / "stats.json",
                         metric=request["metric"])
+        publish(staging, final)
+    return {"path": str(final)}
+
+
+def _site(settings: Settings, job_id: str, request: dict, progress) -> dict:
+    """A plan's site: its scene (compiled once into the shared scene cache) and the map of its sectors."""
+    from owrt import plan
+    from owrt.compile import compile_scene
+
+    final = settings.artifact_dir / "sites" / job_id
+    if final.is_dir():  # an earlier attempt published it, then lost its worker
+        return {"path": str(final)}
+    progress("scene", "the site's scene: compiled, or found in the scene cache")
+    scene = compile_scene(scene_spec(settings, request["scene"]), cache_dir=settings.scene_dir, progress=progress,
+                          network=settings.network, source_root=settings.source_dir)
+    plan.solve_site(plan.make_site("site", request["site"]), plan.Radio(**request["radio"]), scene.path, final, progress)
+    return {"path": str(final), "scene_path": str(scene.path)}
+
+
+def _plan(settings: Settings, job_id: str, request: dict, progress) -> dict:
+    """A plan whose sites have all succeeded (the supervisor gives their directories): the combined rasters."""
+    from owrt import plan
+    from owrt.writer import publish, staging_directory
+    from service.requests import make_plan
+
+    final = settings.artifact_dir / "plans" / job_id
+    if final.is_dir():
+        return {"path": str(final)}
+    network_plan = make_plan(settings, {**request["plan"], "scene": request["scene"]})
+    with staging_directory(final.parent) as staging:
+        plan.combine(network_plan, request["site_dirs"], staging, progress)
         publish(staging, final)
     return {"path": str(final)}
 
@@ -213,11 +246,34 @@ class Supervisor:
                 log.warning("worker %s: %s; retrying", self.name, exc)
                 time.sleep(self.settings.heartbeat_s)
 
+    def plan_inputs(self, job: dict) -> dict | None:
+        """A plan's request with its sites' directories once every site succeeded; else None, the plan
+        queued again to wait (some sites still queued or running) or failed (naming the failed sites)."""
+        now, sites = time.time(), job["request"]["site_jobs"]
+        states = [self.store.get(site["id"], now) for site in sites]
+        done = sum(1 for s in states if s and s["status"] == "succeeded")
+        failed = [(site, s) for site, s in zip(sites, states) if s is None or s["status"] == "failed"]
+        if done + len(failed) < len(sites):
+            waiting = f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else "")
+            self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, waiting))
+            return None
+        if failed:
+            named = "; ".join(f"{site['name']} ({s['error']['code']} in {s['error'].get('stage')}: {s['error']['detail']})"
+                              if s else f"{site['name']} (its record expired)" for site, s in failed[:10])
+            error = {"code": "sites_failed", "stage": "sites", "detail": f"{len(failed)} of {len(sites)} sites failed: "
+                     f"{named}; POST /plans/{job['id']}/retry runs them again and keeps the others"}
+            self.write(job, finished("failed", now, self.ttl_s(job), error=error))
+            return None
+        return {**job["request"], "site_dirs": {site["name"]: s["result"]["path"] for site, s in zip(sites, states)}}
+
     def run_job(self, job: dict) -> None:
         lease_s, stage, renewed = self.settings.stale_after_s, "starting", time.monotonic()
         deadline = renewed + self.settings.max_job_s
         try:
-            self.conn.send((job["kind"], job["id"], job["request"]))
+            request = job["request"]
+            if job["kind"] == "plan" and (request := self.plan_inputs(job)) is None:
+                return
+            self.conn.send((job["kind"], job["id"], request))
             while True:
                 self.check_parent()
                 if time.monotonic() > deadline:  # a hung engine would renew the lease for ever
@@ -259,7 +315,8 @@ class Supervisor:
 
     def ttl_s(self, job: dict) -> float:
         """How long a finished record is kept: shorter when an "auto" layer is re-resolved on a new submit."""
-        auto = any(job["request"].get(name) == "auto" for name in AUTO_LAYERS)
+        options = job["request"].get("scene", job["request"])  # a site's or a plan's scene options
+        auto = any(options.get(name) == "auto" for name in AUTO_LAYERS)
         return min(self.settings.record_ttl_s, self.settings.auto_ttl_s) if auto else self.settings.record_ttl_s
 
     def finish(self, job: dict, stage: str, message: tuple) -> None:

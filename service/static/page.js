@@ -218,7 +218,9 @@ async function refreshJobs() {
     label.append(`${what} `, Object.assign(document.createElement("span"), { className: "id", textContent: job.id.slice(0, 8) }));
     const status = Object.assign(document.createElement("span"), { className: `status-${job.status}`, textContent: job.status + progress });
     item.append(label, status);
-    if (job.status === "succeeded") item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
+    if (job.status === "succeeded" && (job.kind === "scene" || job.kind === "radiomap")) {
+      item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
+    }
     return item;
   }));
   return listed;
