@@ -11,17 +11,12 @@ import json
 import platform
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
-import time
-from pathlib import Path
 
-import httpx
+from engine import ROOT, serve
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
 SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
          "terrain_source": "monaco/N43E007.hgt.zip", "terrain_resolution_m": 2.0}
 DURATION_S = 5
@@ -67,43 +62,26 @@ def main() -> None:
     sys.path.insert(0, str(ROOT))
     from owrt.client import Client
 
-    with tempfile.TemporaryDirectory() as data_dir, socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-        probe.close()
-        server = subprocess.Popen([sys.executable, "-m", "owrt.cli", "serve", "--port", str(port), "--data-dir", data_dir,
-                                   "--source-dir", str(DATA), "--device", "cpu"], cwd=ROOT)
-        url = f"http://127.0.0.1:{port}"
-        try:
-            for _ in range(300):
-                try:
-                    if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.2)
-            client = Client(url)
-            scene = client.scene(**SCENE)
-            radio = client.radiomap(scene_id=scene["id"], frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=100_000,
-                                    transmitters=[{"latitude": 43.7365, "longitude": 7.42, "height_agl": 20.0}])
-            kinds = {
-                "submit (known scene)": ("POST", f"{url}/scenes", SCENE),
-                "status": ("GET", f"{url}/scenes/{scene['id']}", None),
-                "cached GeoTIFF": ("GET", f"{url}{radio['links']['geotiff']}", None),
-            }
-            rows = []
-            for name, (method, target, body) in kinds.items():
-                for clients, pace_ms in LEVELS:
-                    runs = sorted((measure(method, target, int(clients.split(",")[0]), body, pace_ms) for _ in range(RUNS)),
-                                  key=lambda r: r["p99_ms"])
-                    result = runs[RUNS // 2]  # the run with the median p99
-                    p99_range = f"{runs[0]['p99_ms']:.1f}-{runs[-1]['p99_ms']:.1f}"
-                    rows.append((name, clients, result, p99_range))
-                    print(f"{name:22s} {clients:>22s}: p50 {result['p50_ms']:7.1f} ms, p99 {result['p99_ms']:7.1f} ms "
-                          f"({p99_range}), {result['throughput']:7.1f} req/s", flush=True)
-        finally:
-            server.terminate()
-            server.wait(timeout=30)
+    with serve(1) as (url, _):
+        client = Client(url)
+        scene = client.scene(**SCENE)
+        radio = client.radiomap(scene_id=scene["id"], frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=100_000,
+                                transmitters=[{"latitude": 43.7365, "longitude": 7.42, "height_agl": 20.0}])
+        kinds = {
+            "submit (known scene)": ("POST", f"{url}/scenes", SCENE),
+            "status": ("GET", f"{url}/scenes/{scene['id']}", None),
+            "cached GeoTIFF": ("GET", f"{url}{radio['links']['geotiff']}", None),
+        }
+        rows = []
+        for name, (method, target, body) in kinds.items():
+            for clients, pace_ms in LEVELS:
+                runs = sorted((measure(method, target, int(clients.split(",")[0]), body, pace_ms) for _ in range(RUNS)),
+                              key=lambda r: r["p99_ms"])
+                result = runs[RUNS // 2]  # the run with the median p99
+                p99_range = f"{runs[0]['p99_ms']:.1f}-{runs[-1]['p99_ms']:.1f}"
+                rows.append((name, clients, result, p99_range))
+                print(f"{name:22s} {clients:>22s}: p50 {result['p50_ms']:7.1f} ms, p99 {result['p99_ms']:7.1f} ms "
+                      f"({p99_range}), {result['throughput']:7.1f} req/s", flush=True)
     verdicts = []
     for (name, clients), (min_rate, max_p99_ms) in TARGETS.items():
         [result] = [r for n, c, r, _ in rows if (n, c) == (name, clients)]

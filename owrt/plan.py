@@ -437,7 +437,7 @@ def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int)
     east_m, north_m, _ = plan.frame.to_local([s.longitude for s in plan.sites], [s.latitude for s in plan.sites])
     colours = plt.get_cmap("tab20").colors
     pictures = (("best_server.png", bands[1], ListedColormap([colours[k % 20] for k in range(max(sector_count, 1))]),
-                 (-0.5, sector_count - 0.5), "serving sector (index)", "best server"),
+                 (-0.5, sector_count - 0.5), "serving sector", "best server"),
                 ("sinr.png", bands[2], "RdYlGn", (-10.0, 30.0), "SINR [dB]", "SINR"))
     for name, image, cmap, (low, high), label, title in pictures:
         fig, ax = plt.subplots(figsize=(7.5, 6.5), dpi=100)
@@ -446,7 +446,9 @@ def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int)
         ax.plot(east_m, north_m, "^", color="black", markersize=7, markeredgecolor="white")
         for site, x, y in zip(plan.sites, east_m, north_m):
             ax.annotate(site.name, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=7)
-        fig.colorbar(shown, ax=ax, label=label)
+        bar = fig.colorbar(shown, ax=ax, label=label)
+        if name == "best_server.png" and sector_count <= 30:
+            bar.set_ticks(range(sector_count), labels=[s for site in plan.sites for s in site.sector_names()], fontsize=6)
         ax.set_title(f"{title}, {len(plan.sites)} sites, {plan.radio.frequency_hz / 1e9:g} GHz")
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")

@@ -39,6 +39,14 @@ def temporaries(data_dir: Path) -> list[Path]:
     return list(data_dir.rglob(".tmp-*"))
 
 
+def wait_for_no_temporaries(data_dir: Path, timeout_s: float = 20) -> None:
+    """What killed processes left half-written is removed by the sweeps of the live workers."""
+    deadline = time.monotonic() + timeout_s
+    while temporaries(data_dir):
+        assert time.monotonic() < deadline, temporaries(data_dir)
+        time.sleep(0.5)
+
+
 def wait_all(service: Service, jobs: list[dict], timeout_s: float) -> list[dict]:
     deadline = time.monotonic() + timeout_s
     while True:
@@ -109,11 +117,7 @@ def test_chaos_every_job_succeeds_exactly_once(tmp_path, backend, request):
         for job in maps:
             assert {p.name for p in (service.data_dir / "artifacts" / "radiomaps" / job["id"]).iterdir()} == {
                 "map.tif", "map.png", "stats.json"}
-        # what killed processes left half-written is removed by the sweeps of the live workers
-        deadline = time.monotonic() + 20
-        while temporaries(service.data_dir):
-            assert time.monotonic() < deadline, temporaries(service.data_dir)
-            time.sleep(0.5)
+        wait_for_no_temporaries(service.data_dir)
     finally:
         service.stop()
 

@@ -10,7 +10,7 @@ import numpy as np
 import rasterio
 
 from tests.service.conftest import MONACO_SCENE, Service
-from tests.service.test_faults import FAST, chaos, temporaries
+from tests.service.test_faults import FAST, chaos, wait_for_no_temporaries
 
 SCENE_OPTIONS = {k: MONACO_SCENE[k] for k in ("buildings", "terrain_source")} | {"terrain_resolution_m": 5.0}
 PLAN = {"frequency_hz": 3.5e9, "site_radius_m": 100.0, "cell_size_m": 5.0, "samples_per_tx": 100_000, "max_depth": 1,
@@ -56,10 +56,7 @@ def test_killing_workers_during_a_plan_loses_nothing(tmp_path):
             server = dataset.read(2)
         assert names == [f"S{k}-{j}" for k in range(1, 5) for j in range(1, 4)]
         assert set(np.unique(server[np.isfinite(server)]).astype(int)) == set(range(12))  # every sector serves somewhere
-        deadline = time.monotonic() + 20
-        while temporaries(service.data_dir):
-            assert time.monotonic() < deadline, temporaries(service.data_dir)
-            time.sleep(0.5)
+        wait_for_no_temporaries(service.data_dir)
     finally:
         service.stop()
 
