@@ -31,7 +31,7 @@ from owrt.spec import ANTENNA_PATTERNS, DEFAULT_MAX_RADIUS_M, MIN_RADIUS_M, POLA
 from owrt.writer import publish, replace_atomically, staging_directory
 
 THERMAL_NOISE_DBM_PER_HZ = 10 * math.log10(1.380649e-23 * 290.0 * 1e3)  # kT at 290 K: -173.98 dBm/Hz
-SITE_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+SITE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # whole names (fullmatch)
 MAX_SECTORS = 16
 MAX_PLAN_CELLS = 16_000_000
 DEFAULT_MAX_AREA_RADIUS_M = 10_000.0
@@ -115,20 +115,24 @@ def make_site(field: str, site: dict | Site) -> Site:
     """A :class:`Site` from its fields; errors name ``field`` (e.g. ``sites.3``) and the bad entry."""
     if isinstance(site, Site):
         site = dataclasses.asdict(site)
+    if not isinstance(site, dict):
+        raise InvalidSpecError(field, f"must be a site (name, latitude, longitude, height_agl, sectors), got {site!r:.60}")
     unknown = set(site) - {f.name for f in dataclasses.fields(Site)}
     if unknown:
         raise InvalidSpecError(f"{field}.{sorted(unknown)[0]}", "is not a site field (name, latitude, longitude, "
                                                                  "height_agl, sectors)")
     name = site.get("name")
-    if not isinstance(name, str) or not SITE_NAME.match(name):
+    if not isinstance(name, str) or not SITE_NAME.fullmatch(name):
         raise InvalidSpecError(f"{field}.name", f"must be 1-64 letters, digits, '_', '.' or '-', got {name!r}")
     sectors = site.get("sectors") or [{}]
     if not isinstance(sectors, (list, tuple)) or len(sectors) > MAX_SECTORS:
         raise InvalidSpecError(f"{field}.sectors", f"must be a list of 1 to {MAX_SECTORS} sectors")
     made = []
     for k, sector in enumerate(sectors):
-        given = dataclasses.asdict(sector) if isinstance(sector, Sector) else dict(sector)
         where = f"{field}.sectors.{k}"
+        if not isinstance(sector, (Sector, dict)):
+            raise InvalidSpecError(where, f"must be a sector (azimuth_deg, downtilt_deg, power_dbm), got {sector!r:.60}")
+        given = dataclasses.asdict(sector) if isinstance(sector, Sector) else dict(sector)
         if set(given) - {"azimuth_deg", "downtilt_deg", "power_dbm"}:
             raise InvalidSpecError(where, "takes azimuth_deg, downtilt_deg and power_dbm only")
         azimuth = number_in(f"{where}.azimuth_deg", given.get("azimuth_deg", 0.0), 0.0, 360.0) % 360.0
@@ -159,10 +163,15 @@ def make_plan(
     if len(set(names)) < len(names):
         raise InvalidSpecError("sites", f"site names must be unique: {sorted({n for n in names if names.count(n) > 1})[:5]}")
     site_radius_m = number_in("site_radius_m", site_radius_m, MIN_RADIUS_M, max_site_radius_m)
-    cell_size_m, rx_height_m = measurement.validate(site_radius_m, cell_size_m, rx_height_m)
+    try:
+        cell_size_m, rx_height_m = measurement.validate(site_radius_m, cell_size_m, rx_height_m)
+    except InvalidSpecError as error:  # named as the plan names them
+        field = {"cell_size": "cell_size_m", "height": "rx_height_m"}[error.field]
+        raise InvalidSpecError(field, str(error).removeprefix(f"{error.field}: ")) from None
     for field, value, low, high in (("samples_per_tx", samples_per_tx, 1, 10**10), ("max_depth", max_depth, 0, 10),
                                     ("lattices", lattices, 1, 64), ("seed", seed, 0, 2**31 - 1)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value) or not low <= value <= high:
+        whole = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value == int(value)
+        if not whole or not low <= value <= high:
             raise InvalidSpecError(field, f"must be a whole number in [{low}, {high:,}], got {value!r}")
     if not isinstance(diffraction, bool):
         raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
@@ -221,7 +230,7 @@ def read_sites(path) -> list[dict]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's CSV may begin with a byte-order mark
     except (OSError, UnicodeDecodeError) as exc:
         raise InvalidSpecError("sites", f"{path}: cannot be read: {exc}") from None
     if path.suffix.lower() in (".geojson", ".json"):
@@ -236,15 +245,22 @@ def _geojson_sites(path: Path, text: str) -> list[dict]:
         features = json.loads(text)["features"]
     except (ValueError, KeyError, TypeError):
         raise InvalidSpecError("sites", f"{path}: is not a GeoJSON FeatureCollection") from None
+    if not isinstance(features, list):
+        raise InvalidSpecError("sites", f"{path}: its features must be a list")
     sites = []
     for i, feature in enumerate(features):
-        geometry, properties = feature.get("geometry") or {}, dict(feature.get("properties") or {})
-        if geometry.get("type") != "Point":
-            raise InvalidSpecError("sites", f"{path}: feature {i} is not a Point")
-        longitude, latitude = geometry["coordinates"][:2]
+        try:
+            geometry, properties = feature.get("geometry") or {}, dict(feature.get("properties") or {})
+            kind = geometry.get("type")
+            longitude, latitude = geometry["coordinates"][:2] if kind == "Point" else (None, None)
+        except (AttributeError, KeyError, TypeError, ValueError):
+            raise InvalidSpecError("sites", f"{path}: feature {i} is not a GeoJSON Point feature") from None
+        if kind != "Point":
+            raise InvalidSpecError("sites", f"{path}: feature {i} is a {kind}, not a Point")
         sectors = properties.pop("sectors", None) or [
             {k: properties.pop(k) for k in ("azimuth_deg", "downtilt_deg", "power_dbm") if k in properties}]
-        sites.append({"name": properties.get("name", feature.get("id", f"site{i + 1}")), "latitude": latitude,
+        name = properties.get("name", feature.get("id", f"site{i + 1}"))
+        sites.append({"name": str(name) if isinstance(name, int) else name, "latitude": latitude,
                       "longitude": longitude, "height_agl": properties.get("height_agl"), "sectors": sectors})
     return sites
 
@@ -345,10 +361,11 @@ def _on_plan_grid(path: Path, bands: list[str], plan_crs: CRS, grid: Grid):
 
 def combine(plan: Plan, site_dirs: dict, directory, progress=None) -> dict:
     """The plan's rasters from each site's directory (:func:`solve_site`), written (each file
-    atomically) into ``directory``: ``plan.tif`` (bands rss dBm, server index, sinr dB, covered), ``plan.json`` (the summary, returned),
-    ``best_server.png`` and ``sinr.png``. Rows of the arrays run south to north, as in the scene grids."""
-    grid, frame = plan.grid(), plan.frame
-    n, plan_crs = grid.cells, radiomap.scene_crs(frame)
+    atomically) into ``directory``: ``plan.tif`` (bands rss dBm, server index, sinr dB, covered),
+    ``plan.json`` (the summary, returned), ``best_server.png`` and ``sinr.png``. Rows of the arrays
+    run south to north, as in the scene grids."""
+    grid = plan.grid()
+    n, plan_crs = grid.cells, radiomap.scene_crs(plan.frame)
     best, total = np.zeros((n, n)), np.zeros((n, n))  # mW
     server = np.full((n, n), -1)
     reached, indoor = np.zeros((n, n), bool), np.zeros((n, n), bool)
@@ -357,15 +374,17 @@ def combine(plan: Plan, site_dirs: dict, directory, progress=None) -> dict:
         if progress:
             progress("combine", f"site {number}/{len(plan.sites)} {site.name}")
         folder = Path(site_dirs[site.name])
+        first = len(sectors)
+        sectors += [{"index": first + k, "name": name, "site": site.name, **dataclasses.asdict(sector)}
+                    for k, (name, sector) in enumerate(zip(site.sector_names(), site.sectors))]
         sampled = _on_plan_grid(folder / SITE_MAP, site.sector_names(), plan_crs, grid)
-        window, inside, rss_dbm = sampled if sampled else (None, None, [])
-        if sampled:
-            _, _, [in_building] = _on_plan_grid(folder / IN_BUILDING, ["in_building"], plan_crs, grid)
-            reached[window] |= inside
-            indoor[window] |= inside & (in_building == 1)
-        for name, sector, values in zip(site.sector_names(), site.sectors, rss_dbm):
-            index = len(sectors)
-            sectors.append({"index": index, "name": name, "site": site.name, **dataclasses.asdict(sector)})
+        if sampled is None:  # its square misses the plan grid
+            continue
+        window, inside, rss_dbm = sampled
+        _, _, [in_building] = _on_plan_grid(folder / IN_BUILDING, ["in_building"], plan_crs, grid)
+        reached[window] |= inside
+        indoor[window] |= inside & (in_building == 1)
+        for index, values in enumerate(rss_dbm, start=first):
             milliwatts = np.where(np.isfinite(values), 10 ** (values / 10), 0.0)
             total[window] += milliwatts
             stronger = milliwatts > best[window]
@@ -483,8 +502,8 @@ def run(plan: Plan, scene_options: dict, directory, *, cache_dir, network=None, 
                 solve_site(site, plan.radio, scene.path, target, progress=step)
             step("done", str(target))
             site_dirs[site.name] = target
-        except OwrtError as exc:
-            step("failed", str(exc))
+        except Exception as exc:  # noqa: BLE001 - a site's failure, whatever it is, does not stop the others
+            step("failed", f"{type(exc).__name__}: {exc}")
             failed.append(f"{site.name} ({type(exc).__name__}: {exc})")
     if failed:
         raise SitesFailed(failed, len(plan.sites))

@@ -272,10 +272,12 @@ def create_app(settings: Settings) -> FastAPI:
             if store.queued() + len(new) + 1 > settings.max_queue:
                 raise ApiError(503, "queue_full", f"{len(new) + 1} more jobs would exceed the {settings.max_queue} that may "
                                                   "wait", {"Retry-After": str(settings.retry_after_s)})
-            for site in sites:
-                store.create(site["id"], "site", site["request"], now)
+            for site in sites:  # a site another plan left failed runs again
+                _, created = store.create(site["id"], "site", site["request"], now)
+                if not created:
+                    store.retry(site["id"], now)
             request = {"plan": plan.arguments(), "scene": request["scene"], "skipped": list(plan.skipped),
-                       "site_jobs": [{"name": s["name"], "id": s["id"]} for s in sites]}
+                       "site_jobs": sites}
             state, _ = store.create(plan_id, "plan", request, time.time())
         return JSONResponse(plan_view(state), status_code=200 if state["status"] == "succeeded" else 202,
                             headers={"Location": base})
@@ -285,13 +287,20 @@ def create_app(settings: Settings) -> FastAPI:
         now, sites = time.time(), []
         for site in state["request"]["site_jobs"]:
             site_state = store.get(site["id"], now)
-            view = (job_view(site_state, f"/sites/{site['id']}") if site_state else
-                    {"id": site["id"], "kind": "site", "status": "failed", "attempt": 0, "links": {},
-                     "error": {"code": "expired", "detail": "the site's record expired; retry the plan"}})
+            view = (job_view(site_state, f"/sites/{site['id']}") if site_state else  # its record expired
+                    {"id": site["id"], "kind": "site", "status": "succeeded" if state["status"] == "succeeded" else "queued",
+                     "attempt": 0, "links": {}, "progress": "its record expired"})
             sites.append({"name": site["name"], **view})
         return {**job_view(state, f"/plans/{state['id']}"), "sites": sites, "skipped_sites": state["request"]["skipped"]}
 
-    for kind, suffix, name, media_type, what in (  # before /plans/{job_id}: a route's path matches before its id is checked
+    def file_route(kind: str, suffix: str, name: str, media_type: str, what: str) -> None:
+        def route(job_id: str = ID):
+            return job_file(kind, job_id, name, media_type)
+
+        app.get(f"/{kind}s/{{job_id}}{suffix}", operation_id=f"get_{kind}_{name.replace('.', '_')}", summary=what,
+                responses={200: {"content": {media_type: {}}}, **file_errors}, dependencies=guarded)(route)
+
+    for file in (  # before /plans/{job_id}: a route's path matches before its id is checked
         ("plan", ".tif", "plan.tif", "image/tiff", "bands rss (dBm), server (sector index), sinr (dB), covered"),
         ("plan", ".png", "best_server.png", "image/png", "a picture of the best server"),
         ("plan", "/sinr.png", "sinr.png", "image/png", "a picture of the SINR"),
@@ -299,12 +308,7 @@ def create_app(settings: Settings) -> FastAPI:
         ("site", ".tif", "map.tif", "image/tiff", "the site's RSS map, a band per sector (dBm)"),
         ("site", ".json", "stats.json", "application/json", "the site map's statistics"),
     ):
-        def route(job_id: str = ID, kind=kind, name=name, media_type=media_type):
-            return job_file(kind, job_id, name, media_type)
-
-        operation = f"get_{kind}_{name.replace('.', '_')}"
-        app.get(f"/{kind}s/{{job_id}}{suffix}", operation_id=operation, summary=what,
-                responses={200: {"content": {media_type: {}}}, **file_errors}, dependencies=guarded)(route)
+        file_route(*file)
 
     @app.get("/plans/{job_id}", response_model=PlanJob, operation_id="get_plan",
              responses=errors(404, 422), dependencies=guarded)
@@ -323,13 +327,10 @@ def create_app(settings: Settings) -> FastAPI:
         state = find(job_id, "plan")
         if state["status"] != "failed":
             raise ApiError(409, "not_failed", f"the plan is {state['status']}: only a failed plan can be retried")
-        request, now = state["request"], time.time()
-        plan = make_plan(settings, {**request["plan"], "scene": request["scene"]})
-        for site in site_jobs(settings, plan, request["scene"]):
-            site_state = store.get(site["id"], now)
-            if site_state is None:
-                store.create(site["id"], "site", site["request"], now)
-            elif site_state["status"] == "failed":
+        now = time.time()
+        for site in state["request"]["site_jobs"]:  # the ids the plan waits for, made again where expired
+            _, created = store.create(site["id"], "site", site["request"], now)
+            if not created:
                 store.retry(site["id"], now)
         if not store.retry(job_id, now):
             raise ApiError(409, "not_failed", "the plan changed meanwhile")

@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from owrt.plan import MAX_SECTORS
+from owrt.plan import MAX_SECTORS, SITE_NAME
 from owrt.spec import (ANTENNA_PATTERNS, DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M,
                        MIN_TERRAIN_RESOLUTION_M, POLARIZATIONS, STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
 
@@ -85,7 +85,7 @@ class Sector(BaseModel):
 
 class Site(BaseModel):
     model_config = REQUEST
-    name: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")
+    name: str = Field(pattern=f"^{SITE_NAME.pattern}$")
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
     height_agl: float = Field(ge=0, le=1000, description="the antennas' height above the modelled ground, metres")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import multiprocessing
 import os
 import signal
@@ -99,12 +100,11 @@ def _plan(settings: Settings, job_id: str, request: dict, progress) -> dict:
     """A plan whose sites have all succeeded (the supervisor gives their directories): the combined rasters."""
     from owrt import plan
     from owrt.writer import publish, staging_directory
-    from service.requests import make_plan
 
     final = settings.artifact_dir / "plans" / job_id
     if final.is_dir():
         return {"path": str(final)}
-    network_plan = make_plan(settings, {**request["plan"], "scene": request["scene"]})
+    network_plan = plan.make_plan(**request["plan"], max_area_radius_m=math.inf, max_site_radius_m=math.inf)  # checked at submit
     with staging_directory(final.parent) as staging:
         plan.combine(network_plan, request["site_dirs"], staging, progress)
         publish(staging, final)
@@ -246,20 +246,34 @@ class Supervisor:
                 log.warning("worker %s: %s; retrying", self.name, exc)
                 time.sleep(self.settings.heartbeat_s)
 
+    def site_state(self, site: dict, now: float) -> dict:
+        """A plan's site job; one whose record expired is done where its map was published, else made again."""
+        state = self.store.get(site["id"], now)
+        if state is None:
+            published = self.settings.artifact_dir / "sites" / site["id"]
+            if published.is_dir():
+                return {"status": "succeeded", "result": {"path": str(published)}}
+            state, _ = self.store.create(site["id"], "site", site["request"], now)
+        return state
+
     def plan_inputs(self, job: dict) -> dict | None:
         """A plan's request with its sites' directories once every site succeeded; else None, the plan
         queued again to wait (some sites still queued or running) or failed (naming the failed sites)."""
         now, sites = time.time(), job["request"]["site_jobs"]
-        states = [self.store.get(site["id"], now) for site in sites]
-        done = sum(1 for s in states if s and s["status"] == "succeeded")
-        failed = [(site, s) for site, s in zip(sites, states) if s is None or s["status"] == "failed"]
+        try:
+            states = [self.site_state(site, now) for site in sites]
+        except StoreUnavailable as exc:  # not the plan's fault: wait, without counting an attempt
+            self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, f"waiting for the job store: {exc}"))
+            return None
+        done = sum(1 for s in states if s["status"] == "succeeded")
+        failed = [(site, s) for site, s in zip(sites, states) if s["status"] == "failed"]
         if done + len(failed) < len(sites):
             waiting = f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else "")
             self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, waiting))
             return None
         if failed:
             named = "; ".join(f"{site['name']} ({s['error']['code']} in {s['error'].get('stage')}: {s['error']['detail']})"
-                              if s else f"{site['name']} (its record expired)" for site, s in failed[:10])
+                              for site, s in failed[:10])
             error = {"code": "sites_failed", "stage": "sites", "detail": f"{len(failed)} of {len(sites)} sites failed: "
                      f"{named}; POST /plans/{job['id']}/retry runs them again and keeps the others"}
             self.write(job, finished("failed", now, self.ttl_s(job), error=error))

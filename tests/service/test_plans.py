@@ -109,6 +109,10 @@ def test_a_failed_site_is_reported_and_retried_alone(tmp_path, redis_url):
         for link in ("png", "sinr_png"):
             answer = service.client.http.get(done["links"][link])
             assert answer.status_code == 200 and answer.content[:4] == b"\x89PNG"
+        # a file route takes its job id only: query parameters name no other file or type
+        sneaky = service.client.http.get(f"/plans/{plan['id']}.tif", params={
+            "kind": "radiomap", "name": "../../../../etc/hostname", "media_type": "text/html"})
+        assert sneaky.headers["content-type"] == "image/tiff" and sneaky.content == tif.read_bytes()
         site = service.client.job("site", done["sites"][0]["id"])
         assert service.client.http.get(site["links"]["geotiff"]).status_code == 200
         # the same plan again is the same job, already done

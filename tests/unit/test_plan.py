@@ -24,6 +24,8 @@ def test_a_csv_of_sector_rows_groups_into_sites(tmp_path):
     path.write_text("site,latitude,longitude,height_agl\nA,43.736,7.419,25\nA,43.737,7.419,25\n")
     with pytest.raises(InvalidSpecError, match="line 3: site 'A' has another position"):
         plan.read_sites(path)
+    path.write_text("\ufeffsite,latitude,longitude,height_agl\nA,43.736,7.419,25\n", encoding="utf-8")  # a spreadsheet's BOM
+    assert plan.read_sites(path)[0]["sectors"] == [{}]
     path.write_text("name,lat,lon\nA,1,2\n")
     with pytest.raises(InvalidSpecError, match="needs the columns height_agl, latitude, longitude, site"):
         plan.read_sites(path)
@@ -39,18 +41,30 @@ def test_geojson_points_with_sectors_or_one_sector_of_their_own(tmp_path):
     a, b = (plan.make_site(f"sites.{i}", s) for i, s in enumerate(plan.read_sites(path)))
     assert (a.longitude, a.latitude, len(a.sectors)) == (7.419, 43.736, 3)
     assert (b.name, b.sectors) == ("B", (plan.Sector(45.0, 0.0, 30.0),))
+    features[1]["id"] = 7
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    assert plan.read_sites(path)[1]["name"] == "7"
+    for broken in (["not a feature"], [{"geometry": {"type": "Point", "coordinates": [7.4]}}]):
+        path.write_text(json.dumps({"type": "FeatureCollection", "features": broken}))
+        with pytest.raises(InvalidSpecError, match="feature 0 is not a GeoJSON Point feature"):
+            plan.read_sites(path)
     features[0]["geometry"] = {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
-    with pytest.raises(InvalidSpecError, match="feature 0 is not a Point"):
+    with pytest.raises(InvalidSpecError, match="feature 0 is a LineString, not a Point"):
         plan.read_sites(path)
 
 
 @pytest.mark.parametrize("change, field", [
     ({"sites": [{**SITE, "sectors": [{"azimuth_deg": 400}]}]}, "sites.0.sectors.0.azimuth_deg"),
     ({"sites": [{**SITE, "name": "a/b"}]}, "sites.0.name"),
+    ({"sites": [{**SITE, "name": "a\n"}]}, "sites.0.name"),
+    ({"sites": [{**SITE, "sectors": [90.0]}]}, "sites.0.sectors.0"),
+    ({"sites": ["S1"]}, "sites.0"),
+    ({"rx_height_m": 0.0}, "rx_height_m"),
+    ({"seed": float("inf")}, "seed"),
     ({"sites": [SITE, SITE]}, "sites"),
     ({"sites": [{**SITE, "height_agl": -1}]}, "sites.0.height_agl"),
-    ({"cell_size_m": 7.0}, "cell_size"),
+    ({"cell_size_m": 7.0}, "cell_size_m"),
     ({"bandwidth_hz": 0}, "bandwidth_hz"),
     ({"area": {"latitude": 43.736, "longitude": 7.419, "radius_m": 20_000}}, "area.radius_m"),
     ({"area": {"latitude": 0.0, "longitude": 0.0, "radius_m": 1000}}, "sites"),
