@@ -70,7 +70,7 @@ def main() -> None:
             rows.append((z, len(sizes), np.median(ms), np.percentile(ms, 95), ms.max(), np.median(sizes) / 1024,
                          view_tiles * np.median(sizes) / 1024))
             print(f"z{z}: {len(sizes)} tiles, {rows[-1][2]:.1f} ms median, {rows[-1][3]:.1f} ms p95", file=sys.stderr)
-        rgba = maps.colours(raster.values[band], raster.range_db)  # the tiles' colours, one pixel per cell
+        rgba = maps.colours(raster.values[band], raster.ranges[band])  # the tiles' colours, one pixel per cell
         whole = io.BytesIO()
         Image.fromarray(rgba, "RGBA").save(whole, format="PNG")
         whole_kib, tif_kib = len(whole.getvalue()) / 1024, tif.stat().st_size / 1024

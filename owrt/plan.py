@@ -35,7 +35,8 @@ SITE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # whole names (fullmatch)
 MAX_SECTORS = 16
 MAX_PLAN_CELLS = 16_000_000
 DEFAULT_MAX_AREA_RADIUS_M = 10_000.0
-BANDS = (("rss", "dBm"), ("server", "sector index"), ("sinr", "dB"), ("covered", "1 covered, 0 not"))
+SERVER_UNIT, COVERED_UNIT = "sector index", "1 covered, 0 not"
+BANDS = (("rss", "dBm"), ("server", SERVER_UNIT), ("sinr", "dB"), ("covered", COVERED_UNIT))
 SITE_MAP, IN_BUILDING = "map.tif", "in_building.tif"  # the files of a site's directory
 
 

@@ -370,38 +370,44 @@ def create_app(settings: Settings) -> FastAPI:
         png = maps.terrain_png(finished_directory(find(job_id, "scene")), z, x, y)
         return Response(png, media_type="image/png", headers={"cache-control": "private, max-age=3600"})
 
-    def map_raster(job_id: str) -> tuple[dict, maps.MapRaster]:
-        state = find(job_id, "radiomap")
-        path = finished_directory(state) / "map.tif"
+    def map_raster(kind: str, job_id: str) -> tuple[dict, maps.MapRaster]:
+        state = find(job_id, kind)
+        path = finished_directory(state) / {"radiomap": "map.tif", "plan": "plan.tif"}[kind]
         if not path.is_file():
             raise ApiError(404, "not_found", "the job's GeoTIFF is gone from the data directory")
         return state, maps.read(path)
 
-    @app.get("/radiomaps/{job_id}/map.json", operation_id="get_radiomap_map",
-             summary="What the map page draws of a radio map: bands, colours, legend range, transmitters",
-             responses=file_errors, dependencies=guarded)
-    def radiomap_map(job_id: str = ID):
-        state, raster = map_raster(job_id)
-        return maps.radiomap_view(job_id, state["request"], raster)
+    def map_routes(kind: str, view, what: str, default_band: str | None) -> None:
+        """map.json, tiles and the value at a point of a radio map or a plan, for the map page."""
+        band_query = Query(default=None, min_length=1, max_length=100,
+                           description=f"a value band; default: {default_band or 'the strongest'}")
 
-    Band = Query(default=None, min_length=1, max_length=100, description="a value band; default: the strongest")
+        def map_json(job_id: str = ID):
+            state, raster = map_raster(kind, job_id)
+            return view(job_id, state["request"], raster)
 
-    @app.get("/radiomaps/{job_id}/tiles/{z}/{x}/{y}.png", operation_id="get_radiomap_tile",
-             summary="A Web Mercator tile of a band, coloured over the map.json range, transparent where no value",
-             responses={200: {"content": {"image/png": {}}}, **file_errors}, dependencies=guarded)
-    def radiomap_tile(job_id: str = ID, z: int = PathParam(ge=0, le=maps.MAX_ZOOM), x: int = PathParam(ge=0),
-                      y: int = PathParam(ge=0), band: str | None = Band):
-        _, raster = map_raster(job_id)
-        png = maps.tile_png(raster, raster.band(band), z, x, y)
-        return Response(png, media_type="image/png", headers={"cache-control": "private, max-age=3600"})
+        def tile(job_id: str = ID, z: int = PathParam(ge=0, le=maps.MAX_ZOOM), x: int = PathParam(ge=0),
+                 y: int = PathParam(ge=0), band: str | None = band_query):
+            _, raster = map_raster(kind, job_id)
+            png = maps.tile_png(raster, raster.band(band or default_band), z, x, y)
+            return Response(png, media_type="image/png", headers={"cache-control": "private, max-age=3600"})
 
-    @app.get("/radiomaps/{job_id}/value", operation_id="get_radiomap_value",
-             summary="The value (and sigma) of a band at a point: the GeoTIFF cell the point lies in",
-             responses=file_errors, dependencies=guarded)
-    def radiomap_value(job_id: str = ID, longitude: float = Query(ge=-180, le=180), latitude: float = Query(ge=-90, le=90),
-                       band: str | None = Band):
-        _, raster = map_raster(job_id)
-        return maps.point_value(raster, raster.band(band), longitude, latitude)
+        def value(job_id: str = ID, longitude: float = Query(ge=-180, le=180), latitude: float = Query(ge=-90, le=90),
+                  band: str | None = band_query):
+            _, raster = map_raster(kind, job_id)
+            return maps.point_value(raster, raster.band(band or default_band), longitude, latitude)
+
+        base = f"/{kind}s/{{job_id}}"
+        app.get(f"{base}/map.json", operation_id=f"get_{kind}_map", responses=file_errors, dependencies=guarded,
+                summary=f"What the map page draws of {what}: bands, colours, legends, transmitters")(map_json)
+        app.get(f"{base}/tiles/{{z}}/{{x}}/{{y}}.png", operation_id=f"get_{kind}_tile", dependencies=guarded,
+                summary="A Web Mercator tile of a band, coloured as map.json says, transparent where no value",
+                responses={200: {"content": {"image/png": {}}}, **file_errors})(tile)
+        app.get(f"{base}/value", operation_id=f"get_{kind}_value", responses=file_errors, dependencies=guarded,
+                summary="The value (and sigma) of a band at a point: the GeoTIFF cell the point lies in")(value)
+
+    map_routes("radiomap", maps.radiomap_view, "a radio map", None)
+    map_routes("plan", maps.plan_view, "a plan", "rss")
 
     @app.get("/jobs", operation_id="list_jobs", summary="The newest jobs first, with their status",
              responses=errors(422), dependencies=guarded)

@@ -1,4 +1,4 @@
-"""What the map page draws: a scene's square, a radio map's Web Mercator tiles and its value at a point.
+"""What the map page draws: a scene's square, a radio map's or a plan's Web Mercator tiles and its value at a point.
 
 Tiles are cut from the radio map's GeoTIFF per request, so a browser fetches only what it shows,
 at the zoom it shows, however large the map. Each tile pixel takes the value of the GeoTIFF cell
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pyproj import CRS, Transformer
 
-from owrt import measurement
+from owrt import measurement, plan
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.geometry import tin
@@ -36,6 +36,10 @@ GROUND_CLASSES = ("water", "vegetation", "pavement")  # drawn over the rest, bar
 HEIGHT_GRID_NODES = 1025  # at most, per side of the grid that terrain tiles are drawn from
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
 COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
+# the colours of a plan's categorical bands: tab20 for the serving sectors (cycled), red and green for coverage
+SECTOR_COLOURS = ("#1f77b4", "#aec7e8", "#ff7f0e", "#ffbb78", "#2ca02c", "#98df8a", "#d62728", "#ff9896", "#9467bd", "#c5b0d5",
+                  "#8c564b", "#c49c94", "#e377c2", "#f7b6d2", "#7f7f7f", "#c7c7c7", "#bcbd22", "#dbdb8d", "#17becf", "#9edae5")
+COVERED_COLOURS = ("#c62828", "#2e7d32")
 LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
 LEGEND_LOW_PERCENTILE = 2  # ... from this percentile of the values (a few deep shadows do not squash the scale) to the top
 
@@ -61,6 +65,37 @@ def colours(values: np.ndarray, range_db: tuple[float, float]) -> np.ndarray:
     return rgba
 
 
+def _rgb(colour: str) -> list[int]:
+    return [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
+
+
+def category_colours(values: np.ndarray, palette: list[str]) -> np.ndarray:
+    """RGBA per value: ``palette[value]`` for the whole numbers 0.. of a categorical band; transparent where NaN."""
+    valued = np.isfinite(values)
+    rgba = np.zeros(values.shape + (4,), dtype=np.uint8)
+    rgba[valued, :3] = np.array([_rgb(c) for c in palette], dtype=np.uint8)[values[valued].astype(int)]
+    rgba[valued, 3] = 255
+    return rgba
+
+
+def _palette(unit: str, values: np.ndarray) -> list[str] | None:
+    """The colours of a plan's categorical band (by its unit), one per whole value; None for a band of dB."""
+    if unit == plan.COVERED_UNIT:
+        return list(COVERED_COLOURS)
+    if unit == plan.SERVER_UNIT:
+        count = int(np.nanmax(values)) + 1 if np.isfinite(values).any() else 1
+        return [SECTOR_COLOURS[k % len(SECTOR_COLOURS)] for k in range(count)]
+    return None
+
+
+def _legend_range(values: list[np.ndarray]) -> tuple[float, float]:
+    """Whole LEGEND_STEP_DB steps from the LEGEND_LOW_PERCENTILE of the values to their top."""
+    finite = np.concatenate([a[np.isfinite(a)] for a in values])
+    low, high = (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
+    low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
+    return low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB)
+
+
 def _bordered(array: np.ndarray, fill) -> np.ndarray:
     """``array`` with one cell of ``fill`` around it: whatever lies outside the map reads as that cell."""
     return np.pad(array, [(1, 1), (1, 1)] + [(0, 0)] * (array.ndim - 2), constant_values=fill)
@@ -68,17 +103,19 @@ def _bordered(array: np.ndarray, fill) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class MapRaster:
-    """A radio map's GeoTIFF in memory: value bands and their sigma bands (rows north to south), and for
-    lookups the same with a border of NaN (``padded``, sigma as "<band> sigma") and, as RGBA packed in
-    one uint32 per cell, of transparent colour (``colours``)."""
+    """A radio map's or a plan's GeoTIFF in memory: value bands and their sigma bands (rows north to
+    south), and for lookups the same with a border of NaN (``padded``, sigma as "<band> sigma") and, as
+    RGBA packed in one uint32 per cell, of transparent colour (``colours``). Bands of one unit share a
+    colour range (``ranges``); a plan's categorical bands have a colour per value (``palettes``)."""
 
     values: dict[str, np.ndarray]
     sigma: dict[str, np.ndarray]
-    units: str
+    units: dict[str, str]
     inverse: object  # affine: file CRS -> (column, row)
     to_file: Transformer  # lon/lat -> file CRS
     bounds_lonlat: tuple[float, float, float, float]
-    range_db: tuple[float, float]
+    ranges: dict[str, tuple[float, float]]
+    palettes: dict[str, list[str]]
     padded: dict[str, np.ndarray]
     colours: dict[str, np.ndarray]
     cell_m: float  # the side of a cell in the file's CRS units (metres: the service writes the scene's own CRS)
@@ -124,20 +161,22 @@ def _read(path: str, modified_ns: int) -> MapRaster:
     with rasterio.open(path) as dataset:
         data = dataset.read()
         names = list(dataset.descriptions)
-        units = next((u for u in dataset.units if u), "dB")
+        units = {n: u or "dB" for n, u in zip(names, dataset.units)}
         crs = CRS.from_wkt(dataset.crs.to_wkt())
         inverse = ~dataset.transform
         west, south, east, north = rasterio.warp.transform_bounds(dataset.crs, "EPSG:4326", *dataset.bounds, densify_pts=64)
     padded = {n: _bordered(a, np.nan) for n, a in zip(names, data)}
     values = {n: a[1:-1, 1:-1] for n, a in padded.items() if not n.endswith(" sigma")}  # views: one copy in memory
     sigma = {n[:-len(" sigma")]: a[1:-1, 1:-1] for n, a in padded.items() if n.endswith(" sigma")}
-    finite = np.concatenate([a[np.isfinite(a)] for a in values.values()])
-    low, high = (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
-    low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
-    range_db = (low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB))
+    palettes = {n: p for n, a in values.items() if (p := _palette(units[n], a)) is not None}
+    ranges = {}
+    for unit in {units[n] for n in values if n not in palettes}:
+        group = [n for n in values if units[n] == unit and n not in palettes]
+        ranges.update(dict.fromkeys(group, _legend_range([values[n] for n in group])))
     to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-    coloured = {n: _bordered(colours(a, range_db).view(np.uint32)[..., 0], 0) for n, a in values.items()}
-    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), range_db, padded, coloured,
+    coloured = {n: _bordered((category_colours(a, palettes[n]) if n in palettes else colours(a, ranges[n]))
+                             .view(np.uint32)[..., 0], 0) for n, a in values.items()}
+    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), ranges, palettes, padded, coloured,
                      abs(1 / inverse.a))
 
 
@@ -153,7 +192,7 @@ def point_value(raster: MapRaster, band: str, longitude: float, latitude: float)
         value = raster.lookup(band, longitude, latitude, sigma)
         return float(value) if np.isfinite(value) else None
 
-    return {"band": band, "units": raster.units, "longitude": longitude, "latitude": latitude, "value": at(False),
+    return {"band": band, "units": raster.units[band], "longitude": longitude, "latitude": latitude, "value": at(False),
             "sigma_db": at(True) if band in raster.sigma else None}
 
 
@@ -224,7 +263,7 @@ def _png(pixels: np.ndarray) -> bytes:
 
 
 def tile_png(raster: MapRaster, band: str, z: int, x: int, y: int) -> bytes:
-    """Tile z/x/y of ``band`` coloured over the raster's range_db; transparent where there is no value."""
+    """Tile z/x/y of ``band`` coloured over its range (or its palette); transparent where there is no value."""
     _check_tile(z, x, y)
     west, south, east, north = raster.bounds_lonlat
     lon, lat = _tile_lonlat_at(z, x, y, np.array([0.0, 1.0]), np.array([1.0, 0.0]))
@@ -326,10 +365,39 @@ def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
     return _png(np.stack([code >> 16, (code >> 8) & 255, code & 255], axis=-1).astype(np.uint8))
 
 
+def legends(raster: MapRaster, names: dict[str, list[str]] | None = None) -> dict:
+    """Per band, what its legend shows: units and colour range, or a colour per value with ``names[band]``."""
+    return {band: ({"units": raster.units[band], "palette": raster.palettes[band], "names": (names or {})[band]}
+                   if band in raster.palettes else {"units": raster.units[band], "range_db": list(raster.ranges[band])})
+            for band in raster.values}
+
+
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
     """What the page needs to draw a finished radio map: bands, colours, legend range, transmitters."""
-    return {"id": job_id, "scene_id": request["scene_id"], "metric": request["metric"], "units": raster.units,
-            "frequency_hz": request["frequency_hz"], "bands": list(raster.values),
-            "sigma_bands": list(raster.sigma), "range_db": list(raster.range_db), "colormap": list(COLORMAP),
-            "bounds": list(raster.bounds_lonlat), "transmitters": request["transmitters"],
-            "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png"}
+    strongest = list(raster.values)[-1]
+    return {"id": job_id, "kind": "radiomap", "scene_id": request["scene_id"], "metric": request["metric"],
+            "units": raster.units[strongest], "frequency_hz": request["frequency_hz"], "bands": list(raster.values),
+            "band": strongest, "sigma_bands": list(raster.sigma), "range_db": list(raster.ranges[strongest]),
+            "legends": legends(raster), "colormap": list(COLORMAP), "bounds": list(raster.bounds_lonlat),
+            "transmitters": request["transmitters"], "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
+            "value": f"/radiomaps/{job_id}/value"}
+
+
+def plan_view(job_id: str, request: dict, raster: MapRaster) -> dict:
+    """What the page needs to draw a finished plan: its area, bands and legends, every sector as a transmitter."""
+    arguments = request["plan"]
+    transmitters = []
+    for entry in arguments["sites"]:
+        site = plan.make_site("site", entry)
+        transmitters += [{"name": name, "latitude": site.latitude, "longitude": site.longitude,
+                          "height_agl": site.height_agl, "power_dbm": sector.power_dbm, "pattern": arguments["pattern"],
+                          "azimuth_deg": sector.azimuth_deg, "downtilt_deg": sector.downtilt_deg}
+                         for name, sector in zip(site.sector_names(), site.sectors)]
+    area = arguments["area"]
+    square = square_lonlat(SceneFrame(area["latitude"], area["longitude"], 0.0, area["radius_m"]))
+    names = {"server": [t["name"] for t in transmitters], "covered": ["not covered", "covered"]}
+    return {"id": job_id, "kind": "plan", "frequency_hz": arguments["frequency_hz"], "bands": list(raster.values),
+            "band": "rss", "legends": legends(raster, names), "colormap": list(COLORMAP),
+            "bounds": list(raster.bounds_lonlat), "square": {"type": "Polygon", "coordinates": [square]},
+            "transmitters": transmitters, "tiles": f"/plans/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
+            "value": f"/plans/{job_id}/value"}

@@ -1,5 +1,5 @@
-// owrt's map page: open any scene or radio map of this service (#scene=<id>, #radiomap=<id>),
-// read values under the pointer, place a transmitter and compute a radio map.
+// owrt's map page: open any scene, radio map or plan of this service (#scene=<id>, #radiomap=<id>,
+// #plan=<id>), read values under the pointer, place a transmitter and compute a radio map.
 import * as maplibregl from "./vendor/maplibre-gl.mjs";
 
 const $ = (id) => document.getElementById(id);
@@ -30,7 +30,6 @@ const absolute = (path) => location.origin + path; // not new URL(): it would es
 
 const GROUND_COLOURS = { water: "#3b7fc4", vegetation: "#4f9d4a", pavement: "#8d8f94" }; // as the chips in page.css
 
-function format(value, digits) { return value === null || value === undefined ? "no value" : value.toFixed(digits); }
 
 // --- the map --------------------------------------------------------------------------------
 async function createMap() {
@@ -93,25 +92,34 @@ async function showScene(map, id, generation) {
     },
   });
   map.fitBounds([view.bounds.slice(0, 2), view.bounds.slice(2)], { padding: 30, duration: 0 });
+  forgetScene();
   state.scene = view;
-  state.site = null; // a transmitter placed on another scene does not carry over
-  siteMarker?.remove();
-  siteMarker = null;
-  $("site").textContent = "no transmitter placed";
-  $("submit").disabled = true;
+  sceneToggles(true);
   $("new-map").hidden = false;
   $("layers").hidden = false;
   return view;
 }
 
-function showLegend(view) {
-  const [low, high] = view.range_db;
-  const name = { rss: "RSS", path_gain: "path gain", sinr: "SINR" }[view.metric] || view.metric;
-  $("legend-title").textContent = `${name} [${view.units}], ${(view.frequency_hz / 1e9).toPrecision(4)} GHz`;
-  $("legend-bar").style.background = `linear-gradient(to right, ${view.colormap.join(", ")})`;
+const TITLES = { rss: "RSS", path_gain: "path gain", sinr: "SINR", server: "best server", covered: "covered" };
+
+function showLegend(view, band) {
+  const legend = view.legends[band];
+  const name = TITLES[view.kind === "plan" ? band : view.metric] || band;
+  const units = legend.palette ? "" : ` [${legend.units}]`;
+  $("legend-title").textContent = `${name}${units}, ${(view.frequency_hz / 1e9).toPrecision(4)} GHz`;
   const labels = $("legend-labels").children;
-  // values below the range take its lowest colour
-  [`≤ ${low.toFixed(0)}`, ((low + high) / 2).toFixed(0), high.toFixed(0)].forEach((text, i) => { labels[i].textContent = text; });
+  let texts;
+  if (legend.palette) { // a colour per value: sectors, or not covered / covered
+    const n = legend.palette.length;
+    const stops = legend.palette.map((c, i) => `${c} ${(100 * i) / n}% ${(100 * (i + 1)) / n}%`);
+    $("legend-bar").style.background = `linear-gradient(to right, ${stops.join(", ")})`;
+    texts = [legend.names[0], n > 2 ? "…" : "", legend.names[n - 1]];
+  } else {
+    const [low, high] = legend.range_db;
+    $("legend-bar").style.background = `linear-gradient(to right, ${view.colormap.join(", ")})`;
+    texts = [`≤ ${low.toFixed(0)}`, ((low + high) / 2).toFixed(0), high.toFixed(0)]; // values below take its lowest colour
+  }
+  texts.forEach((text, i) => { labels[i].textContent = text; });
   $("legend").hidden = false;
 }
 
@@ -129,26 +137,60 @@ function showTransmitters(transmitters) {
     }
     const element = document.createElement("div");
     element.className = "tx-marker";
-    element.innerHTML = `<div class="arrow"></div><div class="label">tx${i}</div>`;
-    element.title = `tx${i}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm, ${pattern}`
+    const name = tx.name || `tx${i}`;
+    element.append(Object.assign(document.createElement("div"), { className: "arrow" }),
+      Object.assign(document.createElement("div"), { className: "label", textContent: name }));
+    element.title = `${name}: ${tx.height_agl} m above ground, ${tx.power_dbm} dBm, ${pattern}`
       + (pattern === "tr38901" ? `, azimuth ${tx.azimuth_deg || 0}°, downtilt ${tx.downtilt_deg || 0}°` : "");
     markers.push(new maplibregl.Marker({ element, anchor: "bottom" }).setLngLat(at).addTo(state.map));
   });
+}
+
+function showLayers(map, view) { // a radio map's or a plan's bands, legend and transmitters
+  state.radiomap = view;
+  const bands = $("band");
+  bands.replaceChildren(...view.bands.map((name) => new Option(name, name)));
+  bands.value = view.band;
+  $("band-field").hidden = view.bands.length <= 2; // one transmitter: its band is the strongest
+  showBand(map, bands.value);
+  showTransmitters(view.transmitters);
+  return view;
 }
 
 async function showRadiomap(map, id, generation) {
   const view = await api(`/radiomaps/${id}/map.json`);
   stillCurrent(generation);
   await showScene(map, view.scene_id, generation);
-  state.radiomap = view;
-  const bands = $("band");
-  bands.replaceChildren(...view.bands.map((name) => new Option(name, name)));
-  bands.value = view.bands[view.bands.length - 1]; // the strongest
-  $("band-field").hidden = view.bands.length <= 2; // one transmitter: its band is the strongest
-  showBand(map, bands.value);
-  showLegend(view);
-  showTransmitters(view.transmitters);
-  return view;
+  return showLayers(map, view);
+}
+
+async function showPlan(map, id, generation) { // a plan spans many scenes: its area's square, no buildings
+  const view = await api(`/plans/${id}/map.json`);
+  stillCurrent(generation);
+  map.setTerrain(null);
+  removeLayers(map, ["buildings", "square", "radiomap", "ground", "terrain"]);
+  forgetScene();
+  $("terrain-field").hidden = true;
+  sceneToggles(false);
+  map.addSource("square", { type: "geojson", data: { type: "Feature", geometry: view.square, properties: {} } });
+  map.addLayer({ id: "square", type: "line", source: "square", paint: { "line-color": "#c2185b", "line-width": 2 } });
+  map.fitBounds([view.bounds.slice(0, 2), view.bounds.slice(2)], { padding: 30, duration: 0 });
+  $("layers").hidden = false;
+  return showLayers(map, view);
+}
+
+function sceneToggles(shown) { // the buildings and ground classes belong to a scene, not to a plan
+  for (const id of ["show-buildings", "show-ground"]) $(id).parentElement.hidden = !shown;
+}
+
+function forgetScene() { // a transmitter placed on another scene does not carry over
+  state.scene = null;
+  state.site = null;
+  siteMarker?.remove();
+  siteMarker = null;
+  $("site").textContent = "no transmitter placed";
+  $("submit").disabled = true;
+  $("new-map").hidden = true;
 }
 
 function showBand(map, band) {
@@ -164,6 +206,7 @@ function showBand(map, band) {
     id: "radiomap", type: "raster", source: "radiomap",
     paint: { "raster-resampling": "nearest", "raster-opacity": Number($("opacity").value), "raster-fade-duration": 0 },
   }, "square");
+  showLegend(view, band);
 }
 
 // --- the readout under the pointer ------------------------------------------------------------
@@ -179,7 +222,7 @@ function readout(lngLat) {
     const band = encodeURIComponent(state.band);
     let point;
     try {
-      point = await api(`/radiomaps/${view.id}/value?longitude=${lng}&latitude=${lat}&band=${band}`);
+      point = await api(`${view.value}?longitude=${lng}&latitude=${lat}&band=${band}`);
     } catch (error) {
       say(error.message);
       return;
@@ -187,8 +230,10 @@ function readout(lngLat) {
     if (asked !== readoutAsked || state.radiomap?.id !== view.id) return; // asked again meanwhile, or another map
     const box = $("readout");
     const sigma = point.sigma_db === null ? "" : ` ± ${point.sigma_db.toFixed(2)}`;
-    box.textContent = `${format(point.value, 2)}${point.value === null ? "" : " " + point.units}${sigma}  `
-      + `${lat.toFixed(6)}°, ${lng.toFixed(6)}°`;
+    const names = view.legends[point.band].names; // a categorical band reads out the name of its value
+    const shown = point.value === null ? "no value"
+      : names ? names[point.value] : `${point.value.toFixed(2)} ${point.units}${sigma}`;
+    box.textContent = `${shown}  ${lat.toFixed(6)}°, ${lng.toFixed(6)}°`;
     Object.assign(box.dataset, { value: point.value ?? "", latitude: lat, longitude: lng, radiomap: view.id, band: point.band });
     box.hidden = false;
   }, 40);
@@ -218,7 +263,7 @@ async function refreshJobs() {
     label.append(`${what} `, Object.assign(document.createElement("span"), { className: "id", textContent: job.id.slice(0, 8) }));
     const status = Object.assign(document.createElement("span"), { className: `status-${job.status}`, textContent: job.status + progress });
     item.append(label, status);
-    if (job.status === "succeeded" && (job.kind === "scene" || job.kind === "radiomap")) {
+    if (job.status === "succeeded" && job.kind !== "site") {
       item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
     }
     return item;
@@ -228,7 +273,8 @@ async function refreshJobs() {
 
 async function showDownloads(kind, id) {
   const job = await api(`/${kind}s/${id}`);
-  const names = { zip: "scene zip", provenance: "provenance", geotiff: "GeoTIFF", png: "PNG", statistics: "statistics" };
+  const names = { zip: "scene zip", provenance: "provenance", geotiff: "GeoTIFF", png: "PNG", statistics: "statistics",
+    sinr_png: "SINR PNG", summary: "summary" };
   $("downloads").replaceChildren(...Object.entries(job.links).filter(([k]) => names[k]).map(([k, href]) => {
     const item = document.createElement("li");
     const link = document.createElement("a");
@@ -256,7 +302,7 @@ async function download(href) { // with a key, a plain link cannot send it: fetc
 let opening = 0; // the newest openFromHash call: an older one that finishes later draws nothing more
 async function openFromHash(map) {
   const generation = ++opening;
-  const match = location.hash.match(/^#(scene|radiomap)=([0-9a-f]{20})$/);
+  const match = location.hash.match(/^#(scene|radiomap|plan)=([0-9a-f]{20})$/);
   let kind, id;
   if (match) {
     [, kind, id] = match;
@@ -270,6 +316,7 @@ async function openFromHash(map) {
   say("");
   try {
     if (kind === "radiomap") await showRadiomap(map, id, generation);
+    else if (kind === "plan") await showPlan(map, id, generation);
     else {
       removeLayers(map, ["radiomap"]);
       state.radiomap = null;

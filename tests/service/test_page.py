@@ -21,7 +21,7 @@ from owrt.frame import SceneFrame
 from owrt.writer import read_ply
 
 from scripts.map_screenshot import launch_chromium
-from service.maps import LUT
+from service.maps import LUT, SECTOR_COLOURS
 from tests.service.conftest import MONACO_SCENE, Service
 
 BACKGROUND = np.array([0xE6, 0xEA, 0xEE])  # the page's background colour
@@ -371,4 +371,58 @@ def test_terrain_tiles_are_the_meshed_ground(live, browser):
     at = [frame.to_local(*q)[:2] for q in probe]
     want = [float(frame.to_geographic(e, n, rt.terrain_elevation(loaded, e, n)[0])[2]) for e, n in at]
     assert np.allclose(read, want, atol=0.5), (read, want)
+    assert page.errors == []
+
+
+def test_a_plan_opens_with_its_bands_and_the_best_server_reads_out_its_sector(live, browser, tmp_path):
+    service, scene, radio, tif = live
+    sites = [{"name": name, "latitude": 43.7360 + dlat, "longitude": 7.4190 + dlon, "height_agl": 40.0,
+              "sectors": [{"azimuth_deg": a, "downtilt_deg": 4.0} for a in (0.0, 120.0, 240.0)]}
+             for name, dlat, dlon in (("west", 0.0, -0.0012), ("east", 0.0, 0.0012))]
+    plan = service.client.plan(sites=sites, frequency_hz=3.5e9, site_radius_m=100.0, cell_size_m=5.0, samples_per_tx=50_000,
+                               max_depth=1, diffraction=False, lattices=1, timeout_s=300,
+                               scene={k: MONACO_SCENE[k] for k in ("buildings", "terrain_source", "terrain_resolution_m")})
+    plan_tif = service.client.download(plan["links"]["geotiff"], tmp_path / "plan.tif")
+    page = Page(browser, service.url)
+    page.open(f"plan={plan['id']}", plan["id"])
+    assert page.page.locator("#band option").all_inner_texts() == ["rss", "server", "sinr", "covered"]
+    assert page.page.locator("#legend-title").inner_text().startswith("RSS [dBm], 3.500 GHz")
+    assert page.page.locator(".tx-marker").count() == 6 and page.page.locator(".beam").count() == 6
+    page.page.locator("#band").select_option("server")
+    page.settle("document.querySelectorAll('.tx-marker, .beam, #legend').forEach(e => e.style.visibility = 'hidden')")
+    assert page.page.locator("#legend-title").text_content().startswith("best server, 3.500 GHz")
+    # each valued cell's centre pixel is its sector's colour, placed by pyproj from the plan file's own CRS
+    with rasterio.open(plan_tif) as dataset:
+        server = dataset.read(2).ravel()
+        rows, columns = np.mgrid[0:dataset.height, 0:dataset.width]
+        x, y = rasterio.transform.xy(dataset.transform, rows.ravel(), columns.ravel())
+        lon, lat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True).transform(
+            np.asarray(x), np.asarray(y))
+    lonlat = np.stack([lon, lat], axis=1)
+    image = page.screenshot()
+    xy = np.round(page.project(lonlat)).astype(int)
+    on_screen = (xy[:, 0] >= 0) & (xy[:, 0] < image.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < image.shape[0])
+    valued = on_screen & np.isfinite(server)
+    palette = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in SECTOR_COLOURS])
+    expected = OPACITY * palette[server[valued].astype(int) % len(palette)] + (1 - OPACITY) * BACKGROUND
+    matches = np.all(np.abs(image[xy[valued, 1], xy[valued, 0]] - expected) <= COLOUR_TOLERANCE, axis=1)
+    assert valued.sum() > 1000 and matches.mean() > 0.97, f"{matches.mean():.3f} of {valued.sum()} cells in their sector's colour"
+    assert len(np.unique(server[valued])) >= 4  # several sectors serve, so a colour mix-up would show
+    # the readout names the sector that the GeoTIFF says serves the cell under the pointer
+    names = [f"{site['name']}-{k}" for site in sites for k in (1, 2, 3)]
+    for k in np.random.default_rng(5).choice(np.flatnonzero(valued), size=4, replace=False):
+        [[px, py]] = page.project(lonlat[k:k + 1])
+        page.page.mouse.move(round(px), round(py))
+        page.page.wait_for_function("([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
+                                    "const box = document.getElementById('map').getBoundingClientRect();"
+                                    "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
+                                    "return b.dataset.band === 'server' && Math.abs(b.dataset.longitude - q.lng) < 1e-7; }",
+                                    arg=[round(px), round(py)], timeout=10_000)
+        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        with rasterio.open(plan_tif) as dataset:
+            cx, cy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(
+                float(data["longitude"]), float(data["latitude"]))
+            expected_index = int(dataset.read(2)[dataset.index(cx, cy)])
+        assert int(float(data["value"])) == expected_index
+        assert page.page.locator("#readout").inner_text().startswith(names[expected_index])
     assert page.errors == []

@@ -67,13 +67,13 @@ def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
         out.set_band_description(1, "strongest")
         out.set_band_unit(1, "dBm")
     raster = maps.read(path)
-    assert raster.range_db == (-120.0, -40.0)
+    assert raster.ranges["strongest"] == (-120.0, -40.0)
     for z in range(12, 20):
         n = 2**z
         x = int((frame.longitude + 180) / 360 * n)
         y = int((1 - math.asinh(math.tan(math.radians(frame.latitude))) / math.pi) / 2 * n)
         shown = np.asarray(Image.open(io.BytesIO(maps.tile_png(raster, "strongest", z, x, y))))
-        exact = maps.colours(raster.lookup("strongest", *maps.tile_lonlat(z, x, y)), raster.range_db)
+        exact = maps.colours(raster.lookup("strongest", *maps.tile_lonlat(z, x, y)), raster.ranges["strongest"])
         differ = np.any(shown != exact, axis=2)
         # only a pixel centre within the interpolation's tolerance of a cell border may show the neighbour
         column, row = raster.place(*maps.tile_lonlat(z, x, y))
@@ -94,3 +94,16 @@ def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
             row, column = dataset.index(*Transformer.from_crs("EPSG:4326", scene_crs(frame), always_xy=True).transform(lon, lat))
             assert np.array_equal(raster.lookup("strongest", lon, lat), values[row, column], equal_nan=True)
     assert np.isnan(raster.lookup("strongest", 24.0, 60.0))  # off the map
+
+
+def test_a_plans_categorical_bands_take_a_colour_per_value():
+    from owrt import plan
+
+    servers = np.array([[0.0, 21.0], [np.nan, 3.0]])
+    palette = maps._palette(plan.SERVER_UNIT, servers)
+    assert len(palette) == 22 and palette[21] == maps.SECTOR_COLOURS[1]  # 22 sectors, tab20 cycled
+    rgba = maps.category_colours(servers, palette)
+    assert rgba[0, 1, :3].tolist() == maps._rgb(maps.SECTOR_COLOURS[1]) and rgba[1, 0, 3] == 0  # no value: clear
+    covered = maps.category_colours(np.array([0.0, 1.0]), maps._palette(plan.COVERED_UNIT, np.array([0.0, 1.0])))
+    assert [c[:3].tolist() for c in covered] == [maps._rgb(c) for c in maps.COVERED_COLOURS]
+    assert maps._palette("dBm", servers) is None
