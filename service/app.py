@@ -268,7 +268,7 @@ def create_app(settings: Settings) -> FastAPI:
         state = store.get(plan_id, time.time())
         if state is None:
             now = time.time()
-            new = [s for s in sites if store.get(s["id"], now) is None]
+            new = [s for s, state in zip(sites, store.get_many([s["id"] for s in sites], now)) if state is None]
             if store.queued() + len(new) + 1 > settings.max_queue:
                 raise ApiError(503, "queue_full", f"{len(new) + 1} more jobs would exceed the {settings.max_queue} that may "
                                                   "wait", {"Retry-After": str(settings.retry_after_s)})
@@ -284,9 +284,8 @@ def create_app(settings: Settings) -> FastAPI:
 
     def plan_view(state: dict) -> dict:
         """A plan's Job body with each site job's."""
-        now, sites = time.time(), []
-        for site in state["request"]["site_jobs"]:
-            site_state = store.get(site["id"], now)
+        now, sites, site_jobs = time.time(), [], state["request"]["site_jobs"]
+        for site, site_state in zip(site_jobs, store.get_many([s["id"] for s in site_jobs], now)):
             view = (job_view(site_state, f"/sites/{site['id']}") if site_state else  # its record expired
                     {"id": site["id"], "kind": "site", "status": "succeeded" if state["status"] == "succeeded" else "queued",
                      "attempt": 0, "links": {}, "progress": "its record expired"})

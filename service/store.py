@@ -151,6 +151,17 @@ class SqliteStore(Store):
             return self._row(db.execute("SELECT * FROM jobs WHERE id = ? AND (expires_at IS NULL OR expires_at > ?)",
                                         (job_id, now)).fetchone())
 
+    def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
+        """The records of ``job_ids`` in their order (None where absent or expired), in one query."""
+        found = {}
+        with self._cursor() as db:
+            for start in range(0, len(job_ids), 500):  # SQLite's limit on parameters
+                chunk = job_ids[start:start + 500]
+                rows = db.execute(f"SELECT * FROM jobs WHERE id IN ({', '.join('?' * len(chunk))}) AND "
+                                  "(expires_at IS NULL OR expires_at > ?)", (*chunk, now)).fetchall()
+                found.update((row["id"], self._row(row)) for row in rows)
+        return [found.get(i) for i in job_ids]
+
     def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
         fields = _encode(self.new_job(job_id, kind, request, now))
         with self._cursor() as db:
@@ -324,6 +335,15 @@ class RedisStore(Store):
             raw = self.redis.hgetall(self.PREFIX + job_id)
         return self._from_hash(raw) if raw else None
 
+    def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
+        """The records of ``job_ids`` in their order (None where absent), in one round trip."""
+        with self._guard():
+            with self.redis.pipeline(transaction=False) as pipe:
+                for job_id in job_ids:
+                    pipe.hgetall(self.PREFIX + job_id)
+                raws = pipe.execute()
+        return [self._from_hash(raw) if raw else None for raw in raws]
+
     def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
         with self._guard():
             created = self._create(keys=self._keys(job_id), args=[job_id, *self._pairs(self.new_job(job_id, kind, request, now))])
@@ -354,11 +374,7 @@ class RedisStore(Store):
     def recent(self, now: float, limit: int) -> list[dict]:
         with self._guard():
             ids = [i.decode() for i in self.redis.zrevrange(self.CREATED, 0, limit - 1)]
-            with self.redis.pipeline(transaction=False) as pipe:
-                for job_id in ids:
-                    pipe.hgetall(self.PREFIX + job_id)
-                raws = pipe.execute()
-        return [self._from_hash(raw) for raw in raws if raw]  # an expired record's id stays until the next purge
+        return [state for state in self.get_many(ids, now) if state]  # an expired record's id stays until the next purge
 
     def queued(self) -> int:
         with self._guard():

@@ -246,9 +246,8 @@ class Supervisor:
                 log.warning("worker %s: %s; retrying", self.name, exc)
                 time.sleep(self.settings.heartbeat_s)
 
-    def site_state(self, site: dict, now: float) -> dict:
-        """A plan's site job; one whose record expired is done where its map was published, else made again."""
-        state = self.store.get(site["id"], now)
+    def site_state(self, site: dict, state: dict | None, now: float) -> dict:
+        """A plan's site job's record; one that expired is done where its map was published, else made again."""
         if state is None:
             published = self.settings.artifact_dir / "sites" / site["id"]
             if published.is_dir():
@@ -261,7 +260,8 @@ class Supervisor:
         queued again to wait (some sites still queued or running) or failed (naming the failed sites)."""
         now, sites = time.time(), job["request"]["site_jobs"]
         try:
-            states = [self.site_state(site, now) for site in sites]
+            states = [self.site_state(site, state, now)
+                      for site, state in zip(sites, self.store.get_many([s["id"] for s in sites], now))]
         except StoreUnavailable as exc:  # not the plan's fault: wait, without counting an attempt
             self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, f"waiting for the job store: {exc}"))
             return None

@@ -122,3 +122,14 @@ def test_the_listing_is_newest_first_and_forgets_expired_records(tmp_path, reque
         if isinstance(store, RedisStore):  # the sweep's purge drops it from the listing's index too
             assert store.redis.zcard(store.CREATED) == 2
         assert [j["id"] for j in store.recent(time.time(), 10)] == [ids[2], ids[1]]
+
+
+def test_many_records_come_back_in_one_read_in_their_order(store):
+    now = time.time()
+    ids = [f"{k:020x}" for k in range(1203)]  # more than one SQLite batch of parameters
+    for k, job_id in enumerate(ids[::2]):
+        store.create(job_id, "site", {"k": k}, now)
+    states = store.get_many(list(reversed(ids)), now)
+    assert [s is None for s in states] == [k % 2 == 1 for k in reversed(range(len(ids)))]
+    assert [s["request"]["k"] for s in states if s] == list(reversed(range(len(ids[::2]))))
+    assert store.get_many([], now) == []
