@@ -125,7 +125,7 @@ def create_app(settings: Settings) -> FastAPI:
                                   "map": f"{base}/map.json"},
         "site": lambda base: {"geotiff": f"{base}.tif", "statistics": f"{base}.json"},
         "plan": lambda base: {"geotiff": f"{base}.tif", "png": f"{base}.png", "sinr_png": f"{base}/sinr.png",
-                              "summary": f"{base}.json"},
+                              "summary": f"{base}.json", "map": f"{base}/map.json"},
     }
 
     def job_view(state: dict, base: str) -> dict:
@@ -255,7 +255,9 @@ def create_app(settings: Settings) -> FastAPI:
         request = body.model_dump()
         plan = make_plan(settings, request)
         cells = Grid.covering(plan.site_radius_m, plan.radio.cell_size_m).cells ** 2
+        plan_cells = plan.grid().cells ** 2
         for field, value, limit, what in (("cell_size_m", cells, settings.max_cells, "cells per site"),
+                                          ("cell_size_m", plan_cells, settings.max_plan_cells, "cells in the plan grid"),
                                           ("samples_per_tx", plan.radio.samples_per_tx, settings.max_samples_per_tx,
                                            "samples per sector")):
             if value > limit:
@@ -268,7 +270,7 @@ def create_app(settings: Settings) -> FastAPI:
         state = store.get(plan_id, time.time())
         if state is None:
             now = time.time()
-            new = [s for s, state in zip(sites, store.get_many([s["id"] for s in sites], now)) if state is None]
+            new = [s for s, existing in zip(sites, store.get_many([s["id"] for s in sites], now)) if existing is None]
             if store.queued() + len(new) + 1 > settings.max_queue:
                 raise ApiError(503, "queue_full", f"{len(new) + 1} more jobs would exceed the {settings.max_queue} that may "
                                                   "wait", {"Retry-After": str(settings.retry_after_s)})

@@ -36,6 +36,7 @@ class Settings:
     max_queue: int = 1000  # a plan adds a job per site
     max_plan_sites: int = 500
     max_plan_radius_m: float = 10_000.0
+    max_plan_cells: int = 4_000_000  # 2,000 a side; the API holds a plan's bands and colours in memory for its map page
     plan_poll_s: float = 1.0  # a plan waiting for its sites looks again this often
     heartbeat_s: float = 1.0  # a worker renews its job's lease this often
     stale_after_s: float = 15.0  # the lease: a job whose worker was silent this long is queued again

@@ -152,7 +152,7 @@ class SqliteStore(Store):
                                         (job_id, now)).fetchone())
 
     def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
-        """The records of ``job_ids`` in their order (None where absent or expired), in one query."""
+        """The records of ``job_ids`` in their order (None where absent or expired), 500 ids a query."""
         found = {}
         with self._cursor() as db:
             for start in range(0, len(job_ids), 500):  # SQLite's limit on parameters
@@ -336,7 +336,7 @@ class RedisStore(Store):
         return self._from_hash(raw) if raw else None
 
     def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
-        """The records of ``job_ids`` in their order (None where absent), in one round trip."""
+        """The records of ``job_ids`` in their order (None where absent: Redis expires records itself), in one round trip."""
         with self._guard():
             with self.redis.pipeline(transaction=False) as pipe:
                 for job_id in job_ids:

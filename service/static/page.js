@@ -148,6 +148,7 @@ function showTransmitters(transmitters) {
 
 function showLayers(map, view) { // a radio map's or a plan's bands, legend and transmitters
   state.radiomap = view;
+  $("readout").hidden = true; // it read another map until the pointer moves
   const bands = $("band");
   bands.replaceChildren(...view.bands.map((name) => new Option(name, name)));
   bands.value = view.band;

@@ -2,12 +2,14 @@
 a site that fails is reported, retried alone, and the plan then completes. Real Monaco data."""
 
 import json
+import math
 import random
 import signal
 import time
 
 import numpy as np
 import rasterio
+from pyproj import CRS, Transformer
 
 from tests.service.conftest import MONACO_SCENE, Service
 from tests.service.test_faults import FAST, chaos, wait_for_no_temporaries
@@ -101,6 +103,23 @@ def test_a_failed_site_is_reported_and_retried_alone(tmp_path, redis_url):
         service.client.download(done["links"]["geotiff"], tif)
         with rasterio.open(tif) as dataset:
             server, covered = dataset.read(2), dataset.read(4)
+            row, column = np.argwhere(np.isfinite(server))[len(np.argwhere(np.isfinite(server))) // 2]
+            x, y = rasterio.transform.xy(dataset.transform, row, column)
+            lon, lat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True).transform(x, y)
+        # what the map page reads: the bands' legends, the value at a cell's centre, a tile over it
+        view = service.client.http.get(done["links"]["map"]).json()
+        assert view["bands"] == ["rss", "server", "sinr", "covered"] and view["legends"]["rss"]["units"] == "dBm"
+        assert view["legends"]["server"]["names"] == [f"S{k}-{j}" for k in (1, 2, 3) for j in (1, 2, 3)]
+        point = service.client.http.get(f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat,
+                                                                              "band": "server"}).json()
+        assert point["value"] == server[row, column] and point["units"] == "sector index"
+        wrong = service.client.http.get(f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat, "band": "x"})
+        assert wrong.status_code == 422 and wrong.json()["detail"][0]["field"] == "band"
+        z = 18
+        tile_x = int((lon + 180) / 360 * 2**z)
+        tile_y = int((1 - math.asinh(math.tan(math.radians(lat))) / math.pi) / 2 * 2**z)
+        tile = service.client.http.get(f"/plans/{plan['id']}/tiles/{z}/{tile_x}/{tile_y}.png", params={"band": "server"})
+        assert tile.status_code == 200 and tile.content[:4] == b"\x89PNG"
         cell_km2 = PLAN["cell_size_m"] ** 2 / 1e6
         for sector in summary["sectors"]:  # the summary says what the raster says
             assert sector["served_km2"] == np.count_nonzero(server == sector["index"]) * cell_km2

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from service.store import SqliteStore, RedisStore
+from service.store import RedisStore, SqliteStore, finished
 
 
 @pytest.fixture(params=["sqlite", "redis"])
@@ -133,3 +133,9 @@ def test_many_records_come_back_in_one_read_in_their_order(store):
     assert [s is None for s in states] == [k % 2 == 1 for k in reversed(range(len(ids)))]
     assert [s["request"]["k"] for s in states if s] == list(reversed(range(len(ids[::2]))))
     assert store.get_many([], now) == []
+    # a finished record that expired is gone from both, as from get
+    job = store.claim("w", now, 10)
+    store.update(job["id"], job["lease"], finished("succeeded", now, 0.5))
+    time.sleep(0.6)
+    later = time.time()
+    assert store.get(job["id"], later) is None and store.get_many([job["id"]], later) == [None]
