@@ -107,18 +107,18 @@ def _parser() -> argparse.ArgumentParser:
 def _scene_arguments(parser: argparse.ArgumentParser) -> None:
     """The scene options of ``scene compile`` (and of each site's scene in ``plan``)."""
     parser.add_argument("--buildings", nargs="+", default=[DEFAULTS["buildings"]],
-                          help="'auto', 'none', or OSM (.osm.pbf/.osm/.json) / Overture (.parquet) files")
+                        help="'auto', 'none', or OSM (.osm.pbf/.osm/.json) / Overture (.parquet) files")
     parser.add_argument("--surfaces", nargs="+", default=[DEFAULTS["surfaces"]],
-                          help="'auto' (the OSM building files), 'none', or OSM / Overture files")
+                        help="'auto' (the OSM building files), 'none', or OSM / Overture files")
     parser.add_argument("--terrain", default=DEFAULTS["terrain"], help=" | ".join(TERRAIN_MODES))
     parser.add_argument("--terrain-source", nargs="+", default=[DEFAULTS["terrain_source"]],
-                          help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
-                               "(z_x_y.png files or a directory), or a PMTiles archive of them")
+                        help="'auto', GeoTIFF / .hgt / .hgt.zip files, terrarium tiles "
+                             "(z_x_y.png files or a directory), or a PMTiles archive of them")
     parser.add_argument("--terrain-resolution", type=float, default=DEFAULTS["terrain_resolution_m"],
-                          help="terrain grid spacing, metres")
+                        help="terrain grid spacing, metres")
     parser.add_argument("--terrain-tolerance", type=_tolerance, default=DEFAULTS["terrain_tolerance_m"],
-                          help="largest vertical error of the ground against the grid, metres, or 'full' for "
-                               f"the full grid (default {DEFAULTS['terrain_tolerance_m']:g})")
+                        help="largest vertical error of the ground against the grid, metres, or 'full' for "
+                             f"the full grid (default {DEFAULTS['terrain_tolerance_m']:g})")
     parser.add_argument("--material-profile", default=DEFAULTS["material_profile"], help=" | ".join(MATERIAL_PROFILES))
     parser.add_argument("--storey-height", type=float, default=DEFAULTS["storey_height_m"], help="metres per level")
 
@@ -145,6 +145,13 @@ def _tolerance(value: str) -> float | None:
 
 def _layer(values: list[str]):
     return values[0] if len(values) == 1 and values[0] in ("auto", "none") else tuple(values)
+
+
+def _samples(args) -> int:
+    """--samples (given as 1e6 and the like) as a whole number of rays."""
+    if not float(args.samples).is_integer():
+        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
+    return int(args.samples)
 
 
 def _scene_options(args) -> dict:
@@ -196,8 +203,7 @@ def _radiomap(args) -> int:
         if len(values) not in (1, count):
             raise InvalidSpecError(field, f"give one value or {count}, got {len(values)}")
         per_tx[field] = values * count if len(values) == 1 else values
-    if not float(args.samples).is_integer():
-        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
+    samples = _samples(args)
     started = time.perf_counter()
 
     def step(message: str) -> None:
@@ -210,10 +216,10 @@ def _radiomap(args) -> int:
                            height_agl=args.tx_height_agl[i], power_dbm=per_tx["power-dbm"][i],
                            polarization=args.polarization, pattern=args.pattern, azimuth_deg=per_tx["azimuth"][i],
                            downtilt_deg=per_tx["downtilt"][i])
-    step(f"solving: {count} transmitter(s), {int(args.samples):,} rays each over {args.lattices} lattice(s), depth "
+    step(f"solving: {count} transmitter(s), {samples:,} rays each over {args.lattices} lattice(s), depth "
          f"{args.max_depth}, diffraction {'off' if args.no_diffraction else 'on'}")
     radio_map = rt.compute_radio_map(scene, frequency_hz=args.frequency, cell_size=args.cell_size,
-                                     height=args.rx_height, samples_per_tx=int(args.samples),
+                                     height=args.rx_height, samples_per_tx=samples,
                                      max_depth=args.max_depth, seed=args.seed, deterministic=not args.fast,
                                      diffraction=not args.no_diffraction, lattices=args.lattices,
                                      progress=lambda stage, message: step(message))
@@ -230,8 +236,6 @@ def _plan(args) -> int:
 
     from owrt import plan, rt
 
-    if not float(args.samples).is_integer():
-        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
     area = None
     if any(v is not None for v in (args.area_lat, args.area_lon, args.area_radius)):
         area = {"latitude": args.area_lat, "longitude": args.area_lon, "radius_m": args.area_radius}
@@ -239,7 +243,7 @@ def _plan(args) -> int:
         plan.read_sites(args.sites), frequency_hz=args.frequency, area=area, bbox=args.bbox,
         site_radius_m=args.site_radius, bandwidth_hz=args.bandwidth, noise_figure_db=args.noise_figure,
         min_rss_dbm=args.min_rss, min_sinr_db=args.min_sinr, cell_size_m=args.cell_size, rx_height_m=args.rx_height,
-        pattern=args.pattern, polarization=args.polarization, samples_per_tx=int(args.samples),
+        pattern=args.pattern, polarization=args.polarization, samples_per_tx=_samples(args),
         max_depth=args.max_depth, diffraction=not args.no_diffraction, lattices=args.lattices, seed=args.seed,
     )
     started = time.perf_counter()

@@ -20,7 +20,7 @@ from owrt.compile import Progress, compile_scene
 from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
 from owrt.materials import check_frequency_ranges
-from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, make_spec
+from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, make_spec, one_of
 
 LATTICES = 4
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
@@ -490,10 +490,8 @@ def add_transmitter(
         raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
     if not float(height_agl) >= 0:
         raise InvalidSpecError("height_agl", f"must be >= 0 m above the ground, got {height_agl!r}")
-    if pattern not in ANTENNA_PATTERNS:
-        raise InvalidSpecError("pattern", f"must be one of {', '.join(ANTENNA_PATTERNS)}, got {pattern!r}")
-    if polarization not in POLARIZATIONS:
-        raise InvalidSpecError("polarization", f"must be one of {', '.join(POLARIZATIONS)}, got {polarization!r}")
+    one_of("pattern", pattern, ANTENNA_PATTERNS)
+    one_of("polarization", polarization, POLARIZATIONS)
     if not 0 <= float(azimuth_deg) < 360:
         raise InvalidSpecError("azimuth_deg", f"must be within [0, 360) degrees from north, got {azimuth_deg!r}")
     if not -90 <= float(downtilt_deg) <= 90:

@@ -159,6 +159,26 @@ def create_app(settings: Settings) -> FastAPI:
             return FileResponse(path, media_type=media_type, filename=path.name)
         return Response(path.read_bytes(), media_type=media_type, headers=disposition)
 
+    def within_limits(*limits: tuple[str, int, int, str]) -> None:
+        """(field, value, limit, what) each: a value over this service's limit is refused, naming its field."""
+        for field, value, limit, what in limits:
+            if value > limit:
+                raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
+
+    def queue_sites(sites: list[dict], now: float) -> None:
+        """A plan's site jobs queued: each made where it is absent, and run again where it failed."""
+        for site in sites:
+            _, created = store.create(site["id"], "site", site["request"], now)
+            if not created:
+                store.retry(site["id"], now)  # only a failed job is retried
+
+    def status_route(kind: str) -> None:
+        async def status(job_id: str = ID):
+            return JSONResponse(job_view(find(job_id, kind), f"/{kind}s/{job_id}"))
+
+        app.get(f"/{kind}s/{{job_id}}", response_model=Job, operation_id=f"get_{kind}", summary=f"{kind.capitalize()} Status",
+                responses=errors(404, 422), dependencies=guarded)(status)
+
     responses = errors(400, 422)
 
     @app.post("/scenes", status_code=202, response_model=Job, operation_id="submit_scene",
@@ -183,10 +203,7 @@ def create_app(settings: Settings) -> FastAPI:
         state = find(job_id, "scene")
         return artifact(state, Path((state.get("result") or {}).get("path", "")) / "provenance.json", "application/json")
 
-    @app.get("/scenes/{job_id}", response_model=Job, operation_id="get_scene",
-             responses=errors(404, 422), dependencies=guarded)
-    async def scene_status(job_id: str = ID):
-        return JSONResponse(job_view(find(job_id, "scene"), f"/scenes/{job_id}"))
+    status_route("scene")  # after the scene's file routes: a route's path matches before its id is checked
 
     @app.post("/radiomaps", status_code=202, response_model=Job, operation_id="submit_radiomap",
               responses={200: {"model": Job, "description": "the radio map is already done"},
@@ -211,12 +228,9 @@ def create_app(settings: Settings) -> FastAPI:
                 raise InvalidSpecError(f"transmitters.{i}.pattern", f"every transmitter of a radio map has the first one's "
                                                                     f"pattern and polarization ({first.pattern} {first.polarization})")
         cells = Grid.covering(radius_m, cell_size_m).cells ** 2
-        limits = (("cell_size", cells, settings.max_cells, "cells"),
-                  ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),
-                  ("transmitters", len(body.transmitters), settings.max_transmitters, "transmitters"))
-        for field, value, limit, what in limits:
-            if value > limit:
-                raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
+        within_limits(("cell_size", cells, settings.max_cells, "cells"),
+                      ("samples_per_tx", body.samples_per_tx, settings.max_samples_per_tx, "samples per transmitter"),
+                      ("transmitters", len(body.transmitters), settings.max_transmitters, "transmitters"))
         request = body.model_dump()
         job_id = radio_map_id(request, Path(scene["result"]["path"]).name)
         return submitted("radiomap", job_id, {**request, "scene_path": scene["result"]["path"]}, f"/radiomaps/{job_id}")
@@ -242,10 +256,7 @@ def create_app(settings: Settings) -> FastAPI:
     async def radiomap_json(job_id: str = ID):
         return job_file("radiomap", job_id, "stats.json", "application/json")
 
-    @app.get("/radiomaps/{job_id}", response_model=Job, operation_id="get_radiomap",
-             responses=errors(404, 422), dependencies=guarded)
-    async def radiomap_status(job_id: str = ID):
-        return JSONResponse(job_view(find(job_id, "radiomap"), f"/radiomaps/{job_id}"))
+    status_route("radiomap")
 
     @app.post("/plans", status_code=202, response_model=PlanJob, operation_id="submit_plan",
               summary="A network plan: a job per site (scene and sector maps, on any worker), then one that combines them",
@@ -254,14 +265,10 @@ def create_app(settings: Settings) -> FastAPI:
     def submit_plan(body: PlanRequest):
         request = body.model_dump()
         plan = make_plan(settings, request)
-        cells = Grid.covering(plan.site_radius_m, plan.radio.cell_size_m).cells ** 2
-        plan_cells = plan.grid().cells ** 2
-        for field, value, limit, what in (("cell_size_m", cells, settings.max_cells, "cells per site"),
-                                          ("cell_size_m", plan_cells, settings.max_plan_cells, "cells in the plan grid"),
-                                          ("samples_per_tx", plan.radio.samples_per_tx, settings.max_samples_per_tx,
-                                           "samples per sector")):
-            if value > limit:
-                raise InvalidSpecError(field, f"{value:,} {what} exceed this service's limit of {limit:,}")
+        within_limits(("cell_size_m", Grid.covering(plan.site_radius_m, plan.radio.cell_size_m).cells ** 2,
+                       settings.max_cells, "cells per site"),
+                      ("cell_size_m", plan.grid().cells ** 2, settings.max_plan_cells, "cells in the plan grid"),
+                      ("samples_per_tx", plan.radio.samples_per_tx, settings.max_samples_per_tx, "samples per sector"))
         sites = site_jobs(settings, plan, request["scene"])
         text = json.dumps({"sites": [s["id"] for s in sites], "plan": plan.arguments(), "scene": request["scene"]},
                           sort_keys=True)
@@ -274,10 +281,7 @@ def create_app(settings: Settings) -> FastAPI:
             if store.queued() + len(new) + 1 > settings.max_queue:
                 raise ApiError(503, "queue_full", f"{len(new) + 1} more jobs would exceed the {settings.max_queue} that may "
                                                   "wait", {"Retry-After": str(settings.retry_after_s)})
-            for site in sites:  # a site another plan left failed runs again
-                _, created = store.create(site["id"], "site", site["request"], now)
-                if not created:
-                    store.retry(site["id"], now)
+            queue_sites(sites, now)  # a site another plan left failed runs again
             request = {"plan": plan.arguments(), "scene": request["scene"], "skipped": list(plan.skipped),
                        "site_jobs": sites}
             state, _ = store.create(plan_id, "plan", request, time.time())
@@ -316,10 +320,7 @@ def create_app(settings: Settings) -> FastAPI:
     def plan_status(job_id: str = ID):
         return JSONResponse(plan_view(find(job_id, "plan")))
 
-    @app.get("/sites/{job_id}", response_model=Job, operation_id="get_site",
-             responses=errors(404, 422), dependencies=guarded)
-    async def site_status(job_id: str = ID):
-        return JSONResponse(job_view(find(job_id, "site"), f"/sites/{job_id}"))
+    status_route("site")
 
     @app.post("/plans/{job_id}/retry", status_code=202, response_model=PlanJob, operation_id="retry_plan",
               summary="Queue a failed plan again: its failed (or expired) sites run again, the others are kept",
@@ -329,10 +330,7 @@ def create_app(settings: Settings) -> FastAPI:
         if state["status"] != "failed":
             raise ApiError(409, "not_failed", f"the plan is {state['status']}: only a failed plan can be retried")
         now = time.time()
-        for site in state["request"]["site_jobs"]:  # the ids the plan waits for, made again where expired
-            _, created = store.create(site["id"], "site", site["request"], now)
-            if not created:
-                store.retry(site["id"], now)
+        queue_sites(state["request"]["site_jobs"], now)  # the ids the plan waits for, made again where expired
         if not store.retry(job_id, now):
             raise ApiError(409, "not_failed", "the plan changed meanwhile")
         return JSONResponse(plan_view(find(job_id, "plan")), status_code=202, headers={"Location": f"/plans/{job_id}"})

@@ -15,6 +15,9 @@ REQUEST = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 Source = Annotated[str, StringConstraints(min_length=1, max_length=512)]
 Sources = Source | Annotated[list[Source], Field(min_length=1, max_length=16)]
 
+Azimuth = Annotated[float, Field(ge=0, lt=360, description="boresight, degrees from north, clockwise")]
+Downtilt = Annotated[float, Field(ge=-90, le=90, description="boresight below the horizon, degrees")]
+
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
 
 
@@ -57,8 +60,8 @@ class Transmitter(BaseModel):
     pattern: Literal[ANTENNA_PATTERNS] = Field(default="iso", description="Sionna's antenna pattern; tr38901: a 3GPP "
                                                "TR 38.901 sector (8 dBi, 65 degree beams); one pattern per request")
     polarization: Literal[POLARIZATIONS] = Field(default="V", description="one polarization per request")
-    azimuth_deg: float = Field(default=0.0, ge=0, lt=360, description="boresight, degrees from north, clockwise")
-    downtilt_deg: float = Field(default=0.0, ge=-90, le=90, description="boresight below the horizon, degrees")
+    azimuth_deg: Azimuth = 0.0
+    downtilt_deg: Downtilt = 0.0
 
 
 class RadioMapRequest(BaseModel):
@@ -78,8 +81,8 @@ class RadioMapRequest(BaseModel):
 
 class Sector(BaseModel):
     model_config = REQUEST
-    azimuth_deg: float = Field(default=0.0, ge=0, lt=360, description="boresight, degrees from north, clockwise")
-    downtilt_deg: float = Field(default=0.0, ge=-90, le=90, description="boresight below the horizon, degrees")
+    azimuth_deg: Azimuth = 0.0
+    downtilt_deg: Downtilt = 0.0
     power_dbm: float = Field(default=43.0, ge=-50, le=90)
 
 

@@ -259,18 +259,19 @@ class Supervisor:
         """A plan's request with its sites' directories once every site succeeded; else None, the plan
         queued again to wait (some sites still queued or running) or failed (naming the failed sites)."""
         now, sites = time.time(), job["request"]["site_jobs"]
+
+        def wait(why: str) -> None:  # queued again, its attempt kept: waiting is not the plan's fault
+            self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, why))
+
         try:
             states = [self.site_state(site, state, now)
                       for site, state in zip(sites, self.store.get_many([s["id"] for s in sites], now))]
-        except StoreUnavailable as exc:  # not the plan's fault: wait, without counting an attempt
-            self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, f"waiting for the job store: {exc}"))
-            return None
+        except StoreUnavailable as exc:
+            return wait(f"waiting for the job store: {exc}")
         done = sum(1 for s in states if s["status"] == "succeeded")
         failed = [(site, s) for site, s in zip(sites, states) if s["status"] == "failed"]
         if done + len(failed) < len(sites):
-            waiting = f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else "")
-            self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, waiting))
-            return None
+            return wait(f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else ""))
         if failed:
             named = "; ".join(f"{site['name']} ({s['error']['code']} in {s['error'].get('stage')}: {s['error']['detail']})"
                               for site, s in failed[:10])
