@@ -5,6 +5,6 @@
 
 __version__ = "0.1.0"
 # Bumped whenever the compiler's output for the same inputs changes; part of the cache key.
-COMPILER_VERSION = "5"
+COMPILER_VERSION = "6"
 
 __all__ = ["COMPILER_VERSION", "__version__"]

@@ -1,4 +1,11 @@
-"""SceneFrame: WGS84 <-> topocentric east-north-up at the scene centre (pyproj)."""
+"""SceneFrame: WGS84 <-> topocentric east-north-up at the scene centre.
+
+The transform is PROJ's ``cart`` + ``topocentric`` pipeline (recorded in provenance), written out
+in numpy: geodetic to geocentric, then the rotation of the offset from the centre into east,
+north, up; the inverse solves the geodetic latitude by fixed-point steps from Bowring's
+estimate. It matches PROJ within 1e-6 m (tests/unit/test_frame.py); numpy keeps pyproj's
+0.1 s import out of every compile.
+"""
 
 from __future__ import annotations
 
@@ -8,11 +15,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-from pyproj import Transformer
 
 
 METRES_PER_DEGREE = 111_320.0  # of latitude, and of longitude at the equator (enough for an error bound)
 MAX_HEIGHT_M = 9_000.0
+WGS84_A_M = 6_378_137.0
+WGS84_F = 1 / 298.257223563
+WGS84_E2 = WGS84_F * (2 - WGS84_F)  # first eccentricity squared
+LATITUDE_STEPS = 3  # fixed-point steps after Bowring's estimate: each shrinks the error by about e2 (0.0067)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,14 +48,22 @@ class SceneFrame:
         return cls(centre["latitude"], centre["longitude"], centre["height_m"], info["radius_m"])
 
     @functools.cached_property
-    def _transformer(self) -> Transformer:
-        pipeline = (
-            "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad "
-            "+step +proj=cart +ellps=WGS84 "
-            f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.latitude!r} "
-            f"+lon_0={self.longitude!r} +h_0={self.height_m!r}"
-        )
-        return Transformer.from_pipeline(pipeline)
+    def _rotation(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre's geocentric position and the rows east, north, up of the rotation into the frame."""
+        phi, lam = np.radians(self.latitude), np.radians(self.longitude)
+        rotation = np.array([
+            [-np.sin(lam), np.cos(lam), 0.0],
+            [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
+            [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
+        ])
+        return np.array(_geocentric(self.longitude, self.latitude, self.height_m)), rotation
+
+    @property
+    def proj_pipeline(self) -> str:
+        """The same transform as a PROJ pipeline, for reproducing it with PROJ."""
+        return ("+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
+                f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.latitude!r} +lon_0={self.longitude!r} "
+                f"+h_0={self.height_m!r}")
 
     def covers(self, east, north) -> bool:
         """Whether every (east, north) lies in the scene square, |x|, |y| <= radius_m."""
@@ -60,23 +78,27 @@ class SceneFrame:
         lon = np.asarray(longitude, dtype=float)
         lat = np.asarray(latitude, dtype=float)
         h = np.zeros(np.broadcast(lon, lat).shape) if height_m is None else np.asarray(height_m, float)
-        return self._transformer.transform(lon, lat, h)
+        centre, rotation = self._rotation
+        offset = np.stack(np.broadcast_arrays(*_geocentric(lon, lat, h))) - centre.reshape((3,) + (1,) * lon.ndim)
+        return tuple(np.tensordot(rotation, offset, axes=1))
 
     def to_geographic(self, x, y, z=None):
         """(east, north[, up]) in metres -> (longitude, latitude, height_m)."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         z = np.zeros(np.broadcast(x, y).shape) if z is None else np.asarray(z, dtype=float)
-        return self._transformer.transform(x, y, z, direction="INVERSE")
+        centre, rotation = self._rotation
+        local = np.stack(np.broadcast_arrays(x, y, z))
+        return _geodetic(*(np.tensordot(rotation.T, local, axes=1) + centre.reshape((3,) + (1,) * (local.ndim - 1))))
 
     def lattice_to_geographic(self, axis_m: np.ndarray, step: int = 16, tolerance_m: float = 1e-3):
         """(lon, lat, up_0, up_per_m) at every vertex (axis_m[j], axis_m[i]) of a square lattice, flattened row by row.
 
         ``lon``, ``lat`` are those of (east, north, 0); a point at height h above the ellipsoid
         there lies at up = up_0 + up_per_m * h (topocentric is affine in geocentric coordinates,
-        so up is exactly linear in h). pyproj runs on every ``step``-th vertex only and the rest
-        is bilinear between them; checked at the middle of every lattice cell, it falls back to
-        pyproj everywhere when that is off by more than ``tolerance_m`` (near the poles).
+        so up is exactly linear in h). The transform runs on every ``step``-th vertex only and the
+        rest is bilinear between them; checked at the middle of every lattice cell, it falls back
+        to the transform everywhere when that is off by more than ``tolerance_m`` (near the poles).
         """
         n = len(axis_m)
         coarse = np.unique(np.append(np.arange(0, n, step), n - 1))
@@ -120,8 +142,29 @@ class SceneFrame:
             "axes": {"x": "east", "y": "north", "z": "up"},
             "units": "m",
             "region": {"shape": "square", "half_side_m": self.radius_m},
-            "proj_pipeline": self._transformer.definition,
+            "proj_pipeline": self.proj_pipeline,
         }
+
+
+def _geocentric(longitude, latitude, height_m):
+    """WGS84 geodetic (degrees, metres) -> geocentric x, y, z in metres."""
+    phi, lam = np.radians(latitude), np.radians(longitude)
+    normal = WGS84_A_M / np.sqrt(1 - WGS84_E2 * np.sin(phi) ** 2)  # prime vertical radius of curvature
+    return ((normal + height_m) * np.cos(phi) * np.cos(lam), (normal + height_m) * np.cos(phi) * np.sin(lam),
+            (normal * (1 - WGS84_E2) + height_m) * np.sin(phi))
+
+
+def _geodetic(x, y, z):
+    """Geocentric x, y, z in metres -> WGS84 (longitude, latitude, height_m)."""
+    b = WGS84_A_M * (1 - WGS84_F)
+    p = np.hypot(x, y)
+    theta = np.arctan2(z * WGS84_A_M, p * b)  # Bowring's estimate
+    phi = np.arctan2(z + WGS84_E2 / (1 - WGS84_E2) * b * np.sin(theta) ** 3, p - WGS84_E2 * WGS84_A_M * np.cos(theta) ** 3)
+    for _ in range(LATITUDE_STEPS):
+        normal = WGS84_A_M / np.sqrt(1 - WGS84_E2 * np.sin(phi) ** 2)
+        phi = np.arctan2(z + WGS84_E2 * normal * np.sin(phi), p)
+    height = p * np.cos(phi) + z * np.sin(phi) - WGS84_A_M * np.sqrt(1 - WGS84_E2 * np.sin(phi) ** 2)
+    return np.degrees(np.arctan2(y, x)), np.degrees(phi), height
 
 
 def _bilinear(fields: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -33,8 +33,7 @@ SKIPPED_NOTES = {  # a reader's provenance["skipped"] key -> what a warning says
 }
 # Readers name their own library in their source's provenance ("reader"); these run on every compile.
 VERSIONS = {"numpy": ("numpy", "__version__"), "shapely": ("shapely", "__version__"),
-            "geos": ("shapely", "geos_version_string"), "pyproj": ("pyproj", "__version__"),
-            "proj": ("pyproj", "proj_version_str")}
+            "geos": ("shapely", "geos_version_string")}
 
 
 def summary(counts, ground_facts: dict, dem, building_provenance: dict, surface_provenance: dict) -> dict:
@@ -73,14 +72,15 @@ def warnings(counts, ground_facts: dict, dem, building_provenance: dict, surface
 
 
 def software_versions(spec) -> dict:
-    """Versions of owrt, Python, the libraries every compile uses, and pydelatin where it made the ground."""
+    """Versions of owrt, Python, the libraries every compile uses, and pydelatin and pythoncdt where they made the ground."""
     versions = {"owrt": owrt.__version__, "compiler": owrt.COMPILER_VERSION, "python": platform.python_version()}
     for name, (module, attribute) in VERSIONS.items():
         versions[name] = str(getattr(sys.modules[module], attribute))
     if spec.terrain != "none" and spec.terrain_tolerance_m is not None:
         import pydelatin
+        import pythoncdt
 
-        versions["pydelatin"] = pydelatin.__version__
+        versions["pydelatin"], versions["pythoncdt"] = pydelatin.__version__, pythoncdt.__version__
     return versions
 
 

@@ -1,17 +1,14 @@
 """The ground mesh: the full grid, or an error-bounded TIN with class borders and outlines as edges.
 
 The error-bounded ground is the TIN of :mod:`owrt.geometry.tin` (every grid vertex within the
-tolerance of it), its vertices on a 1 mm grid, cut along the class borders (water, pavement,
-vegetation, simplified to half the grid spacing), the sea and the building footprints. Only the
-TIN triangles within ``NEAR_M`` of those lines are cut: their edges and the lines are noded
-together on the 1 mm grid, the faces between them are triangulated without new vertices
-(constrained Delaunay), and each vertex takes its height from the TIN triangle it lies in. The
-other triangles are kept whole. Every face lies inside one TIN triangle, so the surface is the
-TIN's (but at the coast, where the sea's vertices are set to sea level), and neighbours share
-every vertex on their common edges: no T-junctions, no cracks. Snap rounding on the 1 mm grid
-puts a vertex only at a TIN vertex or within 0.71 mm of a line, and on an edge only where the
-edge passes within 0.71 mm of it: an edge of a triangle kept whole, over ``NEAR_M`` from every
-line, gains none.
+tolerance of it), cut along the class borders (water, pavement, vegetation, simplified to half
+the grid spacing), the sea and the building footprints. All of them go into one constrained
+Delaunay triangulation (CDT, through ``pythoncdt``) as constraint edges: the TIN's vertices and
+edges and the borders, noded among themselves on the 1 mm grid. CDT adds a vertex where a border
+crosses a TIN edge, so every face lies inside one TIN triangle and inside one class, and
+neighbours share every vertex on their common edges: no T-junctions, no cracks. A vertex takes
+its height from the TIN triangle it lies in, so the surface is the TIN's (but at the coast, where
+the sea's vertices are set to sea level).
 """
 
 from __future__ import annotations
@@ -21,15 +18,20 @@ import dataclasses
 
 import numpy as np
 import shapely
+from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from owrt.geometry import tin
-from owrt.geometry.footprints import GRID_M
+from owrt.geometry.footprints import GRID_M, polygon_parts
 from owrt.geometry.grid import Grid
 from owrt.geometry.surfaces import GROUND_CLASSES, classify
 
-MIN_AREA_M2 = 1e-9  # triangles flatter than this (collinear noded points) are left out
-NEAR_M = 2 * GRID_M  # TIN triangles this close to a line are cut: over twice the 1 mm pixel's half-diagonal
+MIN_AREA_M2 = 1e-9  # triangles flatter than this (a crossing rounded onto a line) are left out
+# a vertex this close to a constraint edge, relative to the edge's length, counts as on it: CDT routes the edge
+# through it instead of computing a crossing that rounding may put outside the edge's triangles (1e-5 mm over 10 m)
+ON_EDGE_RELATIVE = 1e-9
+SUPER_TRIANGLE = 3  # CDT's first vertices, around the input
+BOX_SLACK_M = 1e-6  # a crossing that rounding puts a hair outside its TIN triangle still finds it
 
 
 def border_simplification_m(grid: Grid) -> float:
@@ -62,63 +64,61 @@ def error_bounded(
     ``sea_z(east, north)`` is z of 0 m above sea level in the scene frame: vertices of faces at
     sea are set to it. Faces inside ``footprints`` are flagged ``under_buildings``.
     """
+    import pythoncdt  # imported here: only the error-bounded ground needs it
+
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:  # GEOS cuts the regions while pydelatin runs
         relief_job = pool.submit(tin.simplify, grid.heights_m, tolerance_m)
         sea, footprints, regions = _regions(grid, polygons, sea, footprints, region)
+        borders = [g.boundary for g in (footprints, sea, *regions.values()) if not g.is_empty]
+        borders = shapely.unary_union(shapely.GeometryCollection(borders), grid_size=GRID_M)  # noded on 1 mm
         relief = relief_job.result()
     used, relief = np.unique(relief, return_inverse=True)  # only the TIN's vertices, numbered anew
     relief = relief.reshape(-1, 3)
     axis, side = _on_grid(grid.axis_m()), grid.cells + 1
     xy, z = np.column_stack([axis[used % side], axis[used // side]]), grid.heights_m.ravel()[used]
-    borders = [g.boundary for g in (footprints, sea, *regions.values()) if not g.is_empty]
-    triangles = shapely.polygons(xy[relief])
-    tree = shapely.STRtree(triangles)
-    cut = np.zeros(len(relief), bool)
-    cut[tree.query(_segments(borders), predicate="dwithin", distance=NEAR_M)[1]] = True
-    cells, inner, cell_host = _cells(xy, relief, cut, tree, borders)
-    piece_corners, cell = shapely.get_coordinates(shapely.constrained_delaunay_triangles(cells), return_index=True)
-    piece_corners, cell = piece_corners.reshape(-1, 4, 2)[:, :3], cell[::4]  # closed triangles: 4 points each
+    points, edges = _constraints(xy, relief, borders)
+    triangulation = pythoncdt.Triangulation(pythoncdt.VertexInsertionOrder.AUTO,
+                                            pythoncdt.IntersectingConstraintEdges.TRY_RESOLVE, ON_EDGE_RELATIVE)
+    triangulation.insert_vertices(points)
+    triangulation.insert_edges(edges)
+    vertices = triangulation.vertices_array()[SUPER_TRIANGLE:]  # CDT's own triangle around them all comes first
+    vertices_xy = np.column_stack([vertices["x"], vertices["y"]])
+    faces = triangulation.triangles_array()["vertices"].astype(np.int64)  # counter-clockwise
+    faces = faces[(faces >= SUPER_TRIANGLE).all(axis=1)] - SUPER_TRIANGLE  # cheaper than CDT's erase_super_triangle
+    corners = vertices_xy[faces]
+    faces = faces[tin.cross_2d(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2 >= MIN_AREA_M2]
 
-    # a face not cut lies in one region (none is within NEAR_M of it): its classes are read at its
-    # centroid; a cell's at an interior point; both against the very geometries whose borders were
-    # noded (not the unsnapped ones, which differ by up to 0.5 mm)
-    whole = np.flatnonzero(~cut)
-    corners = np.concatenate([xy[relief[whole]], piece_corners])
-    host = np.concatenate([whole, cell_host[cell]])
-    code, at_sea, under = _classes(*np.concatenate([xy[relief[whole]].mean(axis=1), inner]).T, regions, sea, footprints)
-    face_at = np.concatenate([np.arange(len(whole)), len(whole) + cell])  # where each face's classes were read
-
-    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
-    cross = tin.cross_2d(b - a, c - a)
-    keep = np.abs(cross) / 2 >= MIN_AREA_M2
-    corners, host, face_at = corners[keep], host[keep], face_at[keep]
-    corners[cross[keep] < 0] = corners[cross[keep] < 0][:, [0, 2, 1]]
-    corners = corners.reshape(-1, 2)
-    mm = np.round(corners * round(1 / GRID_M)).astype(np.int64)  # on the 1 mm grid: one key per xy
-    _, one, inverse = np.unique(mm[:, 0] << 32 | mm[:, 1] & 0xFFFFFFFF, return_index=True, return_inverse=True)
-    vertices_xy, faces = corners[one], inverse.reshape(-1, 3)
-    first = np.full(len(vertices_xy), len(faces.ravel()))
-    np.minimum.at(first, faces.ravel(), np.arange(faces.size))
-    vz = tin.plane_z(xy, z, relief[host[first // 3]], vertices_xy)  # the TIN triangle of its first face
+    vz = np.empty(len(vertices_xy))
+    vz[:len(xy)] = z  # the TIN's own vertices come first, in their order
+    added = vertices_xy[len(xy):]  # border vertices and crossings: on the plane of the TIN triangle they lie in
+    vz[len(xy):] = tin.plane_z(xy, z, relief[_containing(xy, relief, added)], added)
+    code, at_sea, under = _classes(*vertices_xy[faces].mean(axis=1).T, regions, sea, footprints)
     sea_vertex = np.zeros(len(vertices_xy), bool)
-    sea_vertex[faces[at_sea[face_at]].ravel()] = True
+    sea_vertex[faces[at_sea].ravel()] = True
     vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
-    return GroundMesh(np.column_stack([vertices_xy, vz]), faces, code[face_at], under[face_at])
+    kept, faces = np.unique(faces, return_inverse=True)  # leave out vertices of dropped faces
+    return GroundMesh(np.column_stack([vertices_xy[kept], vz[kept]]), faces.reshape(-1, 3), code, under)
 
 
 def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry,
              region: BaseGeometry) -> tuple[BaseGeometry, BaseGeometry, dict[str, BaseGeometry]]:
     """The sea, the footprints and each class where it wins (outside footprints), simplified, clipped, on the 1 mm grid."""
-    sea = shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M)
-    footprints = shapely.set_precision(footprints.intersection(region), GRID_M)
+    sea = _areas(shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M))
+    footprints = _areas(shapely.set_precision(footprints.intersection(region), GRID_M))
     regions, higher = {}, shapely.Polygon()
     for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
         own = polygons.get(kind)
         if own is not None and not own.is_empty:
             own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
-            regions[kind] = shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M)
+            regions[kind] = _areas(shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M))
             higher = shapely.union(higher, own)
     return sea, footprints, regions
+
+
+def _areas(geometry: BaseGeometry) -> MultiPolygon:
+    """The polygons of ``geometry``: an overlay on the 1 mm grid may leave a collapsed sliver as a line, and a
+    collection has no boundary to cut along."""
+    return geometry if isinstance(geometry, (Polygon, MultiPolygon)) else MultiPolygon(polygon_parts(geometry))
 
 
 def _on_grid(xy: np.ndarray) -> np.ndarray:
@@ -134,19 +134,41 @@ def _segments(lines: list[BaseGeometry]) -> np.ndarray:
     return shapely.linestrings(np.stack([coordinates[joined], coordinates[joined + 1]], axis=1))
 
 
-def _cells(xy: np.ndarray, faces: np.ndarray, cut: np.ndarray, tree: shapely.STRtree, borders: list[BaseGeometry]):
-    """The ``cut`` ``faces`` cut along ``borders``: the cells, an interior point of each, the face each lies in.
+def _constraints(xy: np.ndarray, faces: np.ndarray, borders: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """The CDT's input: points (the ``xy`` first, unchanged, then the border vertices) and edges (TIN and borders).
 
-    ``tree`` holds all faces. Only the cut ones are noded, so a hole in them (faces not cut,
-    inside a ring of cut ones) comes out as a cell too: it is left out.
+    Every point is on the 1 mm grid: a border vertex on a TIN vertex becomes that vertex.
     """
-    lines = [*_edges(xy, faces[cut]), *borders]
-    noded = shapely.unary_union(shapely.GeometryCollection(lines), grid_size=GRID_M)
-    cells = shapely.get_parts(shapely.polygonize([noded]))
-    inner = shapely.point_on_surface(cells)
-    cell, face = tree.query(inner, predicate="intersects")
-    cell, first = np.unique(cell[cut[face]], return_index=True)
-    return cells[cell], shapely.get_coordinates(inner[cell]), face[cut[face]][first]
+    coordinates, part = shapely.get_coordinates(shapely.get_parts(borders), return_index=True)
+    points = np.concatenate([xy, coordinates])
+    mm = np.round(points * round(1 / GRID_M)).astype(np.int64)
+    _, first, index = np.unique(mm[:, 0] << 32 | mm[:, 1] & 0xFFFFFFFF, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # numbered in order of first appearance: the TIN's vertices keep their numbers
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    index = rank[index.ravel()]
+    joined = np.flatnonzero(part[1:] == part[:-1]) + len(xy)  # each border segment's first point
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]],
+                                    np.column_stack([index[joined], index[joined + 1]])]), axis=1)
+    keys = np.unique(edges[edges[:, 0] != edges[:, 1]] @ np.array([1 << 32, 1]))
+    edges = np.column_stack([keys >> 32, keys & 0xFFFFFFFF]).astype(np.uintc)
+    return np.ascontiguousarray(points[first[order]]), edges
+
+
+def _containing(xy: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """For each point the face (of ``xy``, counter-clockwise) it lies in, or the one it lies least outside of."""
+    corners = xy[faces]
+    lower, upper = corners.min(axis=1), corners.max(axis=1)
+    boxes = shapely.box(lower[:, 0] - BOX_SLACK_M, lower[:, 1] - BOX_SLACK_M, upper[:, 0] + BOX_SLACK_M, upper[:, 1] + BOX_SLACK_M)
+    point, face = shapely.STRtree(boxes).query(shapely.points(points))
+    a, b, c = (corners[face, i] for i in range(3))
+    at = points[point]
+    inside = np.minimum(np.minimum(tin.cross_2d(b - a, at - a), tin.cross_2d(c - b, at - b)), tin.cross_2d(a - c, at - c))
+    order = np.lexsort((-inside, point))  # per point, the most inside first
+    first = np.diff(point[order], prepend=-1) != 0
+    found = np.full(len(points), -1)
+    found[point[order][first]] = face[order][first]
+    return found
 
 
 def _classes(east, north, regions, sea, footprints):
@@ -155,10 +177,3 @@ def _classes(east, north, regions, sea, footprints):
     at_sea, under = (shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(east), bool)
                      for g in (sea, footprints))
     return code, at_sea, under
-
-
-def _edges(xy: np.ndarray, faces: np.ndarray):
-    """Each edge of ``faces`` once, as a line."""
-    pairs = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
-    _, one = np.unique(pairs[:, 0] << 32 | pairs[:, 1], return_index=True)
-    return shapely.linestrings(xy[pairs[one].ravel()].reshape(-1, 2, 2))

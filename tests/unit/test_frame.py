@@ -44,6 +44,20 @@ def test_local_coordinates_match_the_rotation_oracle(centre, offset):
     assert np.allclose(enu_oracle(frame, lon, lat, h), offset, atol=1e-3)
 
 
+@settings(max_examples=200, deadline=None)
+@given(centres, offsets)
+def test_numpy_transform_is_the_proj_pipeline_it_records(centre, offset):
+    """The frame's own geodesy against PROJ running the pipeline that provenance records: within 1e-6 m."""
+    frame = SceneFrame(*centre, radius_m=5000.0)
+    proj = Transformer.from_pipeline(frame.proj_pipeline)
+    lon, lat, h = frame.to_geographic(*offset)
+    proj_lon, proj_lat, proj_h = proj.transform(*offset, direction="INVERSE")
+    metres = np.radians(1.0) * 6_378_137.0
+    assert abs((lon - proj_lon + 180) % 360 - 180) * metres * np.cos(np.radians(proj_lat)) < 1e-6
+    assert abs(lat - proj_lat) * metres < 1e-6 and abs(h - proj_h) < 1e-6
+    assert np.allclose(frame.to_local(proj_lon, proj_lat, proj_h), proj.transform(proj_lon, proj_lat, proj_h), rtol=0, atol=1e-6)
+
+
 def test_centre_is_origin_and_bounds_enclose_the_square():
     frame = SceneFrame(43.736, 7.419, 49.6, 250.0)
     assert np.allclose(frame.to_local(7.419, 43.736, 49.6), 0, atol=1e-9)
@@ -57,8 +71,8 @@ def test_centre_is_origin_and_bounds_enclose_the_square():
 
 @settings(max_examples=30, deadline=None)
 @given(centres, st.sampled_from([(250.0, 1.0), (1000.0, 1.0), (2000.0, 2.0), (5000.0, 5.0)]))
-def test_lattice_transform_matches_pyproj_at_every_vertex(centre, size):
-    """The interpolated lattice against pyproj at every vertex: within 1 mm, and up exactly linear in height."""
+def test_lattice_transform_matches_the_transform_at_every_vertex(centre, size):
+    """The interpolated lattice against the transform at every vertex: within 1 mm, and up exactly linear in height."""
     radius_m, spacing_m = size
     frame = SceneFrame(*centre, radius_m=radius_m)
     axis = np.linspace(-radius_m, radius_m, int(2 * radius_m / spacing_m) + 1)[::7]  # a sparser lattice, same shape of error

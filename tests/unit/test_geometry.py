@@ -189,6 +189,21 @@ def test_a_spike_left_by_make_valid_is_no_ground_class():
     assert Mesh(ground.vertices, ground.faces[vegetation]).face_normals()[:, 2].sum() / 2 == pytest.approx(64.0)
 
 
+def test_a_sliver_that_collapses_on_the_1mm_grid_keeps_its_class_border():
+    """A 0.3 mm strip becomes a line on the 1 mm grid: the region is then a collection, which has no
+    boundary; its polygon's border must still cut the ground (Monaco 1000 m lost 6,300 m2 of vegetation so)."""
+    from owrt.geometry.ground import error_bounded
+
+    region = square(16.0)
+    vegetation = shapely.union(shapely.box(0, 0, 8, 8), shapely.box(8, 4, 12, 4.0003))
+    assert shapely.difference(vegetation, shapely.box(-9, -9, -8, -8), grid_size=1e-3).geom_type == "GeometryCollection"
+    grid = Grid.spanning(16.0, 1.0)  # flat: the TIN alone is two triangles
+    ground = error_bounded(grid, 0.1, {"vegetation": vegetation}, shapely.Polygon(), shapely.box(-9, -9, -8, -8),
+                           lambda e, n: np.zeros(len(e)), region)
+    kept = ground.codes == GROUND_CLASSES.index("vegetation")
+    assert Mesh(ground.vertices, ground.faces[kept]).face_normals()[:, 2].sum() / 2 == pytest.approx(64.0, abs=1e-6)
+
+
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(0.05, 1.0))
 def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, tolerance):
