@@ -8,7 +8,9 @@ edges and the borders, noded among themselves on the 1 mm grid. CDT adds a verte
 crosses a TIN edge, so every face lies inside one TIN triangle and inside one class, and
 neighbours share every vertex on their common edges: no T-junctions, no cracks. A vertex takes
 its height from the TIN triangle it lies in, so the surface is the TIN's (but at the coast, where
-the sea's vertices are set to sea level).
+the sea's vertices are set to sea level). The mesh is then made safe for the PLYs' float32:
+crossings it cannot tell apart become one vertex, and the rare sliver it would turn over is
+collapsed (tests/integration/helpers.assert_one_conforming_ground checks the files as written).
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ from owrt.geometry.footprints import GRID_M, polygon_parts
 from owrt.geometry.grid import Grid
 from owrt.geometry.surfaces import GROUND_CLASSES, classify
 
-MIN_AREA_M2 = 1e-9  # triangles flatter than this (a crossing rounded onto a line) are left out
 # a vertex this close to a constraint edge, relative to the edge's length, counts as on it: CDT routes the edge
 # through it instead of computing a crossing that rounding may put outside the edge's triangles (1e-5 mm over 10 m)
 ON_EDGE_RELATIVE = 1e-9
@@ -66,7 +67,8 @@ def error_bounded(
     """
     import pythoncdt  # imported here: only the error-bounded ground needs it
 
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:  # GEOS cuts the regions while pydelatin runs
+    # GEOS cuts the regions while pydelatin runs: in part only, pydelatin holds the GIL (Monaco 1000 m: 2.0 s, not 2.2)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         relief_job = pool.submit(tin.simplify, grid.heights_m, tolerance_m)
         sea, footprints, regions = _regions(grid, polygons, sea, footprints, region)
         borders = [g.boundary for g in (footprints, sea, *regions.values()) if not g.is_empty]
@@ -85,8 +87,6 @@ def error_bounded(
     vertices_xy = np.column_stack([vertices["x"], vertices["y"]])
     faces = triangulation.triangles_array()["vertices"].astype(np.int64)  # counter-clockwise
     faces = faces[(faces >= SUPER_TRIANGLE).all(axis=1)] - SUPER_TRIANGLE  # cheaper than CDT's erase_super_triangle
-    corners = vertices_xy[faces]
-    faces = faces[tin.cross_2d(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2 >= MIN_AREA_M2]
 
     vz = np.empty(len(vertices_xy))
     vz[:len(xy)] = z  # the TIN's own vertices come first, in their order
@@ -96,22 +96,28 @@ def error_bounded(
     sea_vertex = np.zeros(len(vertices_xy), bool)
     sea_vertex[faces[at_sea].ravel()] = True
     vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
-    kept, faces = np.unique(faces, return_inverse=True)  # leave out vertices of dropped faces
-    return GroundMesh(np.column_stack([vertices_xy[kept], vz[kept]]), faces.reshape(-1, 3), code, under)
+    return GroundMesh(*_as_float32_holds_it(np.column_stack([vertices_xy, vz]), faces, code, under))
 
 
 def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry,
              region: BaseGeometry) -> tuple[BaseGeometry, BaseGeometry, dict[str, BaseGeometry]]:
-    """The sea, the footprints and each class where it wins (outside footprints), simplified, clipped, on the 1 mm grid."""
-    sea = _areas(shapely.set_precision(shapely.simplify(sea, border_simplification_m(grid)).intersection(region), GRID_M))
+    """The sea, the footprints and each class where it wins (outside footprints), simplified, clipped, on the 1 mm grid.
+
+    The sea is the part of the water region within the simplification distance of the sea: along
+    the coast its border is the water's own, not a second line simplified differently beside it
+    (two such lines a few micrometres apart cut slivers that float32 turns over).
+    """
+    tolerance_m = border_simplification_m(grid)
     footprints = _areas(shapely.set_precision(footprints.intersection(region), GRID_M))
     regions, higher = {}, shapely.Polygon()
     for kind in reversed(GROUND_CLASSES[1:]):  # water, pavement, vegetation: later classes win
         own = polygons.get(kind)
         if own is not None and not own.is_empty:
-            own = shapely.simplify(own, border_simplification_m(grid)).intersection(region)
+            own = shapely.simplify(own, tolerance_m).intersection(region)
             regions[kind] = _areas(shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M))
             higher = shapely.union(higher, own)
+    if not sea.is_empty:  # the water holds the sea (surfaces.class_polygons)
+        sea = _areas(shapely.intersection(regions.get("water", Polygon()), sea.buffer(tolerance_m + GRID_M), grid_size=GRID_M))
     return sea, footprints, regions
 
 
@@ -169,6 +175,48 @@ def _containing(xy: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.nda
     found = np.full(len(points), -1)
     found[point[order][first]] = face[order][first]
     return found
+
+
+def _as_float32_holds_it(vertices: np.ndarray, faces: np.ndarray, code: np.ndarray, under: np.ndarray):
+    """The mesh as the PLYs' float32 holds it: vertices it cannot tell apart (crossings micrometres apart) made one,
+    the faces that leaves without area dropped, the slivers it turns over collapsed, unused vertices left out."""
+    xy32 = vertices[:, :2].astype(np.float32) + np.float32(0)  # -0 is 0
+    _, one, index = np.unique(np.ascontiguousarray(xy32).view(np.uint64).ravel(), return_index=True, return_inverse=True)
+    faces = index.ravel()[faces]
+    kept = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])
+    faces, code, under = faces[kept], code[kept], under[kept]
+    kept = _collapse_turned(xy32[one].astype(float), faces)
+    used, faces = np.unique(faces[kept], return_inverse=True)
+    return vertices[one[used]], faces.reshape(-1, 3), code[kept], under[kept]
+
+
+def _collapse_turned(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces kept after the shortest edge of each face that ``xy`` (float32's) flattens or turns over is collapsed
+    (in place).
+
+    Two borders that meet at a hair's angle cross a TIN edge micrometres apart; rounded to float32
+    the slivers between the two crossings can turn over (Monaco 2000 m: 2 of 307,000 faces).
+    Merging the two ends of the sliver's shortest edge (the crossings) removes it and its twin,
+    done only where no other face then turns over.
+    """
+    kept = np.ones(len(faces), bool)
+    for face in np.flatnonzero(_twice_area(xy, faces) <= 0):
+        if not kept[face] or _twice_area(xy, faces[face:face + 1])[0] > 0:
+            continue  # gone or mended with an earlier one
+        f = faces[face]
+        i = int(np.argmin([np.hypot(*(xy[f[(k + 1) % 3]] - xy[f[k]])) for k in range(3)]))
+        stay, go = f[i], f[(i + 1) % 3]
+        rows = np.flatnonzero(kept & (faces == go).any(axis=1))
+        merged = np.where(faces[rows] == go, stay, faces[rows])
+        flat = (merged[:, 0] == merged[:, 1]) | (merged[:, 1] == merged[:, 2]) | (merged[:, 2] == merged[:, 0])
+        if np.all(_twice_area(xy, merged[~flat]) > 0):
+            faces[rows], kept[rows[flat]] = merged, False
+    return kept
+
+
+def _twice_area(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    corners = xy[faces]
+    return tin.cross_2d(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
 
 
 def _classes(east, north, regions, sea, footprints):

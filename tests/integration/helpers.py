@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from owrt.geometry.mesh import Mesh
 from owrt.writer import read_ply
@@ -82,3 +83,31 @@ def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: 
         z = np.where(valid, z - np.asarray(hit.t) - 1e-3, z)
         active = valid
     return counts
+
+
+def assert_one_conforming_ground(directory: Path, radius_m: float) -> None:
+    """The ground's PLYs, as float32 gives them to Mitsuba: every face counter-clockwise, no edge used twice
+    one way, every edge but the square's border shared (no T-junctions, no cracks), nothing outside the square."""
+    meshes = [read_ply(directory / "meshes" / f"{name}.ply") for name in TERRAIN
+              if (directory / "meshes" / f"{name}.ply").exists()]
+    meshes.append(read_ply(directory / "terrain" / "under-buildings.ply"))
+    vertices = np.concatenate([m.vertices for m in meshes])
+    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
+    assert np.abs(vertices[:, :2]).max() <= radius_m + 1e-4
+    xy, index = np.unique(vertices[:, :2], axis=0, return_inverse=True)
+    z = np.zeros(len(xy), vertices.dtype)
+    z[index.ravel()] = vertices[:, 2]
+    assert np.array_equal(z[index.ravel()], vertices[:, 2]), "meshes that share a vertex agree on its height"
+    faces = index.ravel()[faces]
+    corners = xy[faces].astype(float)
+    twice_area = ((corners[:, 1, 0] - corners[:, 0, 0]) * (corners[:, 2, 1] - corners[:, 0, 1])
+                  - (corners[:, 1, 1] - corners[:, 0, 1]) * (corners[:, 2, 0] - corners[:, 0, 0]))
+    assert np.all(twice_area > 0), f"{(twice_area <= 0).sum()} faces flat or turned over"
+    assert twice_area.sum() / 2 == pytest.approx((2 * radius_m) ** 2, rel=1e-6)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    key, reverse = edges[:, 0] * len(xy) + edges[:, 1], edges[:, 1] * len(xy) + edges[:, 0]
+    assert len(np.unique(key)) == len(key), "no edge is used twice in one direction (no overlaps)"
+    a, b = xy[edges[~np.isin(key, reverse)].T]
+    on_side = ((np.abs(a[:, 0]) > radius_m - 1e-4) & (a[:, 0] == b[:, 0])) | ((np.abs(a[:, 1]) > radius_m - 1e-4) & (a[:, 1] == b[:, 1]))
+    assert on_side.all(), "every edge but the square's border is shared: no T-junctions, no cracks"

@@ -11,7 +11,7 @@ from owrt import rt
 from owrt.compile import compile_scene
 from owrt.spec import make_spec
 from tests.conftest import data_file
-from tests.integration.helpers import ground_hits, info
+from tests.integration.helpers import assert_one_conforming_ground, ground_hits, info
 from tests.integration.test_error_bounded import srtm
 from tests.integration.test_monaco import ground_hits_in
 
@@ -53,3 +53,9 @@ def test_water_only_where_the_data_says_sea(monaco_2km):
     # the land keeps its classes: streets are pavement, and the ground follows the DEM
     assert info(monaco_2km)["objects"]["terrain-pavement"]["triangles"] > 10_000
     assert (ground_hits(monaco_2km, east, north, under_buildings=True) == 1).mean() > 0.999  # one surface, no gaps
+
+
+def test_one_conforming_ground_in_float32(monaco_2km):
+    """Here a park and a road border meet at a hair's angle: the slivers between their crossings of a
+    TIN edge, micrometres apart, turned over in float32 until they were collapsed."""
+    assert_one_conforming_ground(monaco_2km, RADIUS_M)

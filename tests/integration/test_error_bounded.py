@@ -15,7 +15,7 @@ from owrt.geometry.grid import Grid
 from owrt.spec import DEFAULT_TERRAIN_TOLERANCE_M as TOLERANCE_M
 from owrt.writer import read_ply
 from tests.conftest import data_file, monaco_options
-from tests.integration.helpers import TERRAIN, buildings, ground_hits, info
+from tests.integration.helpers import TERRAIN, assert_one_conforming_ground, buildings, ground_hits, info
 from tests.integration.test_monaco import ground_hits_in
 
 
@@ -74,25 +74,7 @@ def test_one_surface_with_holes_exactly_under_buildings(monaco_bounded_dir):
 
 
 def test_no_cracks_and_nothing_outside_the_square(monaco_bounded_dir):
-    meshes = [read_ply(monaco_bounded_dir / "meshes" / f"{name}.ply") for name in TERRAIN]
-    meshes.append(read_ply(monaco_bounded_dir / "terrain" / "under-buildings.ply"))
-    vertices = np.concatenate([m.vertices for m in meshes])
-    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
-    assert np.abs(vertices[:, :2]).max() <= 250.0 + 1e-4
-    xy, index = np.unique(vertices[:, :2], axis=0, return_inverse=True)
-    z = np.zeros(len(xy))
-    z[index.ravel()] = vertices[:, 2]
-    assert np.array_equal(z[index.ravel()], vertices[:, 2]), "meshes that share a vertex agree on its height"
-    faces = index.ravel()[faces]
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    directed = set(map(tuple, edges.tolist()))
-    assert len(directed) == len(edges), "no edge is used twice in one direction (no overlaps)"
-    unpaired = np.array([e for e in edges.tolist() if (e[1], e[0]) not in directed])
-    a, b = xy[unpaired[:, 0]], xy[unpaired[:, 1]]
-    on_side = ((np.abs(a[:, 0]) > 250 - 1e-4) & (np.abs(a[:, 0] - b[:, 0]) < 1e-9)) | \
-              ((np.abs(a[:, 1]) > 250 - 1e-4) & (np.abs(a[:, 1] - b[:, 1]) < 1e-9))
-    assert on_side.all(), "every edge but the square's border is shared: no T-junctions, no cracks"
+    assert_one_conforming_ground(monaco_bounded_dir, 250.0)
 
 
 def test_every_dem_sample_within_the_tolerance(monaco_bounded_dir):
