@@ -75,11 +75,10 @@ class SceneFrame:
         Without ``height_m`` the points are taken on the ellipsoid (h = 0); their east and
         north do not depend on the frame's ``height_m``, which only shifts ``up``.
         """
-        lon = np.asarray(longitude, dtype=float)
-        lat = np.asarray(latitude, dtype=float)
-        h = np.zeros(np.broadcast(lon, lat).shape) if height_m is None else np.asarray(height_m, float)
+        lon, lat, h = np.broadcast_arrays(np.asarray(longitude, float), np.asarray(latitude, float),
+                                          np.asarray(0.0 if height_m is None else height_m, float))
         centre, rotation = self._rotation
-        offset = np.stack(np.broadcast_arrays(*_geocentric(lon, lat, h))) - centre.reshape((3,) + (1,) * lon.ndim)
+        offset = np.stack(_geocentric(lon, lat, h)) - centre.reshape((3,) + (1,) * lon.ndim)
         return tuple(np.tensordot(rotation, offset, axes=1))
 
     def to_geographic(self, x, y, z=None):

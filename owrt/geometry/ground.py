@@ -23,16 +23,18 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from owrt.errors import GeometryError
 from owrt.geometry import tin
 from owrt.geometry.footprints import GRID_M, polygon_parts
 from owrt.geometry.grid import Grid
 from owrt.geometry.surfaces import GROUND_CLASSES, classify
 
-# a vertex this close to a constraint edge, relative to the edge's length, counts as on it: CDT routes the edge
-# through it instead of computing a crossing that rounding may put outside the edge's triangles (1e-5 mm over 10 m)
-ON_EDGE_RELATIVE = 1e-9
+# a vertex this close to a constraint edge counts as on it: CDT routes the edge through it instead of computing a
+# crossing that rounding may put outside the edge's triangles (CDT scales it by the edge's length, as orient2d is)
+ON_EDGE_M = 1e-9
 SUPER_TRIANGLE = 3  # CDT's first vertices, around the input
 BOX_SLACK_M = 1e-6  # a crossing that rounding puts a hair outside its TIN triangle still finds it
+BORDER_SLACK_M = 1e-6  # a vertex this close to the square's side lies on it
 
 
 def border_simplification_m(grid: Grid) -> float:
@@ -80,9 +82,12 @@ def error_bounded(
     xy, z = np.column_stack([axis[used % side], axis[used // side]]), grid.heights_m.ravel()[used]
     points, edges = _constraints(xy, relief, borders)
     triangulation = pythoncdt.Triangulation(pythoncdt.VertexInsertionOrder.AUTO,
-                                            pythoncdt.IntersectingConstraintEdges.TRY_RESOLVE, ON_EDGE_RELATIVE)
-    triangulation.insert_vertices(points)
-    triangulation.insert_edges(edges)
+                                            pythoncdt.IntersectingConstraintEdges.TRY_RESOLVE, ON_EDGE_M)
+    try:
+        triangulation.insert_vertices(points)
+        triangulation.insert_edges(edges)
+    except RuntimeError as exc:  # CDT's own errors
+        raise GeometryError(f"the ground triangulation failed: {exc}") from exc
     vertices = triangulation.vertices_array()[SUPER_TRIANGLE:]  # CDT's own triangle around them all comes first
     vertices_xy = np.column_stack([vertices["x"], vertices["y"]])
     faces = triangulation.triangles_array()["vertices"].astype(np.int64)  # counter-clockwise
@@ -96,7 +101,8 @@ def error_bounded(
     sea_vertex = np.zeros(len(vertices_xy), bool)
     sea_vertex[faces[at_sea].ravel()] = True
     vz[sea_vertex] = sea_z(vertices_xy[sea_vertex, 0], vertices_xy[sea_vertex, 1])
-    return GroundMesh(*_as_float32_holds_it(np.column_stack([vertices_xy, vz]), faces, code, under))
+    vertices = np.column_stack([vertices_xy, vz])
+    return GroundMesh(*_as_float32_holds_it(vertices, faces, code, under, grid.axis_m()[[0, -1]]))
 
 
 def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry,
@@ -121,7 +127,7 @@ def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, f
     return sea, footprints, regions
 
 
-def _areas(geometry: BaseGeometry) -> MultiPolygon:
+def _areas(geometry: BaseGeometry) -> Polygon | MultiPolygon:
     """The polygons of ``geometry``: an overlay on the 1 mm grid may leave a collapsed sliver as a line, and a
     collection has no boundary to cut along."""
     return geometry if isinstance(geometry, (Polygon, MultiPolygon)) else MultiPolygon(polygon_parts(geometry))
@@ -131,13 +137,6 @@ def _on_grid(xy: np.ndarray) -> np.ndarray:
     """``xy`` rounded to ``GRID_M`` exactly as GEOS rounds at that grid size (a multiple times 1 / ``GRID_M``)."""
     per_m = round(1 / GRID_M)
     return np.round(xy * per_m) / per_m
-
-
-def _segments(lines: list[BaseGeometry]) -> np.ndarray:
-    """Every segment of ``lines`` as a two-point line."""
-    coordinates, part = shapely.get_coordinates(shapely.get_parts(lines), return_index=True)
-    joined = np.flatnonzero(part[1:] == part[:-1])
-    return shapely.linestrings(np.stack([coordinates[joined], coordinates[joined + 1]], axis=1))
 
 
 def _constraints(xy: np.ndarray, faces: np.ndarray, borders: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -174,47 +173,64 @@ def _containing(xy: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.nda
     first = np.diff(point[order], prepend=-1) != 0
     found = np.full(len(points), -1)
     found[point[order][first]] = face[order][first]
+    if np.any(found < 0):
+        raise GeometryError(f"{np.sum(found < 0)} ground vertices lie in no terrain triangle")
     return found
 
 
-def _as_float32_holds_it(vertices: np.ndarray, faces: np.ndarray, code: np.ndarray, under: np.ndarray):
+def _as_float32_holds_it(vertices: np.ndarray, faces: np.ndarray, code: np.ndarray, under: np.ndarray, sides_m):
     """The mesh as the PLYs' float32 holds it: vertices it cannot tell apart (crossings micrometres apart) made one,
     the faces that leaves without area dropped, the slivers it turns over collapsed, unused vertices left out."""
     xy32 = vertices[:, :2].astype(np.float32) + np.float32(0)  # -0 is 0
     _, one, index = np.unique(np.ascontiguousarray(xy32).view(np.uint64).ravel(), return_index=True, return_inverse=True)
     faces = index.ravel()[faces]
-    kept = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])
+    kept = ~_repeats_a_vertex(faces)
     faces, code, under = faces[kept], code[kept], under[kept]
-    kept = _collapse_turned(xy32[one].astype(float), faces)
+    kept = _collapse_turned(xy32[one].astype(float), faces, sides_m)
     used, faces = np.unique(faces[kept], return_inverse=True)
     return vertices[one[used]], faces.reshape(-1, 3), code[kept], under[kept]
 
 
-def _collapse_turned(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Faces kept after the shortest edge of each face that ``xy`` (float32's) flattens or turns over is collapsed
-    (in place).
+def _collapse_turned(xy: np.ndarray, faces: np.ndarray, sides_m) -> np.ndarray:
+    """Faces kept after an edge of each face that ``xy`` (float32's) flattens or turns over is collapsed (in place).
 
     Two borders that meet at a hair's angle cross a TIN edge micrometres apart; rounded to float32
     the slivers between the two crossings can turn over (Monaco 2000 m: 2 of 307,000 faces).
-    Merging the two ends of the sliver's shortest edge (the crossings) removes it and its twin,
-    done only where no other face then turns over.
+    Merging the two ends of one of the sliver's edges, the shortest first, either way round,
+    removes it and its twin; a merge is made only where no other face then turns over and no
+    vertex leaves the square's sides (``sides_m``: their low and high coordinate). A sliver no merge
+    mends is left (none on our data).
     """
     kept = np.ones(len(faces), bool)
+    on_border = (np.abs(xy[:, :, None] - np.asarray(sides_m)) < BORDER_SLACK_M).any(axis=(1, 2))  # the square's sides
     for face in np.flatnonzero(_twice_area(xy, faces) <= 0):
         if not kept[face] or _twice_area(xy, faces[face:face + 1])[0] > 0:
             continue  # gone or mended with an earlier one
-        f = faces[face]
-        i = int(np.argmin([np.hypot(*(xy[f[(k + 1) % 3]] - xy[f[k]])) for k in range(3)]))
-        stay, go = f[i], f[(i + 1) % 3]
-        rows = np.flatnonzero(kept & (faces == go).any(axis=1))
-        merged = np.where(faces[rows] == go, stay, faces[rows])
-        flat = (merged[:, 0] == merged[:, 1]) | (merged[:, 1] == merged[:, 2]) | (merged[:, 2] == merged[:, 0])
-        if np.all(_twice_area(xy, merged[~flat]) > 0):
-            faces[rows], kept[rows[flat]] = merged, False
+        f = faces[face].copy()
+        for k in np.argsort([np.hypot(*(xy[f[(k + 1) % 3]] - xy[f[k]])) for k in range(3)]):
+            if any(_merged(xy, faces, kept, stay, go) for stay, go in ((f[k], f[(k + 1) % 3]), (f[(k + 1) % 3], f[k]))
+                   if not on_border[go]):
+                break
     return kept
 
 
+def _merged(xy: np.ndarray, faces: np.ndarray, kept: np.ndarray, stay: int, go: int) -> bool:
+    """Merge vertex ``go`` into ``stay`` (in place) unless a face would then turn over; whether it was."""
+    rows = np.flatnonzero(kept & (faces == go).any(axis=1))
+    merged = np.where(faces[rows] == go, stay, faces[rows])
+    flat = _repeats_a_vertex(merged)
+    if not np.all(_twice_area(xy, merged[~flat]) > 0):
+        return False
+    faces[rows], kept[rows[flat]] = merged, False
+    return True
+
+
+def _repeats_a_vertex(faces: np.ndarray) -> np.ndarray:
+    return (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
+
+
 def _twice_area(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Twice the signed area of each face, positive counter-clockwise."""
     corners = xy[faces]
     return tin.cross_2d(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
 

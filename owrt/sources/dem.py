@@ -11,6 +11,7 @@ import dataclasses
 import math
 import os
 import re
+import sys
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -234,7 +235,9 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     else:
         resolution = min(dx, dy)
     provenance = {
-        "provider": "GeoTIFF", "format": "geotiff", "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}",
+        "provider": "GeoTIFF", "format": "geotiff",
+        "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"
+                  + ("" if project is None else f", pyproj {sys.modules['pyproj'].__version__}"),
         "licence": None, "attribution": None,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,

@@ -58,6 +58,19 @@ def test_numpy_transform_is_the_proj_pipeline_it_records(centre, offset):
     assert np.allclose(frame.to_local(proj_lon, proj_lat, proj_h), proj.transform(proj_lon, proj_lat, proj_h), rtol=0, atol=1e-6)
 
 
+def test_scalars_broadcast_against_arrays_as_in_proj():
+    frame = SceneFrame(43.736, 7.419, 49.6, 250.0)
+    proj = Transformer.from_pipeline(frame.proj_pipeline)
+    latitudes, heights = np.array([43.735, 43.736, 43.737]), np.array([0.0, 10.0, 20.0])
+    expected = proj.transform(np.full(3, 7.42), latitudes, np.zeros(3))
+    assert np.allclose(frame.to_local(7.42, latitudes), expected, rtol=0, atol=1e-6)
+    expected = proj.transform(np.full(3, 7.42), np.full(3, 43.736), heights)
+    assert np.allclose(frame.to_local(7.42, 43.736, heights), expected, rtol=0, atol=1e-6)
+    lon, lat, h = frame.to_geographic(np.zeros(3), 10.0, heights)
+    proj_lon, proj_lat, proj_h = proj.transform(np.zeros(3), np.full(3, 10.0), heights, direction="INVERSE")
+    assert np.allclose([lon, lat], [proj_lon, proj_lat], rtol=0, atol=1e-11) and np.allclose(h, proj_h, rtol=0, atol=1e-6)
+
+
 def test_centre_is_origin_and_bounds_enclose_the_square():
     frame = SceneFrame(43.736, 7.419, 49.6, 250.0)
     assert np.allclose(frame.to_local(7.419, 43.736, 49.6), 0, atol=1e-9)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Polygon
 
@@ -204,8 +204,36 @@ def test_a_sliver_that_collapses_on_the_1mm_grid_keeps_its_class_border():
     assert Mesh(ground.vertices, ground.faces[kept]).face_normals()[:, 2].sum() / 2 == pytest.approx(64.0, abs=1e-6)
 
 
+@pytest.mark.parametrize("seed", [25, 58, 141, 177, 0, 1])
+def test_float32_keeps_the_ground_whole_4_km_from_the_centre(seed):
+    """Class corners a hair from grid vertices, 4 km out where float32 steps are 0.5 mm: CDT's crossings
+    micrometres apart must not leave a face flat or turned over once written. Seeds 25, 58, 141 and 177
+    did when only one end of the sliver's shortest edge could move."""
+    from owrt.geometry.ground import error_bounded
+
+    rng = np.random.default_rng(seed)
+    origin, side = 4000.0, 32.0
+    grid = Grid(origin, 1.0, 32, rng.normal(size=(33, 33)))
+    polygons = {}
+    for kind in ("vegetation", "pavement", "water"):
+        corners = [np.round(origin + rng.uniform(0, side, (int(rng.integers(3, 7)), 2))) + rng.normal(0, 1e-4, (1, 2))
+                   for _ in range(4)]
+        parts = shapely.get_parts(shapely.union_all([shapely.make_valid(Polygon(c)) for c in corners]))
+        polygons[kind] = shapely.union_all(parts[shapely.get_type_id(parts) == 3])
+    region = shapely.box(origin, origin, origin + side, origin + side)
+    ground = error_bounded(grid, 0.1, polygons, Polygon(), Polygon(), lambda e, n: np.zeros(len(e)), region)
+    xy, index = np.unique(ground.vertices[:, :2].astype(np.float32), axis=0, return_inverse=True)
+    faces = index.ravel()[ground.faces]
+    mesh = Mesh(np.column_stack([xy, np.zeros(len(xy))]).astype(float), faces)
+    area = mesh.face_normals()[:, 2] / 2
+    assert np.all(area > 0) and area.sum() == pytest.approx(side**2, rel=1e-9)
+    assert open_edge_count(faces) == sum(
+        1 for f in faces for i in range(3) if _on_boundary(xy[f[i]], xy[f[(i + 1) % 3]], origin + side, origin=origin))
+
+
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(0.05, 1.0))
+@example(425, 1.0)  # water and sea simplified apart: a face in the one but not the other
 def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, tolerance):
     from owrt.geometry.ground import error_bounded
     from owrt.geometry.grid import Grid
@@ -228,7 +256,7 @@ def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, toleranc
     assert np.all(area > 0) and area.sum() == pytest.approx(64 * 64)
     centroid = mesh.vertices[ground.faces].mean(1)
     simplified = {k: shapely.simplify(g, grid.spacing_m / 2) for k, g in polygons.items()}
-    sea = shapely.simplify(sea, grid.spacing_m / 2)
+    sea = simplified["water"].intersection(sea.buffer(grid.spacing_m / 2 + 1e-3))  # the water near the sea is sea
     borders = shapely.union_all([g.boundary for g in (*simplified.values(), sea, footprints)])
     clear = shapely.distance(borders, shapely.points(centroid[:, :2])) > 1e-3  # lines are noded on a 1 mm grid
     under = shapely.contains_xy(footprints, centroid[:, 0], centroid[:, 1])
