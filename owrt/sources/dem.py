@@ -11,7 +11,6 @@ import dataclasses
 import math
 import os
 import re
-import sys
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -219,9 +218,9 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     if crs.to_epsg() == 4326:
         project = None
     else:
-        from pyproj import Transformer
+        import pyproj  # only for a DEM in a projected CRS
 
-        project = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+        project = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
 
     def to_pixel(lon, lat):
         x, y = (lon, lat) if project is None else project.transform(lon, lat)
@@ -237,7 +236,7 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     provenance = {
         "provider": "GeoTIFF", "format": "geotiff",
         "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"
-                  + ("" if project is None else f", pyproj {sys.modules['pyproj'].__version__}"),
+                  + ("" if project is None else f", pyproj {pyproj.__version__}"),
         "licence": None, "attribution": None,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,

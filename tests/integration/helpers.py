@@ -100,9 +100,7 @@ def assert_one_conforming_ground(directory: Path, radius_m: float) -> None:
     z[index.ravel()] = vertices[:, 2]
     assert np.array_equal(z[index.ravel()], vertices[:, 2]), "meshes that share a vertex agree on its height"
     faces = index.ravel()[faces]
-    corners = xy[faces].astype(float)
-    twice_area = ((corners[:, 1, 0] - corners[:, 0, 0]) * (corners[:, 2, 1] - corners[:, 0, 1])
-                  - (corners[:, 1, 1] - corners[:, 0, 1]) * (corners[:, 2, 0] - corners[:, 0, 0]))
+    twice_area = Mesh(np.column_stack([xy, np.zeros(len(xy))]).astype(float), faces).face_normals()[:, 2]
     assert np.all(twice_area > 0), f"{(twice_area <= 0).sum()} faces flat or turned over"
     assert twice_area.sum() / 2 == pytest.approx((2 * radius_m) ** 2, rel=1e-6)
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
