@@ -45,23 +45,45 @@ def main() -> None:
     began = time.perf_counter()
 
     def solve(radius_m, terrain, samples, **options):
-        spec = make_spec(43.736, 7.419, radius_m, buildings="none", surfaces="none", terrain=terrain,
-                         terrain_resolution_m=oracles.CELL_M)
+        spec = make_spec(
+            43.736,
+            7.419,
+            radius_m,
+            buildings="none",
+            surfaces="none",
+            terrain=terrain,
+            terrain_resolution_m=oracles.CELL_M,
+        )
         scene = rt.load_scene(compile_scene(spec, cache_dir=cache).path)
-        rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=oracles.TX_HEIGHT_M,
-                           polarization="V")
+        rt.add_transmitter(
+            scene, "tx", latitude=43.736, longitude=7.419, height_agl=oracles.TX_HEIGHT_M, polarization="V"
+        )
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             started = time.perf_counter()
             radio_map = rt.compute_radio_map(
-                scene, frequency_hz=oracles.FREQUENCY_HZ, cell_size=oracles.CELL_M, height=oracles.RX_HEIGHT_M,
-                samples_per_tx=samples, max_depth=3, seed=oracles.SEED, diffraction=False, **options)
+                scene,
+                frequency_hz=oracles.FREQUENCY_HZ,
+                cell_size=oracles.CELL_M,
+                height=oracles.RX_HEIGHT_M,
+                samples_per_tx=samples,
+                max_depth=3,
+                seed=oracles.SEED,
+                diffraction=False,
+                **options,
+            )
             seconds = time.perf_counter() - started
         data = radiomap.raster(scene, radio_map)
         east, north = (a.ravel() for a in data.layout.grid().cell_centres())
         run = rt.radio_map_run(radio_map)
-        return {"values": data.values_db[0].ravel().astype(float), "east": east, "north": north, "seconds": seconds,
-                "lattices": int(run.get("lattices", 1)), "warned": bool(caught)}
+        return {
+            "values": data.values_db[0].ravel().astype(float),
+            "east": east,
+            "north": north,
+            "seconds": seconds,
+            "lattices": int(run.get("lattices", 1)),
+            "warned": bool(caught),
+        }
 
     def oracle_db(name, east, north):
         if name == "Friis":
@@ -73,12 +95,23 @@ def main() -> None:
         covered = np.isfinite(solved["values"])
         error = np.abs(solved["values"] - oracle_db(name, solved["east"], solved["north"]))[covered]
         rays = oracles.expected_direct_rays(solved["east"], solved["north"], samples)
-        row = {"oracle": name, "radius_m": radius_m, "samples": samples, **oracles.error_statistics(error),
-               "uncovered": int((~covered).sum()), "cells": covered.size, "rays_min": float(rays.min()),
-               "rays_median": float(np.median(rays)), **{k: solved[k] for k in ("seconds", "lattices", "warned")}}
-        print(f"{name:8s} r={radius_m:4.0f} m N={samples:.0e} L={row['lattices']} median {row['median']:.3f} "
-              f"p95 {row['p95']:.3f} max {row['max']:.2f} dB, uncovered {row['uncovered']}, "
-              f"rays/cell min {row['rays_min']:.1f}, solve {row['seconds']:.1f} s", flush=True)
+        row = {
+            "oracle": name,
+            "radius_m": radius_m,
+            "samples": samples,
+            **oracles.error_statistics(error),
+            "uncovered": int((~covered).sum()),
+            "cells": covered.size,
+            "rays_min": float(rays.min()),
+            "rays_median": float(np.median(rays)),
+            **{k: solved[k] for k in ("seconds", "lattices", "warned")},
+        }
+        print(
+            f"{name:8s} r={radius_m:4.0f} m N={samples:.0e} L={row['lattices']} median {row['median']:.3f} "
+            f"p95 {row['p95']:.3f} max {row['max']:.2f} dB, uncovered {row['uncovered']}, "
+            f"rays/cell min {row['rays_min']:.1f}, solve {row['seconds']:.1f} s",
+            flush=True,
+        )
         return row, solved, covered, error, rays
 
     solve(RADII_M[0], "flat", 10**5)  # warm-up: the first solve in a process also compiles kernels
@@ -111,8 +144,15 @@ def per_octave(error, rays):
         in_bin = (rays >= low) & (rays < high)
         if in_bin.sum():
             e = error[in_bin]
-            rows.append({"low": low, "high": high, "cells": int(in_bin.sum()), **_stats(e),
-                         "scaled": float(np.median(e * rays[in_bin] ** 0.75))})
+            rows.append(
+                {
+                    "low": low,
+                    "high": high,
+                    "cells": int(in_bin.sum()),
+                    **_stats(e),
+                    "scaled": float(np.median(e * rays[in_bin] ** 0.75)),
+                }
+            )
     return rows
 
 
@@ -153,11 +193,16 @@ def render(rows, lattice_rows, octaves, single_octaves, total_s) -> str:
             lines.append(
                 f"| {radius_m:.0f} | {_rays(samples)} | {_count(f['rays_min'])} / {_count(f['rays_median'])} "
                 f"| {_triple(f)} | {_triple(t)} | {f['uncovered']} / {t['uncovered']} of {f['cells']} "
-                f"| {f['seconds']:.1f} / {t['seconds']:.1f} |")
+                f"| {f['seconds']:.1f} / {t['seconds']:.1f} |"
+            )
     warned = sorted({(r["radius_m"], r["samples"]) for r in rows + lattice_rows if r["warned"]})
     if warned:
-        lines += ["", "compute_radio_map warned (too few rays per cell) at: "
-                  + ", ".join(f"r = {r:.0f} m, {_rays(n)} rays" for r, n in warned) + "."]
+        lines += [
+            "",
+            "compute_radio_map warned (too few rays per cell) at: "
+            + ", ".join(f"r = {r:.0f} m, {_rays(n)} rays" for r, n in warned)
+            + ".",
+        ]
     if lattice_rows:
         default = lattices[0] if len(lattices) == 1 else "default"
         lines += [
@@ -185,7 +230,8 @@ def render(rows, lattice_rows, octaves, single_octaves, total_s) -> str:
             "## Error against expected rays per cell",
             "",
             "Friis, r = 500 m, 1e7 rays, by octave of expected direct rays per cell n"
-            + (f" ({lattices[0]} lattices, the default; the last column also one lattice)" if default else "") + ". "
+            + (f" ({lattices[0]} lattices, the default; the last column also one lattice)" if default else "")
+            + ". "
             "The error is the lattice's count discrepancy in the cell: its median is about 1.5 n^-3/4 dB with "
             "one lattice (L lattices: about L^(1/4) times that, and heavier tails) and its 95th percentile about 3 "
             "times the median, "
@@ -204,8 +250,11 @@ def render(rows, lattice_rows, octaves, single_octaves, total_s) -> str:
             if default:
                 extra = f" {single[o['low']]['scaled']:.2f} |" if o["low"] in single else " |"
             lines.append(f"| {span} | {o['cells']} | {_triple(o)} | {o['scaled']:.2f} |" + extra)
-    lines += ["", "Re-run: `.venv/bin/python benchmarks/analytic_accuracy.py`; timings vary with the machine's load.",
-              ""]
+    lines += [
+        "",
+        "Re-run: `.venv/bin/python benchmarks/analytic_accuracy.py`; timings vary with the machine's load.",
+        "",
+    ]
     return "\n".join(lines)
 
 

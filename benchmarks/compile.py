@@ -24,14 +24,36 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("OWRT_TEST_DATA", ROOT.parent / "shared" / "data"))
 OWRT = ROOT / ".venv" / "bin" / "owrt"
 PLACES = {  # name -> (latitude, longitude, CLI source arguments)
-    "monaco": (43.7360, 7.4190, ["--buildings", "monaco/monaco-latest.osm.pbf", "--terrain-source", "monaco/N43E007.hgt.zip"]),
-    "piedmont": (37.8226, -122.2300, ["--buildings", "sf/piedmont_buildings.osm.pbf",
-                                      "--terrain-source", "sf/N37W123_sfbay_srtm1_crop.tif"]),
-    "andorra": (42.5340, 1.5800, ["--buildings", "andorra/andorra.osm.pbf", "--terrain-source", "andorra/N42E001.hgt.zip"]),
-    "sf-parnassus": (37.76375, -122.46305, ["--buildings", "sf/overpass_sf_parnassus_buildings.json.gz",
-                                            "--terrain-source", "sf/N37W123_sfbay_srtm1_crop.tif"]),
-    "grand-canyon": (36.10, -112.24, ["--buildings", "none", "--surfaces", "none",
-                                      "--terrain-source", "grandcanyon/terrarium_11_385_803.png"]),
+    "monaco": (
+        43.7360,
+        7.4190,
+        ["--buildings", "monaco/monaco-latest.osm.pbf", "--terrain-source", "monaco/N43E007.hgt.zip"],
+    ),
+    "piedmont": (
+        37.8226,
+        -122.2300,
+        ["--buildings", "sf/piedmont_buildings.osm.pbf", "--terrain-source", "sf/N37W123_sfbay_srtm1_crop.tif"],
+    ),
+    "andorra": (
+        42.5340,
+        1.5800,
+        ["--buildings", "andorra/andorra.osm.pbf", "--terrain-source", "andorra/N42E001.hgt.zip"],
+    ),
+    "sf-parnassus": (
+        37.76375,
+        -122.46305,
+        [
+            "--buildings",
+            "sf/overpass_sf_parnassus_buildings.json.gz",
+            "--terrain-source",
+            "sf/N37W123_sfbay_srtm1_crop.tif",
+        ],
+    ),
+    "grand-canyon": (
+        36.10,
+        -112.24,
+        ["--buildings", "none", "--surfaces", "none", "--terrain-source", "grandcanyon/terrarium_11_385_803.png"],
+    ),
 }
 RADII_M = (250.0, 1000.0, 2000.0)
 STAGE_LINE = re.compile(r"^\[\s*([\d.]+) s\] (\w+):")
@@ -42,8 +64,20 @@ def compile_once(place: str, radius_m: float) -> dict:
     latitude, longitude, sources = PLACES[place]
     sources = [a if a.startswith("--") or a == "none" else str(DATA / a) for a in sources]
     with tempfile.TemporaryDirectory() as cache:
-        command = [str(OWRT), "scene", "compile", "--lat", str(latitude), "--lon", str(longitude),
-                   "--radius", str(radius_m), *sources, "--output", cache]
+        command = [
+            str(OWRT),
+            "scene",
+            "compile",
+            "--lat",
+            str(latitude),
+            "--lon",
+            str(longitude),
+            "--radius",
+            str(radius_m),
+            *sources,
+            "--output",
+            cache,
+        ]
         with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
             started = time.perf_counter()
             process = subprocess.Popen(command, stdout=out, stderr=err, text=True)
@@ -60,18 +94,28 @@ def compile_once(place: str, radius_m: float) -> dict:
     for (t0, name), (t1, _) in zip(marks, marks[1:]):
         if name != "download":
             stages[name] = stages.get(name, 0.0) + t1 - t0
-    return {"wall_s": wall_s, "stages_s": stages, "triangles": {k: v["triangles"] for k, v in info["objects"].items()},
-            "peak_rss_mib": usage.ru_maxrss / 1024}
+    return {
+        "wall_s": wall_s,
+        "stages_s": stages,
+        "triangles": {k: v["triangles"] for k, v in info["objects"].items()},
+        "peak_rss_mib": usage.ru_maxrss / 1024,
+    }
 
 
 def measure(place: str, radius_m: float, repeat: int) -> dict:
     """Median wall time of ``repeat`` runs, the largest peak memory, the stages of the median run."""
     runs = sorted((compile_once(place, radius_m) for _ in range(repeat)), key=lambda r: r["wall_s"])
     middle = runs[len(runs) // 2]
-    return {"place": place, "radius_m": radius_m, "runs": repeat, "wall_s": [r["wall_s"] for r in runs],
-            "median_s": statistics.median(r["wall_s"] for r in runs),
-            "peak_rss_mib": max(r["peak_rss_mib"] for r in runs), "stages_s": middle["stages_s"],
-            "triangles": middle["triangles"]}
+    return {
+        "place": place,
+        "radius_m": radius_m,
+        "runs": repeat,
+        "wall_s": [r["wall_s"] for r in runs],
+        "median_s": statistics.median(r["wall_s"] for r in runs),
+        "peak_rss_mib": max(r["peak_rss_mib"] for r in runs),
+        "stages_s": middle["stages_s"],
+        "triangles": middle["triangles"],
+    }
 
 
 def report(results: list[dict]) -> str:
@@ -97,8 +141,10 @@ def report(results: list[dict]) -> str:
         building = sum(v for k, v in t.items() if k.startswith("buildings-"))
         lines.append(
             f"| {r['place']} | {r['radius_m']:g} | {r['median_s']:.2f} ({min(r['wall_s']):.2f}-{max(r['wall_s']):.2f}) "
-            f"| {r['peak_rss_mib']:.0f} | " + " | ".join(f"{s.get(k, 0):.2f}" for k in ("sources", "terrain", "buildings", "ground", "write"))
-            + f" | {classes} | {building:,} |")
+            f"| {r['peak_rss_mib']:.0f} | "
+            + " | ".join(f"{s.get(k, 0):.2f}" for k in ("sources", "terrain", "buildings", "ground", "write"))
+            + f" | {classes} | {building:,} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -129,18 +175,28 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--places", nargs="+", default=list(PLACES), choices=list(PLACES))
     parser.add_argument("--radii", nargs="+", type=float, default=list(RADII_M))
-    parser.add_argument("--monaco-max", action=argparse.BooleanOptionalAction, default=True,
-                        help="also compile Monaco at the 5000 m maximum (one run)")
+    parser.add_argument(
+        "--monaco-max",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also compile Monaco at the 5000 m maximum (one run)",
+    )
     args = parser.parse_args()
     results = []
     for place in args.places:
         for radius_m in args.radii:
             results.append(measure(place, radius_m, 5 if radius_m <= 250 else 3))
             r = results[-1]
-            print(f"{place:14s} {radius_m:6g} m  {r['median_s']:7.2f} s  {r['peak_rss_mib']:6.0f} MiB  {r['stages_s']}", flush=True)
+            print(
+                f"{place:14s} {radius_m:6g} m  {r['median_s']:7.2f} s  {r['peak_rss_mib']:6.0f} MiB  {r['stages_s']}",
+                flush=True,
+            )
     if args.monaco_max and "monaco" in args.places:
         results.append(measure("monaco", 5000.0, 1))
-        print(f"monaco           5000 m  {results[-1]['median_s']:7.2f} s  {results[-1]['peak_rss_mib']:6.0f} MiB", flush=True)
+        print(
+            f"monaco           5000 m  {results[-1]['median_s']:7.2f} s  {results[-1]['peak_rss_mib']:6.0f} MiB",
+            flush=True,
+        )
     out = ROOT / "docs" / "benchmarks"
     out.mkdir(parents=True, exist_ok=True)
     (out / "compile.md").write_text(report(results))

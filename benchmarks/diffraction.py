@@ -92,9 +92,11 @@ def band_rows() -> list[str]:
             linear = np.abs(10 ** (value[both] / 10) - 10 ** (truth[both] / 10))
             sigma_linear = 10 ** (value[both] / 10) * sigma[both] * np.log(10) / 10
             within = [float(np.mean(linear <= k * sigma_linear)) for k in (1, 2)]
-            rows.append(f"| {name} | {samples:.0e} | {seconds:.1f} | {covered:.1%} | {np.median(error):.2f} | "
-                        f"{np.percentile(error, 95):.2f} | {error.max():.1f} | {np.median(sigma[both]):.2f} | "
-                        f"{within[0]:.1%} | {within[1]:.1%} |")
+            rows.append(
+                f"| {name} | {samples:.0e} | {seconds:.1f} | {covered:.1%} | {np.median(error):.2f} | "
+                f"{np.percentile(error, 95):.2f} | {error.max():.1f} | {np.median(sigma[both]):.2f} | "
+                f"{within[0]:.1%} | {within[1]:.1%} |"
+            )
             print(rows[-1], flush=True)
     return rows
 
@@ -116,11 +118,18 @@ def dense_rows() -> list[str]:
     for diffraction in (False, True):
         # compile once first (cached), so the child measures the radio map
         code = CHILD.format(benchmarks=str(ROOT / "benchmarks"), diffraction=diffraction)
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                             env={**os.environ, "OWRT_BENCH_CACHE": str(CACHE)})
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={**os.environ, "OWRT_BENCH_CACHE": str(CACHE)},
+        )
         result = json.loads(out.stdout.strip().splitlines()[-1])
-        rows.append(f"| {'on' if diffraction else 'off'} | {result['seconds']:.1f} | {result['covered']:.1%} | "
-                    f"{result['peak_mib']:,.0f} |")
+        rows.append(
+            f"| {'on' if diffraction else 'off'} | {result['seconds']:.1f} | {result['covered']:.1%} | "
+            f"{result['peak_mib']:,.0f} |"
+        )
         print(rows[-1], flush=True)
     return rows
 
@@ -131,27 +140,37 @@ def main() -> None:
     rt.select_device("cpu")
     loaded("Monaco", 1000.0)  # compile the dense scene in this process: the children time the solve only
     lines = [
-        MARKER, "",
-        "## Diffraction and the uncertainty band", "",
+        MARKER,
+        "",
+        "## Diffraction and the uncertainty band",
+        "",
         "Produced by `benchmarks/diffraction.py` (2 CPU cores, LLVM variant, all threads). Monaco and San "
         "Francisco as above, depth 3, 5 m cells, receivers 1.5 m up; covered = share of the cells outside "
-        "buildings with a value.", "",
-        "### Coverage and cost of first-order diffraction (Monaco, 250 m)", "",
+        "buildings with a value.",
+        "",
+        "### Coverage and cost of first-order diffraction (Monaco, 250 m)",
+        "",
         "| rays | lattices | covered, no diffraction | covered, diffraction | solve s, no diffraction | "
         "solve s, diffraction | cost ratio |",
         "|---|---|---|---|---|---|---|",
-        *coverage_rows(), "",
-        f"### The uncertainty band against a {REFERENCE_SAMPLES:.0e}-ray reference (diffraction on)", "",
+        *coverage_rows(),
+        "",
+        f"### The uncertainty band against a {REFERENCE_SAMPLES:.0e}-ray reference (diffraction on)",
+        "",
         f"Default settings ({rt.LATTICES} lattices). Errors over the cells covered in both maps; `within` "
-        "compares |map - reference| (linear) with the band's sigma.", "",
+        "compares |map - reference| (linear) with the band's sigma.",
+        "",
         "| scene | rays | solve s | covered | median abs dB | p95 abs dB | max abs dB | median sigma dB | "
         "within 1 sigma | within 2 sigma |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        *band_rows(), "",
-        "### A dense 1000 m map (Monaco, 160,000 cells, 1e7 rays, default lattices)", "",
+        *band_rows(),
+        "",
+        "### A dense 1000 m map (Monaco, 160,000 cells, 1e7 rays, default lattices)",
+        "",
         "| diffraction | solve s | covered | peak MiB (whole process) |",
         "|---|---|---|---|",
-        *dense_rows(), "",
+        *dense_rows(),
+        "",
     ]
     path = ROOT / "docs" / "speed-vs-error.md"
     text = path.read_text()

@@ -39,8 +39,25 @@ def serve(workers: int = 1):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
         probe.close()
-        server = subprocess.Popen([sys.executable, "-m", "owrt.cli", "serve", "--port", str(port), "--data-dir", data_dir,
-                                   "--source-dir", str(DATA), "--workers", str(workers), "--device", "cpu"], cwd=ROOT)
+        server = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "owrt.cli",
+                "serve",
+                "--port",
+                str(port),
+                "--data-dir",
+                data_dir,
+                "--source-dir",
+                str(DATA),
+                "--workers",
+                str(workers),
+                "--device",
+                "cpu",
+            ],
+            cwd=ROOT,
+        )
         url = f"http://127.0.0.1:{port}"
         try:
             for _ in range(300):

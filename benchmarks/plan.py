@@ -20,22 +20,34 @@ from statistics import median
 
 import numpy as np
 import rasterio
-
 from engine import ROOT, serve
 
 sys.path.insert(0, str(ROOT))
-from owrt.client import Client  # noqa: E402
 from owrt import plan as plans  # noqa: E402
+from owrt.client import Client  # noqa: E402
 from owrt.frame import SceneFrame  # noqa: E402
 
 CENTRE = (37.8226, -122.2300)  # Piedmont: hilly (about 60-200 m), 4,701 OSM buildings in the data
 SITE_RADIUS_M, HEIGHT_AGL_M = 500.0, 30.0
-PLAN = {"frequency_hz": 3.5e9, "bandwidth_hz": 20e6, "noise_figure_db": 7.0, "site_radius_m": SITE_RADIUS_M,
-        "cell_size_m": 10.0, "samples_per_tx": 10**6, "max_depth": 2, "diffraction": True, "lattices": 1,
-        "min_rss_dbm": -100.0, "min_sinr_db": 0.0,
-        "area": {"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 1000.0},
-        "scene": {"buildings": "sf/overpass_piedmont_buildings.json.gz", "surfaces": "none",
-                  "terrain_source": "sf/N37W123_sfbay_srtm1_crop.tif"}}
+PLAN = {
+    "frequency_hz": 3.5e9,
+    "bandwidth_hz": 20e6,
+    "noise_figure_db": 7.0,
+    "site_radius_m": SITE_RADIUS_M,
+    "cell_size_m": 10.0,
+    "samples_per_tx": 10**6,
+    "max_depth": 2,
+    "diffraction": True,
+    "lattices": 1,
+    "min_rss_dbm": -100.0,
+    "min_sinr_db": 0.0,
+    "area": {"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 1000.0},
+    "scene": {
+        "buildings": "sf/overpass_piedmont_buildings.json.gz",
+        "surfaces": "none",
+        "terrain_source": "sf/N37W123_sfbay_srtm1_crop.tif",
+    },
+}
 
 
 def sites() -> list[dict]:
@@ -46,10 +58,18 @@ def sites() -> list[dict]:
         for column, east in enumerate((-750.0, -250.0, 250.0, 750.0)):
             lon, lat, _ = frame.to_geographic(east, north)
             turn = 60.0 * (row % 2)
-            out.append({"name": f"P{row}{column}", "latitude": round(float(lat), 6), "longitude": round(float(lon), 6),
-                        "height_agl": HEIGHT_AGL_M,
-                        "sectors": [{"azimuth_deg": (a + turn) % 360, "downtilt_deg": 6.0, "power_dbm": 43.0}
-                                    for a in (0.0, 120.0, 240.0)]})
+            out.append(
+                {
+                    "name": f"P{row}{column}",
+                    "latitude": round(float(lat), 6),
+                    "longitude": round(float(lon), 6),
+                    "height_agl": HEIGHT_AGL_M,
+                    "sectors": [
+                        {"azimuth_deg": (a + turn) % 360, "downtilt_deg": 6.0, "power_dbm": 43.0}
+                        for a in (0.0, 120.0, 240.0)
+                    ],
+                }
+            )
     return out
 
 
@@ -57,8 +77,11 @@ def run(workers: int, site_radius_m: float, keep: Path) -> dict:
     """The plan with ``workers`` workers: wall time, each site's compile and solve seconds, the
     combining step's seconds (in-process, on the published site maps) and the plan's rasters. The
     rays per sector grow with the square's area, so that every radius has the same rays per cell."""
-    request = {**PLAN, "site_radius_m": site_radius_m,
-               "samples_per_tx": round(PLAN["samples_per_tx"] * (site_radius_m / SITE_RADIUS_M) ** 2)}
+    request = {
+        **PLAN,
+        "site_radius_m": site_radius_m,
+        "samples_per_tx": round(PLAN["samples_per_tx"] * (site_radius_m / SITE_RADIUS_M) ** 2),
+    }
     with serve(workers) as (url, data_dir):
         client = Client(url)
         started = time.perf_counter()
@@ -86,12 +109,21 @@ def run(workers: int, site_radius_m: float, keep: Path) -> dict:
             plans.combine(made, site_dirs, Path(scratch))
             combine_s = time.perf_counter() - begin
         client.close()
-    per_site = {name: {"compile_s": seen["solve"] - seen["running"], "solve_s": seen["succeeded"] - seen["solve"]}
-                for name, seen in stages.items()}
+    per_site = {
+        name: {"compile_s": seen["solve"] - seen["running"], "solve_s": seen["succeeded"] - seen["solve"]}
+        for name, seen in stages.items()
+    }
     with rasterio.open(tif) as dataset:
         bands = dataset.read()
-    return {"workers": workers, "site_radius_m": site_radius_m, "wall_s": wall_s, "combine_s": combine_s,
-            "per_site": per_site, "summary": summary, "bands": bands}
+    return {
+        "workers": workers,
+        "site_radius_m": site_radius_m,
+        "wall_s": wall_s,
+        "combine_s": combine_s,
+        "per_site": per_site,
+        "summary": summary,
+        "bands": bands,
+    }
 
 
 def main() -> None:
@@ -127,16 +159,19 @@ def main() -> None:
         "every map solved), one `POST /plans` polled to the end.",
         "",
         f"Plan: 12 three-sector sites (tr38901, 6 degree downtilt, 43 dBm, {HEIGHT_AGL_M:g} m above ground) on a 4 x 3 grid "
-        "(500 m east, 667 m north apart) over 2 x 2 km of Piedmont, CA (OSM buildings, SRTM 1\" terrain); "
+        '(500 m east, 667 m north apart) over 2 x 2 km of Piedmont, CA (OSM buildings, SRTM 1" terrain); '
         f"{PLAN['cell_size_m']:g} m cells, {PLAN['samples_per_tx']:,} rays per sector at R = {SITE_RADIUS_M:g} m (4x that at "
         f"{2 * SITE_RADIUS_M:g} m: the same rays per cell), depth {PLAN['max_depth']}, "
         f"diffraction {'on' if PLAN['diffraction'] else 'off'}, 3.5 GHz, 20 MHz, NF 7 dB.",
         "",
         "| workers | site radius R | wall s | sites/min | compile s per site | solve s per site (3 sectors) |",
         "|---|---|---|---|---|---|",
-        *(f"| {r['workers']} | {r['site_radius_m']:g} m | {r['wall_s']:.1f} | {60 * 12 / r['wall_s']:.1f} | "
-          f"{median(s['compile_s'] for s in r['per_site'].values()):.1f} | "
-          f"{median(s['solve_s'] for s in r['per_site'].values()):.1f} |" for r in results),
+        *(
+            f"| {r['workers']} | {r['site_radius_m']:g} m | {r['wall_s']:.1f} | {60 * 12 / r['wall_s']:.1f} | "
+            f"{median(s['compile_s'] for s in r['per_site'].values()):.1f} | "
+            f"{median(s['solve_s'] for s in r['per_site'].values()):.1f} |"
+            for r in results
+        ),
         "",
         f"Two workers on these two cores: {one['wall_s'] / two['wall_s']:.2f}x the throughput of one (the API process and "
         "the plan's polling share the cores). Per site: the median of the 12 sites' compile and solve, timed from their "
@@ -169,17 +204,28 @@ def main() -> None:
         "",
         "| solve speed-up (assumed) | per site s | 500 sites on 20 workers |",
         "|---|---|---|",
-        *(f"| {k}x | {compile_s + solve_s / k:.1f} | {(25 * (compile_s + solve_s / k) + 500 * per_site_combine_s) / 60:.1f} min |"
-          for k in (1, 10, 50)),
+        *(
+            f"| {k}x | {compile_s + solve_s / k:.1f} | {(25 * (compile_s + solve_s / k) + 500 * per_site_combine_s) / 60:.1f} min |"
+            for k in (1, 10, 50)
+        ),
         "",
         "The 1x row is 20 workers like this machine's. With a fast GPU the compile dominates the site cost.",
         "",
     ]
     (docs / "plan.md").write_text("\n".join(lines))
     stored = [{k: v for k, v in r.items() if k != "bands"} for r in results]
-    (docs / "plan.json").write_text(json.dumps({"results": stored, "sinr_error_db": figures(sinr_error),
-                                                "rss_error_db": figures(rss_error), "same_server": same_server},
-                                               indent=2) + "\n")
+    (docs / "plan.json").write_text(
+        json.dumps(
+            {
+                "results": stored,
+                "sinr_error_db": figures(sinr_error),
+                "rss_error_db": figures(rss_error),
+                "same_server": same_server,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print("\n".join(lines))
 
 

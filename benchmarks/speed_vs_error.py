@@ -25,14 +25,24 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 SCENES = {
     "Monaco": {
-        "spec": {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0,
-                 "buildings": DATA / "monaco" / "monaco-latest.osm.pbf", "terrain_source": DATA / "monaco" / "N43E007.hgt.zip"},
+        "spec": {
+            "latitude": 43.7360,
+            "longitude": 7.4190,
+            "radius_m": 250.0,
+            "buildings": DATA / "monaco" / "monaco-latest.osm.pbf",
+            "terrain_source": DATA / "monaco" / "N43E007.hgt.zip",
+        },
         "tx": {"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0},
     },
     "San Francisco": {
-        "spec": {"latitude": 37.76375, "longitude": -122.46305, "radius_m": 250.0,
-                 "buildings": DATA / "sf" / "overpass_sf_parnassus_buildings.json.gz", "surfaces": "none",
-                 "terrain_source": DATA / "sf" / "N37W123_sfbay_srtm1_crop.tif"},
+        "spec": {
+            "latitude": 37.76375,
+            "longitude": -122.46305,
+            "radius_m": 250.0,
+            "buildings": DATA / "sf" / "overpass_sf_parnassus_buildings.json.gz",
+            "surfaces": "none",
+            "terrain_source": DATA / "sf" / "N37W123_sfbay_srtm1_crop.tif",
+        },
         "tx": {"latitude": 37.7640, "longitude": -122.4640, "height_agl": 30.0, "power_dbm": 30.0},
     },
 }
@@ -64,9 +74,17 @@ def main() -> None:
         loaded = rt.load_scene(path)
         rt.add_transmitter(loaded, "tx", **SCENES[scene]["tx"])
         started = time.perf_counter()
-        radio_map = rt.compute_radio_map(loaded, frequency_hz=3.5e9, cell_size=cell, samples_per_tx=samples,
-                                         max_depth=3, seed=seed, deterministic=False,
-                                         diffraction=False, lattices=1)
+        radio_map = rt.compute_radio_map(
+            loaded,
+            frequency_hz=3.5e9,
+            cell_size=cell,
+            samples_per_tx=samples,
+            max_depth=3,
+            seed=seed,
+            deterministic=False,
+            diffraction=False,
+            lattices=1,
+        )
         seconds = time.perf_counter() - started
         return radiomap.raster(loaded, radio_map).values_db[0], seconds
 
@@ -89,19 +107,46 @@ def main() -> None:
             other_lattice, _ = solve(scene, grid_path, int(samples * LATTICE_STEP), 5.0, seed=SEEDS[0])
             grid_maps[samples] = first
             spread[samples] = (*compare(first, second)[:2], *compare(first, other_lattice)[:2])
-            rows.append(("rays", f"{samples:.0e}", grid_compile_s, grid_triangles, seconds,
-                         *_order(compare(first, references[5.0])), None))
+            rows.append(
+                (
+                    "rays",
+                    f"{samples:.0e}",
+                    grid_compile_s,
+                    grid_triangles,
+                    seconds,
+                    *_order(compare(first, references[5.0])),
+                    None,
+                )
+            )
             print(scene, rows[-1], "spread", spread[samples], flush=True)
         for cell in (1.0, 2.0):
             values, seconds = solve(scene, grid_path, 10**7, cell, seed=SEEDS[0])
-            rows.append(("cell size", f"{cell:g} m", grid_compile_s, grid_triangles, seconds,
-                         *_order(compare(values, references[cell])), None))
+            rows.append(
+                (
+                    "cell size",
+                    f"{cell:g} m",
+                    grid_compile_s,
+                    grid_triangles,
+                    seconds,
+                    *_order(compare(values, references[cell])),
+                    None,
+                )
+            )
             print(scene, rows[-1], flush=True)
         for tolerance in TOLERANCES_M:
             path, compile_s, triangles = scene_for(scene, tolerance)
             values, seconds = solve(scene, path, 10**7, 5.0, seed=SEEDS[0])
-            rows.append(("terrain tolerance", f"{tolerance:g} m", compile_s, triangles, seconds,
-                         *_order(compare(values, references[5.0])), compare(values, grid_maps[10**7])[0]))
+            rows.append(
+                (
+                    "terrain tolerance",
+                    f"{tolerance:g} m",
+                    compile_s,
+                    triangles,
+                    seconds,
+                    *_order(compare(values, references[5.0])),
+                    compare(values, grid_maps[10**7])[0],
+                )
+            )
             print(scene, rows[-1], flush=True)
         results[scene] = (grid_compile_s, grid_triangles, rows, spread)
     _write(results)
@@ -119,35 +164,46 @@ def _write(results) -> None:
     import matplotlib.pyplot as plt
 
     lines = [
-        "# Speed against error", "",
+        "# Speed against error",
+        "",
         f"Produced by `benchmarks/speed_vs_error.py` on {platform.machine()}, 2 CPU cores, 24 GiB, no GPU "
         "(Mitsuba LLVM variant, all threads), Python " + platform.python_version() + ". One transmitter per "
         "scene, 3.5 GHz, depth 3, receivers 1.5 m above the terrain, 5 m cells unless the row says otherwise. "
         f"Reference: full 1 m grid, {REFERENCE_SAMPLES:.0e} rays per transmitter, same cell size. The terrain "
         "tolerance rows use 1e7 rays; `vs grid` is their median difference to the full grid at 1e7 rays and the "
-        "same seed. Differences are over cells covered in both maps.", "",
+        "same seed. Differences are over cells covered in both maps.",
+        "",
         "Sionna's RadioMapSolver shoots a fixed Fibonacci lattice of directions; the seed only drives its "
         "random choices at interactions, so two seeds give nearly the same map and their spread understates "
         "the sampling noise. A lattice of a few per cent more rays is an independent draw of the same "
-        "density: its spread is the noise a difference must beat.", "",
+        "density: its spread is the noise a difference must beat.",
+        "",
     ]
     fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4.5), squeeze=False)
     for ax, (scene, (grid_compile_s, grid_triangles, rows, spread)) in zip(axes[0], results.items()):
         spec = SCENES[scene]
         lines += [
-            f"## {scene} ({spec['spec']['latitude']}, {spec['spec']['longitude']}, 250 m)", "",
+            f"## {scene} ({spec['spec']['latitude']}, {spec['spec']['longitude']}, 250 m)",
+            "",
             f"Transmitter {spec['tx']['height_agl']:g} m above the ground at {spec['tx']['latitude']}, "
             f"{spec['tx']['longitude']}. The full grid compiles in {grid_compile_s:.2f} s with "
-            f"{grid_triangles:,} ground triangles.", "",
+            f"{grid_triangles:,} ground triangles.",
+            "",
             "| sweep | setting | compile s | ground triangles | solve s | covered | median abs dB | p95 abs dB | vs grid dB |",
             "|---|---|---|---|---|---|---|---|---|",
-            *[f"| {s} | {v} | {c:.2f} | {t:,} | {sv:.2f} | {cov:.1%} | {m:.2f} | {p:.2f} | "
-              f"{'' if g is None else f'{g:.3f}'} |" for s, v, c, t, sv, cov, m, p, g in rows], "",
+            *[
+                f"| {s} | {v} | {c:.2f} | {t:,} | {sv:.2f} | {cov:.1%} | {m:.2f} | {p:.2f} | "
+                f"{'' if g is None else f'{g:.3f}'} |"
+                for s, v, c, t, sv, cov, m, p, g in rows
+            ],
+            "",
             "Sampling noise (full grid, 5 m cells): two seeds (2 and 3) at the same ray count, and two ray "
-            f"lattices (N and {LATTICE_STEP:g} N rays, seed 2). A difference below the lattice spread is noise.", "",
+            f"lattices (N and {LATTICE_STEP:g} N rays, seed 2). A difference below the lattice spread is noise.",
+            "",
             "| rays | seed spread median dB | seed spread p95 dB | lattice spread median dB | lattice spread p95 dB |",
             "|---|---|---|---|---|",
-            *[f"| {k:.0e} | {m:.3f} | {p:.2f} | {lm:.3f} | {lp:.2f} |" for k, (m, p, lm, lp) in spread.items()], "",
+            *[f"| {k:.0e} | {m:.3f} | {p:.2f} | {lm:.3f} | {lp:.2f} |" for k, (m, p, lm, lp) in spread.items()],
+            "",
         ]
         for sweep, marker in (("rays", "o"), ("cell size", "s"), ("terrain tolerance", "^")):
             points = [(r[4], r[6], r[1]) for r in rows if r[0] == sweep]

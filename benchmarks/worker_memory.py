@@ -15,11 +15,25 @@ from pathlib import Path
 
 from engine import ROOT, jobs
 
-SCENE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
-         "terrain_source": "monaco/N43E007.hgt.zip", "terrain_resolution_m": 2.0}
-RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
-         "frequency_hz": 3.5e9, "cell_size": 10.0, "rx_height": 1.5, "samples_per_tx": 20_000, "max_depth": 2,
-         "metric": "path_gain", "diffraction": True, "lattices": 4}
+SCENE = {
+    "latitude": 43.7360,
+    "longitude": 7.4190,
+    "radius_m": 250.0,
+    "buildings": "monaco/monaco-latest.osm.pbf",
+    "terrain_source": "monaco/N43E007.hgt.zip",
+    "terrain_resolution_m": 2.0,
+}
+RADIO = {
+    "transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
+    "frequency_hz": 3.5e9,
+    "cell_size": 10.0,
+    "rx_height": 1.5,
+    "samples_per_tx": 20_000,
+    "max_depth": 2,
+    "metric": "path_gain",
+    "diffraction": True,
+    "lattices": 4,
+}
 MAPS = 200
 
 
@@ -42,11 +56,14 @@ def main() -> None:
                 print(f"after {i:3d} maps: RSS {samples[-1][1]:7.1f} MiB ({samples[-1][2]:6.1f} s)", flush=True)
     after_10 = samples[0][1]
     lines = [
-        "# Worker memory over many radio maps", "",
+        "# Worker memory over many radio maps",
+        "",
         f"`benchmarks/worker_memory.py` on {platform.machine()}, Python {platform.python_version()}, LLVM variant: the "
         f"engine's job code in one process, Monaco 250 m, {RADIO['samples_per_tx']:,} rays x {RADIO['lattices']} lattices, "
-        "depth 2 with diffraction, 10 m cells, a new seed (and output directory) per map.", "",
-        "| maps | RSS MiB | vs after 10 | seconds |", "|---|---|---|---|",
+        "depth 2 with diffraction, 10 m cells, a new seed (and output directory) per map.",
+        "",
+        "| maps | RSS MiB | vs after 10 | seconds |",
+        "|---|---|---|---|",
         *[f"| {i} | {rss:.1f} | {rss - after_10:+.1f} | {seconds:.0f} |" for i, rss, seconds in samples],
     ]
     out = ROOT / "docs" / "benchmarks" / "worker-memory.md"

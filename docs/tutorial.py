@@ -41,12 +41,17 @@ MAX_DEPTH = int(os.environ.get("OWRT_TUTORIAL_MAX_DEPTH", "3"))
 DIFFRACTION = os.environ.get("OWRT_TUTORIAL_DIFFRACTION", "1") == "1"  # first-order diffraction, as owrt defaults
 DEVICE = os.environ.get("OWRT_TUTORIAL_DEVICE", "auto")
 OUT = Path(os.environ.get("OWRT_TUTORIAL_OUT", "tutorial-output"))
-LOOK_IN = [Path(os.environ["OWRT_TEST_DATA"])] if os.environ.get("OWRT_TEST_DATA") else [
-    Path("../shared/data"), Path("../../shared/data")]
+LOOK_IN = (
+    [Path(os.environ["OWRT_TEST_DATA"])]
+    if os.environ.get("OWRT_TEST_DATA")
+    else [Path("../shared/data"), Path("../../shared/data")]
+)
 DATA = next((p for p in LOOK_IN if p.exists()), None)
 if DATA is None:
-    raise FileNotFoundError("the tutorial's data was not found: set OWRT_TEST_DATA to the shared data "
-                            f"folder (looked in {', '.join(str(p.resolve()) for p in LOOK_IN)})")
+    raise FileNotFoundError(
+        "the tutorial's data was not found: set OWRT_TEST_DATA to the shared data "
+        f"folder (looked in {', '.join(str(p.resolve()) for p in LOOK_IN)})"
+    )
 OUT.mkdir(parents=True, exist_ok=True)
 PLACE = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0}
 SOURCES = {
@@ -55,8 +60,15 @@ SOURCES = {
     "terrain_resolution_m": 1.0,
 }
 TX = {"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}
-SOLVER = {"frequency_hz": 3.5e9, "cell_size": CELL_SIZE_M, "height": 1.5,
-          "samples_per_tx": SAMPLES_PER_TX, "max_depth": MAX_DEPTH, "diffraction": DIFFRACTION, "seed": 1}
+SOLVER = {
+    "frequency_hz": 3.5e9,
+    "cell_size": CELL_SIZE_M,
+    "height": 1.5,
+    "samples_per_tx": SAMPLES_PER_TX,
+    "max_depth": MAX_DEPTH,
+    "diffraction": DIFFRACTION,
+    "seed": 1,
+}
 
 
 def show(name):
@@ -65,6 +77,7 @@ def show(name):
         from IPython.display import Image, display
 
         display(Image(filename=str(OUT / name)))
+
 
 # %% [markdown]
 # ## 1. Load the scene
@@ -85,8 +98,13 @@ provenance = json.loads((rt.scene_path(scene) / "provenance.json").read_text())
 info = rt.scene_info(scene)["provenance"]
 print("attribution:", "; ".join(provenance["attribution"]))
 print("licences:", ", ".join(provenance["licences"]))
-print("buildings:", info["exported_building_count"], "exported,", info["boundary_excluded_building_count"],
-      "excluded at the square's edge")
+print(
+    "buildings:",
+    info["exported_building_count"],
+    "exported,",
+    info["boundary_excluded_building_count"],
+    "excluded at the square's edge",
+)
 for warning in info["warnings"]:
     print("warning:", warning)
 
@@ -169,9 +187,11 @@ for ax, (label, data) in zip(axes, rasters.items()):
     else:
         both = np.isfinite(band) & np.isfinite(reference)
         difference = np.where(both, band - reference, np.nan)
-        print(f"{label:18s} minus ITU: median {np.nanmedian(difference):+.2f} dB, "
-              f"95% of |difference| below {np.nanpercentile(np.abs(difference), 95):.1f} dB, "
-              f"covered {np.isfinite(band).mean():.1%} vs {np.isfinite(reference).mean():.1%}")
+        print(
+            f"{label:18s} minus ITU: median {np.nanmedian(difference):+.2f} dB, "
+            f"95% of |difference| below {np.nanpercentile(np.abs(difference), 95):.1f} dB, "
+            f"covered {np.isfinite(band).mean():.1%} vs {np.isfinite(reference).mean():.1%}"
+        )
         image = ax.imshow(difference, origin="lower", cmap="RdBu_r", vmin=-20, vmax=20)
         fig.colorbar(image, ax=ax, label="difference to ITU [dB]")
     ax.set_title(label)

@@ -15,22 +15,29 @@ class JobFailed(OwrtError):
 
     def __init__(self, job: dict):
         error = job.get("error") or {}
-        super().__init__(f"{job['kind']} job {job['id']} failed in {error.get('stage')}: {error.get('code')}: {error.get('detail')}")
+        super().__init__(
+            f"{job['kind']} job {job['id']} failed in {error.get('stage')}: {error.get('code')}: {error.get('detail')}"
+        )
         self.job = job
 
 
 class Client:
     """``Client("http://127.0.0.1:8000")``; ``api_key`` is sent as a bearer token."""
 
-    def __init__(self, base_url: str, api_key: str | None = None, timeout_s: float = 30.0,
-                 transport: httpx.BaseTransport | None = None):
+    def __init__(
+        self,
+        base_url: str,
+        api_key: str | None = None,
+        timeout_s: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ):
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self.http = httpx.Client(base_url=base_url, headers=headers, timeout=timeout_s, transport=transport)
 
     def close(self) -> None:
         self.http.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc) -> None:

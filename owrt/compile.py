@@ -60,8 +60,12 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
 
 
 def compile_scene(
-    spec: SceneSpec, cache_dir=None, progress: Progress | None = None,
-    network: NetworkSources | None = None, client: httpx.Client | None = None, source_root=None,
+    spec: SceneSpec,
+    cache_dir=None,
+    progress: Progress | None = None,
+    network: NetworkSources | None = None,
+    client: httpx.Client | None = None,
+    source_root=None,
 ) -> CompiledScene:
     """Compile ``spec`` into ``<cache root>/<spec.directory_name>``, or return the cached one.
 
@@ -83,10 +87,15 @@ def compile_scene(
             from owrt.sources.network import NetworkSources
 
             network = network or NetworkSources()
-            fetcher = Fetcher(client, network.http_cache_dir or root / ".http", offline=network.offline,
-                              retries=network.http_retries, backoff_s=network.http_backoff_s,
-                              max_concurrency=network.http_max_concurrency,
-                              progress=lambda message: stage("download", message))
+            fetcher = Fetcher(
+                client,
+                network.http_cache_dir or root / ".http",
+                offline=network.offline,
+                retries=network.http_retries,
+                backoff_s=network.http_backoff_s,
+                max_concurrency=network.http_max_concurrency,
+                progress=lambda message: stage("download", message),
+            )
             spec = _resolve_auto(spec, network, fetcher)
         final = root / spec.directory_name
         fallback = _fallback_of(root, final.name)
@@ -189,9 +198,14 @@ def _read_sources(spec: SceneSpec, network, fetcher) -> tuple[Layers, SceneSpec]
     """The three layers, and the spec with the identities of "auto" layers that fell back to another source."""
     frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
     bounds = frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
-    if bounds[2] - bounds[0] > 180 and (spec.terrain == "elevation" or spec.buildings != "none" or spec.surfaces != "none"):
-        raise InvalidSpecError("longitude", "a scene that crosses the antimeridian can only be compiled "
-                               "without source data (buildings and surfaces 'none', terrain 'flat' or 'none')")
+    if bounds[2] - bounds[0] > 180 and (
+        spec.terrain == "elevation" or spec.buildings != "none" or spec.surfaces != "none"
+    ):
+        raise InvalidSpecError(
+            "longitude",
+            "a scene that crosses the antimeridian can only be compiled "
+            "without source data (buildings and surfaces 'none', terrain 'flat' or 'none')",
+        )
     empty = SourceResult([], [], {"provider": None, "release": None, "files": []})
     used: dict = {}
     if spec.buildings == "auto":
@@ -230,8 +244,10 @@ def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:
         return Terrain(frame0, None, {}, shapely.Polygon(), {})
     region = square(spec.radius_m)
     records = layers.surfaces.surfaces
-    local = [dataclasses.replace(r, geometry=g)
-             for r, g in zip(records, to_local(np.array([r.geometry for r in records], dtype=object), frame0))]
+    local = [
+        dataclasses.replace(r, geometry=g)
+        for r, g in zip(records, to_local(np.array([r.geometry for r in records], dtype=object), frame0))
+    ]
     frame, dem = frame0, layers.dem
 
     def height_m(east, north):  # the DEM above sea level: checks and completes the sea
@@ -252,15 +268,24 @@ def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:
             facts["sea_vertex_count"] = int(at_sea.sum())
         centre_h = float(dataclasses.replace(grid, heights_m=h.reshape(grid.heights_m.shape)).height_at(0.0, 0.0))
         frame = SceneFrame(spec.latitude, spec.longitude, centre_h, spec.radius_m)
-        grid.heights_m = (up_0 + up_per_m * h - centre_h).reshape(grid.heights_m.shape)  # the frame's up at the DEM's heights
+        grid.heights_m = (up_0 + up_per_m * h - centre_h).reshape(
+            grid.heights_m.shape
+        )  # the frame's up at the DEM's heights
         facts["dem_height_range_m"] = [round(float(h.min()), 3), round(float(h.max()), 3)]
     return Terrain(frame, grid, polygons, sea, facts)
 
 
 def _buildings(spec: SceneSpec, layers: Layers, terrain: Terrain) -> PlacedBuildings:
     """The buildings of the square standing on the terrain grid."""
-    return place_buildings(layers.buildings.buildings, terrain.frame, terrain.grid, spec.radius_m,
-                           spec.storey_height_m, spec.terrain_tolerance_m, spec.material_profile)
+    return place_buildings(
+        layers.buildings.buildings,
+        terrain.frame,
+        terrain.grid,
+        spec.radius_m,
+        spec.storey_height_m,
+        spec.terrain_tolerance_m,
+        spec.material_profile,
+    )
 
 
 def _ground(spec: SceneSpec, terrain: Terrain, footprints) -> ground.GroundMesh:
@@ -275,8 +300,9 @@ def _ground(spec: SceneSpec, terrain: Terrain, footprints) -> ground.GroundMesh:
         lon, lat, _ = frame.to_geographic(east, north)
         return np.asarray(frame.to_local(lon, lat, np.zeros(len(east)))[2])
 
-    return ground.error_bounded(terrain.grid, spec.terrain_tolerance_m, terrain.polygons, terrain.sea, footprints,
-                                sea_z, square(spec.radius_m))
+    return ground.error_bounded(
+        terrain.grid, spec.terrain_tolerance_m, terrain.polygons, terrain.sea, footprints, sea_z, square(spec.radius_m)
+    )
 
 
 def _submesh(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
@@ -285,8 +311,15 @@ def _submesh(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     return Mesh(vertices[used], compact.reshape(-1, 3))
 
 
-def _write(spec: SceneSpec, out: Path, stage: Progress, layers: Layers, terrain: Terrain,
-           placed: PlacedBuildings, surface: ground.GroundMesh | None) -> None:
+def _write(
+    spec: SceneSpec,
+    out: Path,
+    stage: Progress,
+    layers: Layers,
+    terrain: Terrain,
+    placed: PlacedBuildings,
+    surface: ground.GroundMesh | None,
+) -> None:
     """Meshes, scene.xml, scene_info.json, terrain/scene_info.json, buildings.geojson and provenance.json."""
     (out / "meshes").mkdir()
     (out / "terrain").mkdir()
@@ -296,57 +329,79 @@ def _write(spec: SceneSpec, out: Path, stage: Progress, layers: Layers, terrain:
         if len(mesh.faces):
             write_ply(out / "meshes" / f"{name}.ply", mesh)
             stage("write", f"meshes/{name}.ply: {len(mesh.faces)} triangles")
-            objects[name] = {"file": f"meshes/{name}.ply", "material": material,
-                             "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices))}
+            objects[name] = {
+                "file": f"meshes/{name}.ply",
+                "material": material,
+                "triangles": int(len(mesh.faces)),
+                "vertices": int(len(mesh.vertices)),
+            }
 
     if surface is not None:
         for code, name in enumerate(GROUND_CLASSES):
-            add(f"terrain-{name}", material_for(spec.material_profile, name),
-                _submesh(surface.vertices, surface.faces[(surface.codes == code) & ~surface.under_buildings]))
+            add(
+                f"terrain-{name}",
+                material_for(spec.material_profile, name),
+                _submesh(surface.vertices, surface.faces[(surface.codes == code) & ~surface.under_buildings]),
+            )
         if surface.under_buildings.any():
-            write_ply(out / "terrain" / UNDER_BUILDINGS, _submesh(surface.vertices, surface.faces[surface.under_buildings]))
+            write_ply(
+                out / "terrain" / UNDER_BUILDINGS, _submesh(surface.vertices, surface.faces[surface.under_buildings])
+            )
     for name, (material, mesh) in placed.objects.items():
         add(name, material, mesh)
     (out / "scene.xml").write_text(scene_xml(objects), encoding="utf-8")
 
     counts, grid, frame, dem = placed.counts, terrain.grid, terrain.frame, layers.dem
     building_prov = layers.buildings.provenance
-    write_json(out / "scene_info.json", {
-        "owrt_version": owrt.__version__,
-        "key": spec.key,
-        "spec": spec.canonical(),
-        "center": {"latitude": spec.latitude, "longitude": spec.longitude, "height_m": frame.height_m},
-        "radius_m": spec.radius_m,
-        "terrain": spec.terrain,
-        "material_profile": spec.material_profile,
-        "objects": objects,
-        "provenance": provenance.summary(counts, terrain.facts, dem, building_prov, layers.surfaces.provenance),
-    })
-    write_json(out / "terrain" / "scene_info.json", {
-        "terrain": spec.terrain,
-        "terrain_resolution_m": spec.terrain_resolution_m,
-        "grid": None if grid is None else {"cells": grid.cells, "spacing_m": grid.spacing_m},
-        "terrain_source": None if dem is None else {**dem.provenance, "void_filled_count": dem.void_count},
-        "surface_source": {
-            "provider": layers.surfaces.provenance["provider"],
-            "release": layers.surfaces.provenance.get("release"),
+    write_json(
+        out / "scene_info.json",
+        {
+            "owrt_version": owrt.__version__,
+            "key": spec.key,
+            "spec": spec.canonical(),
+            "center": {"latitude": spec.latitude, "longitude": spec.longitude, "height_m": frame.height_m},
+            "radius_m": spec.radius_m,
+            "terrain": spec.terrain,
+            "material_profile": spec.material_profile,
+            "objects": objects,
+            "provenance": provenance.summary(counts, terrain.facts, dem, building_prov, layers.surfaces.provenance),
         },
-        "class_triangle_counts": None if surface is None else {
-            name: objects.get(f"terrain-{name}", {}).get("triangles", 0) for name in GROUND_CLASSES
+    )
+    write_json(
+        out / "terrain" / "scene_info.json",
+        {
+            "terrain": spec.terrain,
+            "terrain_resolution_m": spec.terrain_resolution_m,
+            "grid": None if grid is None else {"cells": grid.cells, "spacing_m": grid.spacing_m},
+            "terrain_source": None if dem is None else {**dem.provenance, "void_filled_count": dem.void_count},
+            "surface_source": {
+                "provider": layers.surfaces.provenance["provider"],
+                "release": layers.surfaces.provenance.get("release"),
+            },
+            "class_triangle_counts": None
+            if surface is None
+            else {name: objects.get(f"terrain-{name}", {}).get("triangles", 0) for name in GROUND_CLASSES},
+            "terrain_tolerance_m": spec.terrain_tolerance_m,
+            "under_buildings": None
+            if surface is None or not surface.under_buildings.any()
+            else {
+                "file": f"terrain/{UNDER_BUILDINGS}",
+                "triangles": int(surface.under_buildings.sum()),
+            },
+            **terrain.facts,
         },
-        "terrain_tolerance_m": spec.terrain_tolerance_m,
-        "under_buildings": None if surface is None or not surface.under_buildings.any() else {
-            "file": f"terrain/{UNDER_BUILDINGS}", "triangles": int(surface.under_buildings.sum()),
-        },
-        **terrain.facts,
-    })
+    )
     sources = {"buildings": building_prov, "surfaces": layers.surfaces.provenance}
     if dem is not None:
         sources["terrain"] = dem.provenance
     write_json(out / "buildings.geojson", {"type": "FeatureCollection", "features": placed.features}, indent=None)
-    simplification_m = None if grid is None or spec.terrain_tolerance_m is None else ground.border_simplification_m(grid)
-    materials = {**provenance.surface_materials(spec.material_profile),
-                 **{name: material for name, (material, _) in placed.objects.items() if name in objects}}
+    simplification_m = (
+        None if grid is None or spec.terrain_tolerance_m is None else ground.border_simplification_m(grid)
+    )
+    materials = {
+        **provenance.surface_materials(spec.material_profile),
+        **{name: material for name, (material, _) in placed.objects.items() if name in objects},
+    }
     write_json(out / "provenance.json", provenance.record(spec, frame, sources, materials, simplification_m))
 
 
@@ -371,8 +426,12 @@ def _build(spec: SceneSpec, out: Path, stage: Progress, timings: dict[str, float
     lap("buildings")
     surface = None
     if terrain.grid is not None:
-        stage("ground", "full grid" if spec.terrain_tolerance_m is None else
-              f"error-bounded at {spec.terrain_tolerance_m:g} m, cut along class borders and footprints")
+        stage(
+            "ground",
+            "full grid"
+            if spec.terrain_tolerance_m is None
+            else f"error-bounded at {spec.terrain_tolerance_m:g} m, cut along class borders and footprints",
+        )
         surface = _ground(spec, terrain, placed.footprints)
         lap("ground")
     stage("write", "meshes, scene.xml and provenance")

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 METRES_PER_DEGREE = 111_320.0  # of latitude, and of longitude at the equator (enough for an error bound)
 MAX_HEIGHT_M = 9_000.0
 WGS84_A_M = 6_378_137.0
@@ -41,7 +40,7 @@ class SceneFrame:
     radius_m: float
 
     @classmethod
-    def of_directory(cls, directory: Path) -> "SceneFrame":
+    def of_directory(cls, directory: Path) -> SceneFrame:
         """The frame a compiled scene directory's ``scene_info.json`` states."""
         info = json.loads((Path(directory) / "scene_info.json").read_text())
         centre = info["center"]
@@ -51,19 +50,23 @@ class SceneFrame:
     def _rotation(self) -> tuple[np.ndarray, np.ndarray]:
         """The centre's geocentric position and the rows east, north, up of the rotation into the frame."""
         phi, lam = np.radians(self.latitude), np.radians(self.longitude)
-        rotation = np.array([
-            [-np.sin(lam), np.cos(lam), 0.0],
-            [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
-            [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
-        ])
+        rotation = np.array(
+            [
+                [-np.sin(lam), np.cos(lam), 0.0],
+                [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
+                [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
+            ]
+        )
         return np.array(_geocentric(self.longitude, self.latitude, self.height_m)), rotation
 
     @property
     def proj_pipeline(self) -> str:
         """The same transform as a PROJ pipeline, for reproducing it with PROJ."""
-        return ("+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
-                f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.latitude!r} +lon_0={self.longitude!r} "
-                f"+h_0={self.height_m!r}")
+        return (
+            "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
+            f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.latitude!r} +lon_0={self.longitude!r} "
+            f"+h_0={self.height_m!r}"
+        )
 
     def covers(self, east, north) -> bool:
         """Whether every (east, north) lies in the scene square, |x|, |y| <= radius_m."""
@@ -75,8 +78,11 @@ class SceneFrame:
         Without ``height_m`` the points are taken on the ellipsoid (h = 0); their east and
         north do not depend on the frame's ``height_m``, which only shifts ``up``.
         """
-        lon, lat, h = np.broadcast_arrays(np.asarray(longitude, float), np.asarray(latitude, float),
-                                          np.asarray(0.0 if height_m is None else height_m, float))
+        lon, lat, h = np.broadcast_arrays(
+            np.asarray(longitude, float),
+            np.asarray(latitude, float),
+            np.asarray(0.0 if height_m is None else height_m, float),
+        )
         centre, rotation = self._rotation
         offset = np.stack(_geocentric(lon, lat, h)) - centre.reshape((3,) + (1,) * lon.ndim)
         return tuple(np.tensordot(rotation, offset, axes=1))
@@ -149,8 +155,11 @@ def _geocentric(longitude, latitude, height_m):
     """WGS84 geodetic (degrees, metres) -> geocentric x, y, z in metres."""
     phi, lam = np.radians(latitude), np.radians(longitude)
     normal = WGS84_A_M / np.sqrt(1 - WGS84_E2 * np.sin(phi) ** 2)  # prime vertical radius of curvature
-    return ((normal + height_m) * np.cos(phi) * np.cos(lam), (normal + height_m) * np.cos(phi) * np.sin(lam),
-            (normal * (1 - WGS84_E2) + height_m) * np.sin(phi))
+    return (
+        (normal + height_m) * np.cos(phi) * np.cos(lam),
+        (normal + height_m) * np.cos(phi) * np.sin(lam),
+        (normal * (1 - WGS84_E2) + height_m) * np.sin(phi),
+    )
 
 
 def _geodetic(x, y, z):
@@ -158,7 +167,9 @@ def _geodetic(x, y, z):
     b = WGS84_A_M * (1 - WGS84_F)
     p = np.hypot(x, y)
     theta = np.arctan2(z * WGS84_A_M, p * b)  # Bowring's estimate
-    phi = np.arctan2(z + WGS84_E2 / (1 - WGS84_E2) * b * np.sin(theta) ** 3, p - WGS84_E2 * WGS84_A_M * np.cos(theta) ** 3)
+    phi = np.arctan2(
+        z + WGS84_E2 / (1 - WGS84_E2) * b * np.sin(theta) ** 3, p - WGS84_E2 * WGS84_A_M * np.cos(theta) ** 3
+    )
     for _ in range(LATITUDE_STEPS):
         normal = WGS84_A_M / np.sqrt(1 - WGS84_E2 * np.sin(phi) ** 2)
         phi = np.arctan2(z + WGS84_E2 * normal * np.sin(phi), p)

@@ -25,14 +25,40 @@ DATA_PROFILES = ("itu",)  # profiles that take walls and roofs from the data's m
 # (plaster, stucco, tar_paper) take the mass behind them; every natural stone (and slate) is marble, the
 # one stone P.2040 models; fired clay (tiles) is brick; solar panels are metal-backed.
 DATA_MATERIALS: dict[str, str] = {
-    **dict.fromkeys(("concrete", "reinforced_concrete", "cement_block", "concrete_block", "plaster", "stucco",
-                     "eternit", "asbestos", "tar_paper"), "itu_concrete"),
+    **dict.fromkeys(
+        (
+            "concrete",
+            "reinforced_concrete",
+            "cement_block",
+            "concrete_block",
+            "plaster",
+            "stucco",
+            "eternit",
+            "asbestos",
+            "tar_paper",
+        ),
+        "itu_concrete",
+    ),
     **dict.fromkeys(("brick", "clay", "roof_tiles", "tile", "tiles", "clay_tiles"), "itu_brick"),
     **dict.fromkeys(("stone", "sandstone", "limestone", "granite", "marble", "slate"), "itu_marble"),
     **dict.fromkeys(("glass", "mirror", "acrylic_glass"), "itu_glass"),
     **dict.fromkeys(("wood", "timber", "timber_framing"), "itu_wood"),
-    **dict.fromkeys(("metal", "metal_sheet", "metal_plates", "steel", "aluminium", "aluminum", "copper", "zinc",
-                     "tin", "lead", "solar_panels"), "itu_metal"),
+    **dict.fromkeys(
+        (
+            "metal",
+            "metal_sheet",
+            "metal_plates",
+            "steel",
+            "aluminium",
+            "aluminum",
+            "copper",
+            "zinc",
+            "tin",
+            "lead",
+            "solar_panels",
+        ),
+        "itu_metal",
+    ),
 }
 
 
@@ -64,5 +90,6 @@ def check_frequency_ranges(frequency_hz, ranges_ghz: dict[str, list[list[float]]
     for name, ranges in sorted(ranges_ghz.items()):
         if not any(low <= ghz <= high for low, high in ranges):
             allowed = ", ".join(f"{low:g}-{high:g} GHz" for low, high in ranges)
-            raise InvalidSpecError("frequency_hz", f"{ghz:g} GHz is outside the ITU-R P.2040 range of {name} ({allowed})")
-
+            raise InvalidSpecError(
+                "frequency_hz", f"{ghz:g} GHz is outside the ITU-R P.2040 range of {name} ({allowed})"
+            )

@@ -54,17 +54,23 @@ class SurfaceLayout:
         edges = np.flatnonzero(mask[1:] != mask[:-1])
         runs = [[int(a), int(b - a)] for a, b in zip(edges[::2], edges[1::2])]
         return {
-            "layout": LAYOUT, "rows": self.cells, "columns": self.cells, "cell_size_m": self.cell_size_m,
-            "origin_m": -self.radius_m, "radius_m": self.radius_m, "height_agl_m": self.height_agl_m,
-            "triangles": 2 * self.cells**2, "in_building_cell_count": int(self.in_building.sum()),
+            "layout": LAYOUT,
+            "rows": self.cells,
+            "columns": self.cells,
+            "cell_size_m": self.cell_size_m,
+            "origin_m": -self.radius_m,
+            "radius_m": self.radius_m,
+            "height_agl_m": self.height_agl_m,
+            "triangles": 2 * self.cells**2,
+            "in_building_cell_count": int(self.in_building.sum()),
             "in_building_cell_runs": runs,
         }
 
     @classmethod
-    def from_sidecar(cls, data: dict) -> "SurfaceLayout":
+    def from_sidecar(cls, data: dict) -> SurfaceLayout:
         mask = np.zeros(data["rows"] * data["columns"], dtype=bool)
         for start, length in data["in_building_cell_runs"]:
-            mask[start:start + length] = True
+            mask[start : start + length] = True
         return cls(data["radius_m"], data["cell_size_m"], data["height_agl_m"], mask)
 
 
@@ -81,13 +87,16 @@ def validate(radius_m: float, cell_size_m, height_agl_m) -> tuple[float, float]:
     side = 2 * radius_m
     finest = side / np.sqrt(MAX_CELLS)
     if not np.isfinite(cell) or not finest <= cell <= side:
-        raise InvalidSpecError("cell_size", f"must be in [{finest:.3g}, {side:g}] m for radius {radius_m:g} m, got {cell_size_m!r}")
+        raise InvalidSpecError(
+            "cell_size", f"must be in [{finest:.3g}, {side:g}] m for radius {radius_m:g} m, got {cell_size_m!r}"
+        )
     cells = side / cell
     if abs(cells - round(cells)) > CELL_TOLERANCE * round(cells):
         nearest = " or ".join(f"{side / k:.9g} m ({k} cells)" for k in (math.floor(cells), math.ceil(cells)))
         raise InvalidSpecError(
-            "cell_size", f"must divide the square's side of {side:g} m into whole cells, so that the raster covers "
-            f"the scene exactly; the nearest such sizes are {nearest}, got {cell_size_m!r}"
+            "cell_size",
+            f"must divide the square's side of {side:g} m into whole cells, so that the raster covers "
+            f"the scene exactly; the nearest such sizes are {nearest}, got {cell_size_m!r}",
         )
     if not np.isfinite(height) or not 0 < height <= 1000.0:
         raise InvalidSpecError("height", f"must be in (0, 1000] m above ground, got {height_agl_m!r}")
@@ -166,8 +175,9 @@ def store(directory: Path, layout: SurfaceLayout, mesh: Mesh) -> Path:
     folder.mkdir(exist_ok=True)
     ply = folder / f"{layout.name}.ply"
     replace_atomically(ply, lambda p: write_ply(p, mesh))
-    replace_atomically(folder / f"{layout.name}.json",
-                        lambda p: p.write_text(json.dumps(layout.sidecar(), indent=1) + "\n"))
+    replace_atomically(
+        folder / f"{layout.name}.json", lambda p: p.write_text(json.dumps(layout.sidecar(), indent=1) + "\n")
+    )
     return ply
 
 

@@ -55,8 +55,12 @@ class _MeshDiffractionRays(ast.NodeTransformer):
         if target == ["vis_ray2"] and name == "spawn_ray_to" and len(call.args) == 2:
             call.func = ast.Name("spawn_ray_towards", ast.Load())
             self.edits += 1
-        elif target == ["ray_mp"] and name == "spawn_ray_towards" and len(call.args) == 3 \
-                and getattr(call.args[2], "id", None) == "ne":
+        elif (
+            target == ["ray_mp"]
+            and name == "spawn_ray_towards"
+            and len(call.args) == 3
+            and getattr(call.args[2], "id", None) == "ne"
+        ):
             call.args[2] = ast.Name("ko", ast.Load())
             self.edits += 1
         return node
@@ -85,8 +89,9 @@ def _fixed_method(version: str) -> types.FunctionType | None:
 def solver():
     """A ``sionna.rt.RadioMapSolver`` whose mesh diffraction is corrected, or None when the
     installed sionna-rt is not a version whose code we checked."""
-    import sionna.rt
     from importlib.metadata import version
+
+    import sionna.rt
 
     method = _fixed_method(version("sionna-rt"))
     if method is None:

@@ -106,10 +106,15 @@ class Plan:
 
     def arguments(self) -> dict:
         """The keyword arguments of :func:`make_plan` that give this plan again (JSON types)."""
-        return {"sites": [dataclasses.asdict(s) for s in self.sites], **dataclasses.asdict(self.radio),
-                "area": {"latitude": self.latitude, "longitude": self.longitude, "radius_m": self.radius_m},
-                **{k: getattr(self, k) for k in ("site_radius_m", "bandwidth_hz", "noise_figure_db", "min_rss_dbm",
-                                                 "min_sinr_db")}}
+        return {
+            "sites": [dataclasses.asdict(s) for s in self.sites],
+            **dataclasses.asdict(self.radio),
+            "area": {"latitude": self.latitude, "longitude": self.longitude, "radius_m": self.radius_m},
+            **{
+                k: getattr(self, k)
+                for k in ("site_radius_m", "bandwidth_hz", "noise_figure_db", "min_rss_dbm", "min_sinr_db")
+            },
+        }
 
 
 def make_site(field: str, site: dict | Site) -> Site:
@@ -117,11 +122,14 @@ def make_site(field: str, site: dict | Site) -> Site:
     if isinstance(site, Site):
         site = dataclasses.asdict(site)
     if not isinstance(site, dict):
-        raise InvalidSpecError(field, f"must be a site (name, latitude, longitude, height_agl, sectors), got {site!r:.60}")
+        raise InvalidSpecError(
+            field, f"must be a site (name, latitude, longitude, height_agl, sectors), got {site!r:.60}"
+        )
     unknown = set(site) - {f.name for f in dataclasses.fields(Site)}
     if unknown:
-        raise InvalidSpecError(f"{field}.{sorted(unknown)[0]}", "is not a site field (name, latitude, longitude, "
-                                                                 "height_agl, sectors)")
+        raise InvalidSpecError(
+            f"{field}.{sorted(unknown)[0]}", "is not a site field (name, latitude, longitude, height_agl, sectors)"
+        )
     name = site.get("name")
     if not isinstance(name, str) or not SITE_NAME.fullmatch(name):
         raise InvalidSpecError(f"{field}.name", f"must be 1-64 letters, digits, '_', '.' or '-', got {name!r}")
@@ -132,24 +140,51 @@ def make_site(field: str, site: dict | Site) -> Site:
     for k, sector in enumerate(sectors):
         where = f"{field}.sectors.{k}"
         if not isinstance(sector, (Sector, dict)):
-            raise InvalidSpecError(where, f"must be a sector (azimuth_deg, downtilt_deg, power_dbm), got {sector!r:.60}")
+            raise InvalidSpecError(
+                where, f"must be a sector (azimuth_deg, downtilt_deg, power_dbm), got {sector!r:.60}"
+            )
         given = dataclasses.asdict(sector) if isinstance(sector, Sector) else dict(sector)
         if set(given) - {"azimuth_deg", "downtilt_deg", "power_dbm"}:
             raise InvalidSpecError(where, "takes azimuth_deg, downtilt_deg and power_dbm only")
         azimuth = number_in(f"{where}.azimuth_deg", given.get("azimuth_deg", 0.0), 0.0, 360.0) % 360.0
-        made.append(Sector(azimuth, number_in(f"{where}.downtilt_deg", given.get("downtilt_deg", 0.0), -90.0, 90.0),
-                           number_in(f"{where}.power_dbm", given.get("power_dbm", Sector.power_dbm), -50.0, 90.0)))
-    return Site(name, number_in(f"{field}.latitude", site.get("latitude"), -90.0, 90.0),
-                number_in(f"{field}.longitude", site.get("longitude"), -180.0, 180.0),
-                number_in(f"{field}.height_agl", site.get("height_agl"), 0.0, 1000.0), tuple(made))
+        made.append(
+            Sector(
+                azimuth,
+                number_in(f"{where}.downtilt_deg", given.get("downtilt_deg", 0.0), -90.0, 90.0),
+                number_in(f"{where}.power_dbm", given.get("power_dbm", Sector.power_dbm), -50.0, 90.0),
+            )
+        )
+    return Site(
+        name,
+        number_in(f"{field}.latitude", site.get("latitude"), -90.0, 90.0),
+        number_in(f"{field}.longitude", site.get("longitude"), -180.0, 180.0),
+        number_in(f"{field}.height_agl", site.get("height_agl"), 0.0, 1000.0),
+        tuple(made),
+    )
 
 
 def make_plan(
-    sites, *, frequency_hz: float, area: dict | None = None, bbox=None, site_radius_m: float = 500.0,
-    bandwidth_hz: float = 20e6, noise_figure_db: float = 7.0, min_rss_dbm: float = -100.0, min_sinr_db: float = 0.0,
-    cell_size_m: float = 10.0, rx_height_m: float = 1.5, pattern: str = "tr38901", polarization: str = "V",
-    samples_per_tx: int = 10**6, max_depth: int = 3, diffraction: bool = True, lattices: int = 4, seed: int = 42,
-    max_area_radius_m: float = DEFAULT_MAX_AREA_RADIUS_M, max_site_radius_m: float = DEFAULT_MAX_RADIUS_M,
+    sites,
+    *,
+    frequency_hz: float,
+    area: dict | None = None,
+    bbox=None,
+    site_radius_m: float = 500.0,
+    bandwidth_hz: float = 20e6,
+    noise_figure_db: float = 7.0,
+    min_rss_dbm: float = -100.0,
+    min_sinr_db: float = 0.0,
+    cell_size_m: float = 10.0,
+    rx_height_m: float = 1.5,
+    pattern: str = "tr38901",
+    polarization: str = "V",
+    samples_per_tx: int = 10**6,
+    max_depth: int = 3,
+    diffraction: bool = True,
+    lattices: int = 4,
+    seed: int = 42,
+    max_area_radius_m: float = DEFAULT_MAX_AREA_RADIUS_M,
+    max_site_radius_m: float = DEFAULT_MAX_RADIUS_M,
 ) -> Plan:
     """Validate a plan; every error names its field and the allowed range.
 
@@ -162,37 +197,67 @@ def make_plan(
     made = [make_site(f"sites.{i}", s) for i, s in enumerate(sites)]
     names = [s.name for s in made]
     if len(set(names)) < len(names):
-        raise InvalidSpecError("sites", f"site names must be unique: {sorted({n for n in names if names.count(n) > 1})[:5]}")
+        raise InvalidSpecError(
+            "sites", f"site names must be unique: {sorted({n for n in names if names.count(n) > 1})[:5]}"
+        )
     site_radius_m = number_in("site_radius_m", site_radius_m, MIN_RADIUS_M, max_site_radius_m)
     try:
         cell_size_m, rx_height_m = measurement.validate(site_radius_m, cell_size_m, rx_height_m)
     except InvalidSpecError as error:  # named as the plan names them
         field = {"cell_size": "cell_size_m", "height": "rx_height_m"}[error.field]
         raise InvalidSpecError(field, str(error).removeprefix(f"{error.field}: ")) from None
-    for field, value, low, high in (("samples_per_tx", samples_per_tx, 1, 10**10), ("max_depth", max_depth, 0, 10),
-                                    ("lattices", lattices, 1, 64), ("seed", seed, 0, 2**31 - 1)):
-        whole = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value == int(value)
+    for field, value, low, high in (
+        ("samples_per_tx", samples_per_tx, 1, 10**10),
+        ("max_depth", max_depth, 0, 10),
+        ("lattices", lattices, 1, 64),
+        ("seed", seed, 0, 2**31 - 1),
+    ):
+        whole = (
+            isinstance(value, (int, float))
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and value == int(value)
+        )
         if not whole or not low <= value <= high:
             raise InvalidSpecError(field, f"must be a whole number in [{low}, {high:,}], got {value!r}")
     if not isinstance(diffraction, bool):
         raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
-    radio = Radio(number_in("frequency_hz", frequency_hz, 1e6, 1e12), cell_size_m, rx_height_m,
-                  one_of("pattern", pattern, ANTENNA_PATTERNS), one_of("polarization", polarization, POLARIZATIONS),
-                  int(samples_per_tx), int(max_depth), diffraction, int(lattices), int(seed))
+    radio = Radio(
+        number_in("frequency_hz", frequency_hz, 1e6, 1e12),
+        cell_size_m,
+        rx_height_m,
+        one_of("pattern", pattern, ANTENNA_PATTERNS),
+        one_of("polarization", polarization, POLARIZATIONS),
+        int(samples_per_tx),
+        int(max_depth),
+        diffraction,
+        int(lattices),
+        int(seed),
+    )
     latitude, longitude, radius_m = _area(made, area, bbox, site_radius_m)
     radius_m = number_in("area.radius_m", radius_m, cell_size_m / 2, max_area_radius_m)
     if Grid.covering(radius_m, cell_size_m).cells ** 2 > MAX_PLAN_CELLS:
-        raise InvalidSpecError("cell_size_m", f"{cell_size_m:g} m gives more than {MAX_PLAN_CELLS:,} plan cells over "
-                                              f"+-{radius_m:g} m")
+        raise InvalidSpecError(
+            "cell_size_m", f"{cell_size_m:g} m gives more than {MAX_PLAN_CELLS:,} plan cells over +-{radius_m:g} m"
+        )
     frame = SceneFrame(latitude, longitude, 0.0, radius_m)
     east, north, _ = frame.to_local([s.longitude for s in made], [s.latitude for s in made])
     inside = (np.abs(east) - site_radius_m < radius_m) & (np.abs(north) - site_radius_m < radius_m)
     if not inside.any():
         raise InvalidSpecError("sites", f"no site's square (+-{site_radius_m:g} m) reaches the area")
-    return Plan(latitude, longitude, radius_m, tuple(s for s, keep in zip(made, inside) if keep), radio, site_radius_m,
-                number_in("bandwidth_hz", bandwidth_hz, 1e3, 1e10), number_in("noise_figure_db", noise_figure_db, 0.0, 30.0),
-                number_in("min_rss_dbm", min_rss_dbm, -200.0, 100.0), number_in("min_sinr_db", min_sinr_db, -50.0, 60.0),
-                tuple(s.name for s, keep in zip(made, inside) if not keep))
+    return Plan(
+        latitude,
+        longitude,
+        radius_m,
+        tuple(s for s, keep in zip(made, inside) if keep),
+        radio,
+        site_radius_m,
+        number_in("bandwidth_hz", bandwidth_hz, 1e3, 1e10),
+        number_in("noise_figure_db", noise_figure_db, 0.0, 30.0),
+        number_in("min_rss_dbm", min_rss_dbm, -200.0, 100.0),
+        number_in("min_sinr_db", min_sinr_db, -50.0, 60.0),
+        tuple(s.name for s, keep in zip(made, inside) if not keep),
+    )
 
 
 def _area(sites: list[Site], area: dict | None, bbox, site_radius_m: float) -> tuple[float, float, float]:
@@ -202,8 +267,11 @@ def _area(sites: list[Site], area: dict | None, bbox, site_radius_m: float) -> t
     if area is not None:
         if not isinstance(area, dict) or set(area) != {"latitude", "longitude", "radius_m"}:
             raise InvalidSpecError("area", "must have latitude, longitude and radius_m")
-        return (number_in("area.latitude", area["latitude"], -90.0, 90.0),
-                number_in("area.longitude", area["longitude"], -180.0, 180.0), area["radius_m"])
+        return (
+            number_in("area.latitude", area["latitude"], -90.0, 90.0),
+            number_in("area.longitude", area["longitude"], -180.0, 180.0),
+            area["radius_m"],
+        )
     if bbox is not None:
         if not isinstance(bbox, (list, tuple)) or len(bbox) != 4:
             raise InvalidSpecError("bbox", "must be [west, south, east, north] in degrees")
@@ -259,10 +327,18 @@ def _geojson_sites(path: Path, text: str) -> list[dict]:
         if kind != "Point":
             raise InvalidSpecError("sites", f"{path}: feature {i} is a {kind}, not a Point")
         sectors = properties.pop("sectors", None) or [
-            {k: properties.pop(k) for k in ("azimuth_deg", "downtilt_deg", "power_dbm") if k in properties}]
+            {k: properties.pop(k) for k in ("azimuth_deg", "downtilt_deg", "power_dbm") if k in properties}
+        ]
         name = properties.get("name", feature.get("id", f"site{i + 1}"))
-        sites.append({"name": str(name) if isinstance(name, int) else name, "latitude": latitude,
-                      "longitude": longitude, "height_agl": properties.get("height_agl"), "sectors": sectors})
+        sites.append(
+            {
+                "name": str(name) if isinstance(name, int) else name,
+                "latitude": latitude,
+                "longitude": longitude,
+                "height_agl": properties.get("height_agl"),
+                "sectors": sectors,
+            }
+        )
     return sites
 
 
@@ -270,18 +346,24 @@ def _csv_sites(path: Path, text: str) -> list[dict]:
     rows = csv.DictReader(text.splitlines())
     required = {"site", "latitude", "longitude", "height_agl"}
     if not required <= set(rows.fieldnames or ()):
-        raise InvalidSpecError("sites", f"{path}: needs the columns {', '.join(sorted(required))}; has {rows.fieldnames}")
+        raise InvalidSpecError(
+            "sites", f"{path}: needs the columns {', '.join(sorted(required))}; has {rows.fieldnames}"
+        )
     sites: dict[str, dict] = {}
     for line, row in enumerate(rows, start=2):
         try:
             place = {k: float(row[k]) for k in ("latitude", "longitude", "height_agl")}
-            sector = {k: float(row[k]) for k in ("azimuth_deg", "downtilt_deg", "power_dbm") if (row.get(k) or "").strip()}
+            sector = {
+                k: float(row[k]) for k in ("azimuth_deg", "downtilt_deg", "power_dbm") if (row.get(k) or "").strip()
+            }
         except (TypeError, ValueError):
             raise InvalidSpecError("sites", f"{path}: line {line}: a number is missing or malformed: {row}") from None
         site = sites.setdefault(row["site"], {"name": row["site"], **place, "sectors": []})
         if any(site[k] != v for k, v in place.items()):
-            raise InvalidSpecError("sites", f"{path}: line {line}: site {row['site']!r} has another position or height "
-                                            "than on its first row")
+            raise InvalidSpecError(
+                "sites",
+                f"{path}: line {line}: site {row['site']!r} has another position or height than on its first row",
+            )
         site["sectors"].append(sector)
     return list(sites.values())
 
@@ -289,8 +371,15 @@ def _csv_sites(path: Path, text: str) -> list[dict]:
 def site_key(scene_directory: str, site: Site, radio: Radio) -> str:
     """A site map's id: its scene (whose name carries the scene key), the site, the radio settings and
     the software versions."""
-    text = json.dumps({"scene": scene_directory, "site": dataclasses.asdict(site), "radio": dataclasses.asdict(radio),
-                       "software": radiomap.software_versions()}, sort_keys=True)
+    text = json.dumps(
+        {
+            "scene": scene_directory,
+            "site": dataclasses.asdict(site),
+            "radio": dataclasses.asdict(radio),
+            "software": radiomap.software_versions(),
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -305,21 +394,44 @@ def solve_site(site: Site, radio: Radio, scene_dir, directory, progress=None) ->
     directory = Path(directory)
     scene = rt.load_scene(scene_dir)
     for name, sector in zip(site.sector_names(), site.sectors):
-        rt.add_transmitter(scene, name, latitude=site.latitude, longitude=site.longitude, height_agl=site.height_agl,
-                           power_dbm=sector.power_dbm, polarization=radio.polarization, pattern=radio.pattern,
-                           azimuth_deg=sector.azimuth_deg, downtilt_deg=sector.downtilt_deg)
-    radio_map = rt.compute_radio_map(scene, frequency_hz=radio.frequency_hz, cell_size=radio.cell_size_m,
-                                     height=radio.rx_height_m, samples_per_tx=radio.samples_per_tx,
-                                     max_depth=radio.max_depth, seed=radio.seed, diffraction=radio.diffraction,
-                                     lattices=radio.lattices, progress=progress)
+        rt.add_transmitter(
+            scene,
+            name,
+            latitude=site.latitude,
+            longitude=site.longitude,
+            height_agl=site.height_agl,
+            power_dbm=sector.power_dbm,
+            polarization=radio.polarization,
+            pattern=radio.pattern,
+            azimuth_deg=sector.azimuth_deg,
+            downtilt_deg=sector.downtilt_deg,
+        )
+    radio_map = rt.compute_radio_map(
+        scene,
+        frequency_hz=radio.frequency_hz,
+        cell_size=radio.cell_size_m,
+        height=radio.rx_height_m,
+        samples_per_tx=radio.samples_per_tx,
+        max_depth=radio.max_depth,
+        seed=radio.seed,
+        diffraction=radio.diffraction,
+        lattices=radio.lattices,
+        progress=progress,
+    )
     layout = measurement.load_layout(rt.scene_path(scene), rt.surface_name(radio_map))
     grid, frame = layout.grid(), rt.scene_frame(scene)
     indoor = layout.in_building.reshape(1, layout.cells, layout.cells)[:, ::-1].astype(np.float32)
     with staging_directory(directory.parent) as staging:
         radiomap.export(scene, radio_map, staging / SITE_MAP, stats=staging / "stats.json", metric="rss")
-        radiomap.write_cog(staging / IN_BUILDING, indoor, radiomap.scene_crs(frame).to_wkt(),
-                           from_origin(grid.origin_m, grid.origin_m + grid.cells * grid.spacing_m, grid.spacing_m,
-                                       grid.spacing_m), ["in_building"], ["1 in a building, 0 not"], {"site": site.name})
+        radiomap.write_cog(
+            staging / IN_BUILDING,
+            indoor,
+            radiomap.scene_crs(frame).to_wkt(),
+            from_origin(grid.origin_m, grid.origin_m + grid.cells * grid.spacing_m, grid.spacing_m, grid.spacing_m),
+            ["in_building"],
+            ["1 in a building, 0 not"],
+            {"site": site.name},
+        )
         publish(staging, directory)
     return directory
 
@@ -351,7 +463,9 @@ def _on_plan_grid(path: Path, bands: list[str], plan_crs: CRS, grid: Grid):
     i0, i1 = (int(np.clip(np.floor((v - grid.origin_m) / cell) + d, 0, n)) for v, d in ((y.min(), 0), (y.max(), 1)))
     if j0 >= j1 or i0 >= i1:
         return None
-    east, north_m = np.meshgrid(grid.origin_m + (np.arange(j0, j1) + 0.5) * cell, grid.origin_m + (np.arange(i0, i1) + 0.5) * cell)
+    east, north_m = np.meshgrid(
+        grid.origin_m + (np.arange(j0, j1) + 0.5) * cell, grid.origin_m + (np.arange(i0, i1) + 0.5) * cell
+    )
     sx, sy = Transformer.from_crs(plan_crs, site_crs, always_xy=True).transform(east, north_m)
     column, row = np.floor((sx - west) / size), np.floor((north - sy) / size)
     inside = (0 <= row) & (row < rows) & (0 <= column) & (column < columns)
@@ -376,8 +490,10 @@ def combine(plan: Plan, site_dirs: dict, directory, progress=None) -> dict:
             progress("combine", f"site {number}/{len(plan.sites)} {site.name}")
         folder = Path(site_dirs[site.name])
         first = len(sectors)
-        sectors += [{"index": first + k, "name": name, "site": site.name, **dataclasses.asdict(sector)}
-                    for k, (name, sector) in enumerate(zip(site.sector_names(), site.sectors))]
+        sectors += [
+            {"index": first + k, "name": name, "site": site.name, **dataclasses.asdict(sector)}
+            for k, (name, sector) in enumerate(zip(site.sector_names(), site.sectors))
+        ]
         sampled = _on_plan_grid(folder / SITE_MAP, site.sector_names(), plan_crs, grid)
         if sampled is None:  # its square misses the plan grid
             continue
@@ -402,11 +518,21 @@ def combine(plan: Plan, site_dirs: dict, directory, progress=None) -> dict:
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tags = {"sectors": json.dumps(sectors), "noise_dbm": plan.noise_dbm, "plan": json.dumps(plan.arguments()),
-            "owrt_version": owrt.__version__}
-    radiomap.write_cog(directory / "plan.tif", bands[:, ::-1], plan_crs.to_wkt(),
-                       from_origin(grid.origin_m, grid.origin_m + n * grid.spacing_m, grid.spacing_m, grid.spacing_m),
-                       [b for b, _ in BANDS], [u for _, u in BANDS], tags)
+    tags = {
+        "sectors": json.dumps(sectors),
+        "noise_dbm": plan.noise_dbm,
+        "plan": json.dumps(plan.arguments()),
+        "owrt_version": owrt.__version__,
+    }
+    radiomap.write_cog(
+        directory / "plan.tif",
+        bands[:, ::-1],
+        plan_crs.to_wkt(),
+        from_origin(grid.origin_m, grid.origin_m + n * grid.spacing_m, grid.spacing_m, grid.spacing_m),
+        [b for b, _ in BANDS],
+        [u for _, u in BANDS],
+        tags,
+    )
     replace_atomically(directory / "plan.json", lambda target: target.write_text(json.dumps(summary, indent=2) + "\n"))
     _pictures(plan, bands, directory, len(sectors))
     return summary
@@ -425,22 +551,35 @@ def _summary(plan: Plan, bands: np.ndarray, indoor: np.ndarray, reached: np.ndar
     heard = np.isfinite(rss)
     for sector in sectors:
         served = server == sector["index"]
-        sector.update({"served_km2": float(served.sum() * cell_km2), "served_fraction": float(served.sum() / max(outdoor, 1)),
-                       "covered_km2": float((served & (covered == 1)).sum() * cell_km2),
-                       "median_rss_dbm": float(np.median(rss[served])) if served.any() else None,
-                       "median_sinr_db": float(np.median(sinr[served])) if served.any() else None})
+        sector.update(
+            {
+                "served_km2": float(served.sum() * cell_km2),
+                "served_fraction": float(served.sum() / max(outdoor, 1)),
+                "covered_km2": float((served & (covered == 1)).sum() * cell_km2),
+                "median_rss_dbm": float(np.median(rss[served])) if served.any() else None,
+                "median_sinr_db": float(np.median(sinr[served])) if served.any() else None,
+            }
+        )
     return {
         "area": {"latitude": plan.latitude, "longitude": plan.longitude, "radius_m": plan.radius_m},
-        "cell_size_m": plan.radio.cell_size_m, "cells": int(rss.size), "cells_outside_buildings": outdoor,
-        "cells_beyond_every_site": int((~reached).sum()), "cells_without_signal": int((~indoor & ~heard).sum()),
+        "cell_size_m": plan.radio.cell_size_m,
+        "cells": int(rss.size),
+        "cells_outside_buildings": outdoor,
+        "cells_beyond_every_site": int((~reached).sum()),
+        "cells_without_signal": int((~indoor & ~heard).sum()),
         "site_radius_m": plan.site_radius_m,
         "site_reach": f"each site contributes only inside the square of +-{plan.site_radius_m:g} m around it",
-        "noise_dbm": plan.noise_dbm, "bandwidth_hz": plan.bandwidth_hz, "noise_figure_db": plan.noise_figure_db,
+        "noise_dbm": plan.noise_dbm,
+        "bandwidth_hz": plan.bandwidth_hz,
+        "noise_figure_db": plan.noise_figure_db,
         "thresholds": {"min_rss_dbm": plan.min_rss_dbm, "min_sinr_db": plan.min_sinr_db},
         "covered_fraction": float((covered == 1).sum() / max(outdoor, 1)),
         "covered_km2": float((covered == 1).sum() * cell_km2),
-        "rss_dbm": _percentiles(rss[heard]), "sinr_db": _percentiles(sinr[heard]),
-        "sites": [s.name for s in plan.sites], "skipped_sites": list(plan.skipped), "sectors": sectors,
+        "rss_dbm": _percentiles(rss[heard]),
+        "sinr_db": _percentiles(sinr[heard]),
+        "sites": [s.name for s in plan.sites],
+        "skipped_sites": list(plan.skipped),
+        "sectors": sectors,
     }
 
 
@@ -456,19 +595,36 @@ def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int)
     west, east = grid.origin_m, grid.origin_m + grid.cells * grid.spacing_m
     east_m, north_m, _ = plan.frame.to_local([s.longitude for s in plan.sites], [s.latitude for s in plan.sites])
     colours = plt.get_cmap("tab20").colors
-    pictures = (("best_server.png", bands[1], ListedColormap([colours[k % 20] for k in range(max(sector_count, 1))]),
-                 (-0.5, sector_count - 0.5), "serving sector", "best server"),
-                ("sinr.png", bands[2], "RdYlGn", (-10.0, 30.0), "SINR [dB]", "SINR"))
+    pictures = (
+        (
+            "best_server.png",
+            bands[1],
+            ListedColormap([colours[k % 20] for k in range(max(sector_count, 1))]),
+            (-0.5, sector_count - 0.5),
+            "serving sector",
+            "best server",
+        ),
+        ("sinr.png", bands[2], "RdYlGn", (-10.0, 30.0), "SINR [dB]", "SINR"),
+    )
     for name, image, cmap, (low, high), label, title in pictures:
         fig, ax = plt.subplots(figsize=(7.5, 6.5), dpi=100)
-        shown = ax.imshow(image, origin="lower", extent=(west, east, west, east), cmap=cmap, vmin=low, vmax=high,
-                          interpolation="nearest")
+        shown = ax.imshow(
+            image,
+            origin="lower",
+            extent=(west, east, west, east),
+            cmap=cmap,
+            vmin=low,
+            vmax=high,
+            interpolation="nearest",
+        )
         ax.plot(east_m, north_m, "^", color="black", markersize=7, markeredgecolor="white")
         for site, x, y in zip(plan.sites, east_m, north_m):
             ax.annotate(site.name, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=7)
         bar = fig.colorbar(shown, ax=ax, label=label)
         if name == "best_server.png" and sector_count <= 30:
-            bar.set_ticks(range(sector_count), labels=[s for site in plan.sites for s in site.sector_names()], fontsize=6)
+            bar.set_ticks(
+                range(sector_count), labels=[s for site in plan.sites for s in site.sector_names()], fontsize=6
+            )
         ax.set_title(f"{title}, {len(plan.sites)} sites, {plan.radio.frequency_hz / 1e9:g} GHz")
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")

@@ -22,8 +22,10 @@ BUILDING_NOTES = (  # count key -> what a warning says about it
     ("height_from_levels_count", "building heights came from levels x storey height"),
     ("height_from_class_default_count", "building heights came from a class default"),
     ("outline_replaced_by_parts_count", "building outlines were replaced by their parts"),
-    ("roof_raised_above_uphill_ground_count",
-     f"roofs on slopes were raised to stand at least min(height, {bld.ROOF_MIN_EXPOSED_M:g} m) above their uphill ground"),
+    (
+        "roof_raised_above_uphill_ground_count",
+        f"roofs on slopes were raised to stand at least min(height, {bld.ROOF_MIN_EXPOSED_M:g} m) above their uphill ground",
+    ),
     ("wall_material_unknown_count", "facade materials in the data are not modelled and took the wall default"),
     ("roof_material_unknown_count", "roof materials in the data are not modelled and took the roof default"),
 )
@@ -32,8 +34,11 @@ SKIPPED_NOTES = {  # a reader's provenance["skipped"] key -> what a warning says
     "relations_missing_members": "multipolygons miss member ways or nodes in the extract and were skipped",
 }
 # Readers name their own library in their source's provenance ("reader"); these run on every compile.
-VERSIONS = {"numpy": ("numpy", "__version__"), "shapely": ("shapely", "__version__"),
-            "geos": ("shapely", "geos_version_string")}
+VERSIONS = {
+    "numpy": ("numpy", "__version__"),
+    "shapely": ("shapely", "__version__"),
+    "geos": ("shapely", "geos_version_string"),
+}
 
 
 def summary(counts, ground_facts: dict, dem, building_provenance: dict, surface_provenance: dict) -> dict:
@@ -95,8 +100,10 @@ def record(spec, frame, sources: dict, materials: dict, tolerance_note_m: float 
         "material_profile": spec.material_profile,
         "materials": materials,
         "assumptions": {
-            "storey_height_m": spec.storey_height_m, "building_class_heights_m": bld.CLASS_HEIGHT_M,
-            "default_building_height_m": bld.DEFAULT_HEIGHT_M, "wall_embedding_m": bld.EMBED_M,
+            "storey_height_m": spec.storey_height_m,
+            "building_class_heights_m": bld.CLASS_HEIGHT_M,
+            "default_building_height_m": bld.DEFAULT_HEIGHT_M,
+            "wall_embedding_m": bld.EMBED_M,
             "terrain_tolerance_m": spec.terrain_tolerance_m,
             "class_border_simplification_m": tolerance_note_m,
         },
@@ -116,6 +123,5 @@ def relative_paths(document, root: Path):
     if isinstance(document, list):
         return [relative_paths(value, root) for value in document]
     if isinstance(document, str) and document.startswith(f"{root}{os.sep}"):
-        return document[len(str(root)) + 1:]
+        return document[len(str(root)) + 1 :]
     return document
-

@@ -105,11 +105,22 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
     txs = rt.transmitters(scene)
     info = rt.scene_info(scene)
     tags = {
-        "metric": metric, "units": UNITS[metric], "scene_key": info["key"], "owrt_version": owrt.__version__,
-        "transmitters": json.dumps(txs, sort_keys=True), **rt.radio_map_run(radio_map),
+        "metric": metric,
+        "units": UNITS[metric],
+        "scene_key": info["key"],
+        "owrt_version": owrt.__version__,
+        "transmitters": json.dumps(txs, sort_keys=True),
+        **rt.radio_map_run(radio_map),
     }
-    return Raster(db.reshape(len(bands), cells, cells).astype(np.float32), [t["name"] for t in txs] + ["strongest"],
-                  metric, layout, rt.scene_frame(scene), tags, sigma)
+    return Raster(
+        db.reshape(len(bands), cells, cells).astype(np.float32),
+        [t["name"] for t in txs] + ["strongest"],
+        metric,
+        layout,
+        rt.scene_frame(scene),
+        tags,
+        sigma,
+    )
 
 
 def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | None = None) -> Path:
@@ -145,8 +156,14 @@ def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: 
     from rasterio.io import MemoryFile
 
     profile = {
-        "driver": "GTiff", "width": array.shape[2], "height": array.shape[1], "count": array.shape[0],
-        "dtype": "float32", "crs": rasterio.crs.CRS.from_user_input(crs), "transform": transform, "nodata": float("nan"),
+        "driver": "GTiff",
+        "width": array.shape[2],
+        "height": array.shape[1],
+        "count": array.shape[0],
+        "dtype": "float32",
+        "crs": rasterio.crs.CRS.from_user_input(crs),
+        "transform": transform,
+        "nodata": float("nan"),
     }
 
     def write(target: Path) -> None:
@@ -158,7 +175,9 @@ def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: 
                     dataset.set_band_description(band, name)
                     dataset.set_band_unit(band, unit)
             with memory.open() as dataset:
-                rasterio.shutil.copy(dataset, str(target), driver="COG", COMPRESS="DEFLATE", PREDICTOR="3", BLOCKSIZE=256)
+                rasterio.shutil.copy(
+                    dataset, str(target), driver="COG", COMPRESS="DEFLATE", PREDICTOR="3", BLOCKSIZE=256
+                )
 
     return replace_atomically(Path(path), write)
 
@@ -181,15 +200,18 @@ def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: Scen
         raise InvalidSpecError("crs", f"{crs!r} is not a CRS that PROJ knows: {error}") from None
     scene, destination = scene_crs(frame), CRS.from_wkt(target.to_wkt())
     grid, n = layout.grid(), layout.cells
-    x, y = Transformer.from_crs(scene, destination, always_xy=True).transform(*np.meshgrid(grid.axis_m(), grid.axis_m()))
+    x, y = Transformer.from_crs(scene, destination, always_xy=True).transform(
+        *np.meshgrid(grid.axis_m(), grid.axis_m())
+    )
     pixel_x, pixel_y = (np.ptp([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], axis=0).min() / 2 for a in (x, y))
     west, north = x.min(), y.max()
     with np.errstate(divide="ignore", invalid="ignore"):
         width, height = np.ceil((x.max() - west) / pixel_x), np.ceil((north - y.min()) / pixel_y)
     if not np.isfinite(width * height) or width * height > MAX_PIXELS_PER_CELL * n * n:
         raise InvalidSpecError(
-            "crs", f"the scene square does not map onto one north-up grid in {crs} (it crosses the antimeridian or "
-            "an edge of that CRS, or is too distorted there); write the GeoTIFF in the scene CRS (crs=None)"
+            "crs",
+            f"the scene square does not map onto one north-up grid in {crs} (it crosses the antimeridian or "
+            "an edge of that CRS, or is too distorted there); write the GeoTIFF in the scene CRS (crs=None)",
         )
     width, height = int(width), int(height)
     to_scene = Transformer.from_crs(destination, scene, always_xy=True)
@@ -201,7 +223,7 @@ def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: Scen
         j = np.floor((east - grid.origin_m) / grid.spacing_m)
         i = n - 1 - np.floor((northing - grid.origin_m) / grid.spacing_m)  # array rows run north to south
         inside = (0 <= i) & (i < n) & (0 <= j) & (j < n)
-        out[:, top:top + len(rows)][:, inside] = array[:, i[inside].astype(int), j[inside].astype(int)]
+        out[:, top : top + len(rows)][:, inside] = array[:, i[inside].astype(int), j[inside].astype(int)]
     return out, from_origin(west, north, pixel_x, pixel_y), target
 
 
@@ -229,8 +251,14 @@ def statistics(scene, radio_map, metric: str = "path_gain") -> dict:
         entry = {"covered_fraction": float(covered.size / max(outside.sum(), 1))}
         if covered.size:
             entry.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, np.percentile(covered, PERCENTILES))})
-            entry.update({"median": float(np.median(covered)), "mean": float(covered.mean()),
-                          "min": float(covered.min()), "max": float(covered.max())})
+            entry.update(
+                {
+                    "median": float(np.median(covered)),
+                    "mean": float(covered.mean()),
+                    "min": float(covered.min()),
+                    "max": float(covered.max()),
+                }
+            )
         result["bands"][name] = entry
     return result
 
@@ -257,7 +285,9 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
         ax.annotate(tx["name"], (x, y), textcoords="offset points", xytext=(6, 6), color="red")
     fig.colorbar(image, ax=ax, label=f"{metric.replace('_', ' ')} [{data.units}]")
     frequency = data.tags.get("frequency_hz")
-    ax.set_title(f"{metric.replace('_', ' ')}, strongest transmitter" + (f", {frequency / 1e9:g} GHz" if frequency else ""))
+    ax.set_title(
+        f"{metric.replace('_', ' ')}, strongest transmitter" + (f", {frequency / 1e9:g} GHz" if frequency else "")
+    )
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
     ax.set_xlim(west, east)
@@ -268,7 +298,9 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
     return result
 
 
-def export(scene, radio_map, geotiff, *, png=None, stats=None, metric: str = "path_gain", crs: str | None = None) -> dict:
+def export(
+    scene, radio_map, geotiff, *, png=None, stats=None, metric: str = "path_gain", crs: str | None = None
+) -> dict:
     """Write the GeoTIFF and, where given, the PNG and the statistics JSON, each atomically; returns
     the statistics. The CLI and the service's worker both write a radio map with this."""
     write_geotiff(scene, radio_map, geotiff, metric=metric, crs=crs)

@@ -26,10 +26,10 @@ LATTICES = 4
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
-_antennas: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
+_antennas: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
 CUSTOM_ANTENNA = ("custom", "custom")  # arrays the caller set on the scene itself
-_scene_dirs: "weakref.WeakKeyDictionary[object, Path]" = weakref.WeakKeyDictionary()
-_terrain_scenes: "collections.OrderedDict[Path, object]" = collections.OrderedDict()  # the latest few only
+_scene_dirs: weakref.WeakKeyDictionary[object, Path] = weakref.WeakKeyDictionary()
+_terrain_scenes: collections.OrderedDict[Path, object] = collections.OrderedDict()  # the latest few only
 TERRAIN_SCENES_KEPT = 4
 
 
@@ -98,7 +98,9 @@ def load_scene(
     select_device(device)
     import sionna.rt
 
-    scene = sionna.rt.load_scene(str(directory / "scene.xml"), merge_shapes=True, merge_shapes_exclude_regex=r"^mesh-terrain-")
+    scene = sionna.rt.load_scene(
+        str(directory / "scene.xml"), merge_shapes=True, merge_shapes_exclude_regex=r"^mesh-terrain-"
+    )
     _scene_dirs[scene] = directory.resolve()
     return scene
 
@@ -129,8 +131,10 @@ def _terrain_scene(directory: Path):
     if directory in _terrain_scenes:
         _terrain_scenes.move_to_end(directory)
     else:
-        shapes = {f"s{i}": {"type": "ply", "filename": str(file), "face_normals": True}
-                  for i, file in enumerate(measurement.ground_files(directory))}
+        shapes = {
+            f"s{i}": {"type": "ply", "filename": str(file), "face_normals": True}
+            for i, file in enumerate(measurement.ground_files(directory))
+        }
         _terrain_scenes[directory] = mi.load_dict({"type": "scene", **shapes}) if shapes else None
         while len(_terrain_scenes) > TERRAIN_SCENES_KEPT:
             _terrain_scenes.popitem(last=False)
@@ -191,7 +195,7 @@ def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.
 
 
 MEASUREMENT_PREFIX = "owrt-measurement-"
-_radio_map_runs: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+_radio_map_runs: weakref.WeakKeyDictionary[object, dict] = weakref.WeakKeyDictionary()
 
 
 def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
@@ -215,15 +219,18 @@ def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
     grid.heights_m = ground.reshape(grid.heights_m.shape)
     centres = grid.cell_centres()
     centre_ground = terrain_elevation(scene, *centres)
-    in_building = measurement.in_building_cells(grid, centre_ground + height, measurement.building_volumes(directory, frame))
+    in_building = measurement.in_building_cells(
+        grid, centre_ground + height, measurement.building_volumes(directory, frame)
+    )
     extent = max(limit, float(np.abs(ground).max()))
     lowest = measurement.lowest_height(extent, (centre_ground - grid.height_at(*centres))[~in_building])
     if height < lowest:
         raise InvalidSpecError(
-            "height", f"must be in [{lowest:g}, 1000] m above the ground for this scene at cell_size {cell_size:g} m, "
+            "height",
+            f"must be in [{lowest:g}, 1000] m above the ground for this scene at cell_size {cell_size:g} m, "
             f"got {height:g}: lower, the surface misses the rays reflected off the ground (Mitsuba's ray offset) "
             f"or the ground between the cell vertices rises above more than "
-            f"{measurement.UNDERGROUND_CELLS:.0%} of the receivers (a smaller cell_size follows it closer)"
+            f"{measurement.UNDERGROUND_CELLS:.0%} of the receivers (a smaller cell_size follows it closer)",
         )
     grid.heights_m = grid.heights_m + height
     layout = measurement.SurfaceLayout(frame.radius_m, cell_size, height, in_building)
@@ -259,9 +266,19 @@ def check_frequency(scene, frequency_hz: float) -> None:
 
 
 def compute_radio_map(
-    scene, *, frequency_hz: float, cell_size: float, height: float = 1.5,
-    samples_per_tx: int = 10**6, max_depth: int = 3, seed: int = 42, deterministic: bool = True,
-    diffraction: bool = True, lattices: int = LATTICES, progress: Progress | None = None, **solver_options,
+    scene,
+    *,
+    frequency_hz: float,
+    cell_size: float,
+    height: float = 1.5,
+    samples_per_tx: int = 10**6,
+    max_depth: int = 3,
+    seed: int = 42,
+    deterministic: bool = True,
+    diffraction: bool = True,
+    lattices: int = LATTICES,
+    progress: Progress | None = None,
+    **solver_options,
 ):
     """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
 
@@ -297,13 +314,18 @@ def compute_radio_map(
     solver = mesh_diffraction.solver() if diffraction else sionna.rt.RadioMapSolver()
     if solver is None:
         raise InvalidSpecError(
-            "diffraction", f"sionna-rt {_sionna_version()} is not the version whose mesh-surface diffraction owrt "
-            "checked and corrects (owrt.mesh_diffraction.CHECKED_SOURCES); pass diffraction=False"
+            "diffraction",
+            f"sionna-rt {_sionna_version()} is not the version whose mesh-surface diffraction owrt "
+            "checked and corrects (owrt.mesh_diffraction.CHECKED_SOURCES); pass diffraction=False",
         )
     if not scene.transmitters:
         raise InvalidSpecError("transmitters", "the scene has no transmitter")
-    for field, value, low in (("samples_per_tx", samples_per_tx, 1), ("max_depth", max_depth, 0), ("seed", seed, 0),
-                              ("lattices", lattices, 1)):
+    for field, value, low in (
+        ("samples_per_tx", samples_per_tx, 1),
+        ("max_depth", max_depth, 0),
+        ("seed", seed, 0),
+        ("lattices", lattices, 1),
+    ):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
     rays = lattice_sizes(int(samples_per_tx), int(lattices))
@@ -316,7 +338,8 @@ def compute_radio_map(
             f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {expected['median']:.2g} direct rays "
             f"(the farthest {expected['min']:.2g}); below one a cell is missed or over-counted by the inverse. "
             f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(expected['median'], 1e-12)))} or a larger cell_size",
-            OwrtWarning, stacklevel=2,
+            OwrtWarning,
+            stacklevel=2,
         )
     gains = []
     threads = dr.thread_count()
@@ -327,8 +350,13 @@ def compute_radio_map(
             if progress:
                 progress("solve", f"lattice {k + 1} of {len(rays)}: {n:,} rays per transmitter")
             radio_map = solver(
-                scene, measurement_surface=surface, samples_per_tx=n, max_depth=int(max_depth),
-                seed=int(seed) + k, diffraction=diffraction, **solver_options,
+                scene,
+                measurement_surface=surface,
+                samples_per_tx=n,
+                max_depth=int(max_depth),
+                seed=int(seed) + k,
+                diffraction=diffraction,
+                **solver_options,
             )
             gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
     finally:
@@ -346,10 +374,17 @@ def compute_radio_map(
         radio_map._pathgain_map = mi.TensorXf(path_gain.astype(np.float32))  # Sionna's own view holds the mean too
     _radio_map_runs[radio_map] = {
         "settings": {
-            "frequency_hz": float(frequency_hz), "samples_per_tx": int(samples_per_tx), "max_depth": int(max_depth),
-            "seed": int(seed), "cell_size_m": float(cell_size), "height_agl_m": float(height),
-            "deterministic": bool(deterministic), "diffraction": diffraction, "lattices": len(rays),
-            "lattice_rays": json.dumps(rays), "expected_direct_rays_median_cell": round(expected["median"], 3),
+            "frequency_hz": float(frequency_hz),
+            "samples_per_tx": int(samples_per_tx),
+            "max_depth": int(max_depth),
+            "seed": int(seed),
+            "cell_size_m": float(cell_size),
+            "height_agl_m": float(height),
+            "deterministic": bool(deterministic),
+            "diffraction": diffraction,
+            "lattices": len(rays),
+            "lattice_rays": json.dumps(rays),
+            "expected_direct_rays_median_cell": round(expected["median"], 3),
             "mesh_diffraction_fix": mesh_diffraction.source_sha256()[:16] if diffraction else "none",
             **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
         },
@@ -357,8 +392,9 @@ def compute_radio_map(
         # gain in place when a transmitter has 30 dBm (RSS = path gain x 1 W aliases the buffer).
         "path_gain": path_gain,
         "path_gain_sigma": sigma,
-        "tx_power_w": np.array([10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10)
-                                for tx in scene.transmitters.values()]),
+        "tx_power_w": np.array(
+            [10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10) for tx in scene.transmitters.values()]
+        ),
         "noise_w": float(np.asarray(scene.thermal_noise_power).ravel()[0]),
     }
     return radio_map
@@ -370,8 +406,9 @@ def lattice_sizes(samples_per_tx: int, lattices: int) -> list[int]:
     sizes = np.maximum(np.round(samples_per_tx / lattices * steps), 1).astype(int)
     sizes[-1] += samples_per_tx - sizes.sum()
     if len(set(sizes.tolist())) < lattices or sizes.min() < 1:
-        raise InvalidSpecError("lattices", f"{lattices} distinct lattices need more than {samples_per_tx} rays "
-                                           f"(at least {40 * lattices})")
+        raise InvalidSpecError(
+            "lattices", f"{lattices} distinct lattices need more than {samples_per_tx} rays (at least {40 * lattices})"
+        )
     return sizes.tolist()
 
 
@@ -455,22 +492,43 @@ def transmitters(scene) -> list[dict]:
     for name, tx in scene.transmitters.items():
         x, y, z = (float(np.asarray(c).ravel()[0]) for c in (tx.position.x, tx.position.y, tx.position.z))
         lon, lat, h = frame.to_geographic(x, y, z)
-        ground = float(terrain_elevation(scene, np.clip(x, -frame.radius_m, frame.radius_m),
-                                         np.clip(y, -frame.radius_m, frame.radius_m))[0])
+        ground = float(
+            terrain_elevation(
+                scene, np.clip(x, -frame.radius_m, frame.radius_m), np.clip(y, -frame.radius_m, frame.radius_m)
+            )[0]
+        )
         yaw, pitch = (float(np.degrees(np.asarray(a).ravel()[0])) for a in (tx.orientation.x, tx.orientation.y))
         pattern, polarization = _antennas.get(scene, ("iso", "V"))
-        result.append({
-            "name": name, "position_m": [x, y, z], "longitude": float(lon), "latitude": float(lat),
-            "height_m": float(h), "height_agl_m": z - ground, "power_dbm": float(np.asarray(tx.power_dbm).ravel()[0]),
-            "pattern": pattern, "polarization": polarization,  # angles to 1e-4 degrees: Mitsuba keeps them in float32
-            "azimuth_deg": round((90.0 - yaw) % 360.0, 4) % 360.0, "downtilt_deg": round(pitch, 4) + 0.0,
-        })
+        result.append(
+            {
+                "name": name,
+                "position_m": [x, y, z],
+                "longitude": float(lon),
+                "latitude": float(lat),
+                "height_m": float(h),
+                "height_agl_m": z - ground,
+                "power_dbm": float(np.asarray(tx.power_dbm).ravel()[0]),
+                "pattern": pattern,
+                "polarization": polarization,  # angles to 1e-4 degrees: Mitsuba keeps them in float32
+                "azimuth_deg": round((90.0 - yaw) % 360.0, 4) % 360.0,
+                "downtilt_deg": round(pitch, 4) + 0.0,
+            }
+        )
     return result
 
 
 def add_transmitter(
-    scene, name: str, *, latitude: float, longitude: float, height_agl: float, power_dbm: float = 30.0,
-    polarization: str = "V", pattern: str = "iso", azimuth_deg: float = 0.0, downtilt_deg: float = 0.0,
+    scene,
+    name: str,
+    *,
+    latitude: float,
+    longitude: float,
+    height_agl: float,
+    power_dbm: float = 30.0,
+    polarization: str = "V",
+    pattern: str = "iso",
+    azimuth_deg: float = 0.0,
+    downtilt_deg: float = 0.0,
 ):
     """Place a ``sionna.rt.Transmitter`` ``height_agl`` metres above the ground at a geographic point.
 
@@ -487,7 +545,9 @@ def add_transmitter(
     frame = scene_frame(scene)
     east, north, _ = frame.to_local(longitude, latitude)
     if not frame.covers(east, north):
-        raise InvalidSpecError("latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)")
+        raise InvalidSpecError(
+            "latitude/longitude", f"the transmitter lies outside the scene square (±{frame.radius_m:g} m)"
+        )
     if not float(height_agl) >= 0:
         raise InvalidSpecError("height_agl", f"must be >= 0 m above the ground, got {height_agl!r}")
     one_of("pattern", pattern, ANTENNA_PATTERNS)
@@ -495,7 +555,9 @@ def add_transmitter(
     if not 0 <= float(azimuth_deg) < 360:
         raise InvalidSpecError("azimuth_deg", f"must be within [0, 360) degrees from north, got {azimuth_deg!r}")
     if not -90 <= float(downtilt_deg) <= 90:
-        raise InvalidSpecError("downtilt_deg", f"must be within [-90, 90] degrees below the horizon, got {downtilt_deg!r}")
+        raise InvalidSpecError(
+            "downtilt_deg", f"must be within [-90, 90] degrees below the horizon, got {downtilt_deg!r}"
+        )
     _refuse_inside_building(scene, frame, float(east), float(north), float(height_agl))
     antenna = _antennas.get(scene)
     if antenna is None:
@@ -507,13 +569,18 @@ def add_transmitter(
             antenna = CUSTOM_ANTENNA  # the caller's own arrays, kept
         _antennas[scene] = antenna
     if antenna not in (CUSTOM_ANTENNA, (pattern, polarization)):
-        raise InvalidSpecError("pattern", f"every transmitter of a scene has one antenna (Sionna's scene-wide array): "
-                                          f"this scene's is {antenna[0]!r} {antenna[1]!r}, got {pattern!r} {polarization!r}")
+        raise InvalidSpecError(
+            "pattern",
+            f"every transmitter of a scene has one antenna (Sionna's scene-wide array): "
+            f"this scene's is {antenna[0]!r} {antenna[1]!r}, got {pattern!r} {polarization!r}",
+        )
     # Sionna turns the antenna by yaw about z (from east, anticlockwise), then pitch about y (down positive)
     orientation = mi.Point3f(float(np.radians(90.0 - float(azimuth_deg))), float(np.radians(float(downtilt_deg))), 0.0)
     transmitter = sionna.rt.Transmitter(
-        name, position=position(scene, latitude=latitude, longitude=longitude, height_agl=height_agl),
-        orientation=orientation, power_dbm=float(power_dbm),
+        name,
+        position=position(scene, latitude=latitude, longitude=longitude, height_agl=height_agl),
+        orientation=orientation,
+        power_dbm=float(power_dbm),
     )
     scene.add(transmitter)
     return transmitter
@@ -533,6 +600,7 @@ def _refuse_inside_building(scene, frame: SceneFrame, east: float, north: float,
         if props["base_z_m"] < ground + height_agl < props["top_z_m"]:
             if to_local(shapely.geometry.shape(feature["geometry"]), frame).contains(point):
                 raise InvalidSpecError(
-                    "height_agl", f"{height_agl:g} m above the ground is inside building {props['id']} "
-                    f"(roof {props['top_z_m'] - ground:.1f} m above the ground here); place it above the roof"
+                    "height_agl",
+                    f"{height_agl:g} m above the ground is inside building {props['id']} "
+                    f"(roof {props['top_z_m'] - ground:.1f} m above the ground here); place it above the roof",
                 )

@@ -118,8 +118,10 @@ def _layer(field: str, value, modes: Sequence[str]) -> str | tuple[str, ...]:
     elif isinstance(value, (list, tuple)) and all(isinstance(v, (str, os.PathLike)) for v in value):
         paths = list(value)
     else:
-        raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, modes))}, a path or a list of paths, "
-                                      f"got {type(value).__name__}")
+        raise InvalidSpecError(
+            field,
+            f"must be one of {', '.join(map(repr, modes))}, a path or a list of paths, got {type(value).__name__}",
+        )
     if not paths:
         raise InvalidSpecError(field, f"must be one of {', '.join(map(repr, modes))} or a path")
     resolved = []
@@ -232,8 +234,11 @@ def make_spec(
 
 
 # the scene options' defaults, the one place the CLI and the service take them from
-DEFAULTS = {name: parameter.default for name, parameter in inspect.signature(make_spec).parameters.items()
-            if parameter.kind is inspect.Parameter.KEYWORD_ONLY}
+DEFAULTS = {
+    name: parameter.default
+    for name, parameter in inspect.signature(make_spec).parameters.items()
+    if parameter.kind is inspect.Parameter.KEYWORD_ONLY
+}
 
 OSM_SUFFIXES = (".osm", ".osm.pbf", ".pbf", ".osm.gz", ".osm.bz2", ".json", ".json.gz")
 

@@ -11,8 +11,8 @@ import shutil
 import socket
 import tempfile
 from collections.abc import Callable
-from pathlib import Path
 from html import escape
+from pathlib import Path
 
 import numpy as np
 
@@ -136,7 +136,7 @@ def remove_stale_temporaries(root: Path) -> int:
         temporaries = [n for n in directories + files if n.startswith(TEMPORARY)]
         directories[:] = [n for n in directories if not n.startswith(TEMPORARY)]
         for name in temporaries:
-            if owner_gone(name[len(TEMPORARY):].split("-", 1)[0]):
+            if owner_gone(name[len(TEMPORARY) :].split("-", 1)[0]):
                 path = Path(folder) / name
                 if path.is_dir():
                     shutil.rmtree(path, ignore_errors=True)

@@ -19,16 +19,28 @@ def notebook(source: str) -> dict:
         lines = body.strip("\n").splitlines()
         if header.strip() == "[markdown]":
             text = [line[2:] if line.startswith("# ") else line.lstrip("#") for line in lines]
-            cells.append({"cell_type": "markdown", "id": f"cell-{len(cells):02d}", "metadata": {},
-                          "source": _lines(text)})
+            cells.append(
+                {"cell_type": "markdown", "id": f"cell-{len(cells):02d}", "metadata": {}, "source": _lines(text)}
+            )
         else:
-            cells.append({"cell_type": "code", "execution_count": None, "id": f"cell-{len(cells):02d}",
-                          "metadata": {}, "outputs": [], "source": _lines(lines)})
+            cells.append(
+                {
+                    "cell_type": "code",
+                    "execution_count": None,
+                    "id": f"cell-{len(cells):02d}",
+                    "metadata": {},
+                    "outputs": [],
+                    "source": _lines(lines),
+                }
+            )
     return {
         "cells": cells,
-        "metadata": {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-                     "language_info": {"name": "python"}},
-        "nbformat": 4, "nbformat_minor": 5,
+        "metadata": {
+            "kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
+            "language_info": {"name": "python"},
+        },
+        "nbformat": 4,
+        "nbformat_minor": 5,
     }
 
 

@@ -18,12 +18,32 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
 # headless, software WebGL (SwiftShader), and none of Chromium's own calls home (this machine has no internet)
-CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
-MONACO = {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0, "buildings": "monaco/monaco-latest.osm.pbf",
-          "terrain_source": "monaco/N43E007.hgt.zip"}
-SITE = {"latitude": 43.7365, "longitude": 7.4195, "height_agl": 25.0, "power_dbm": 40.0, "pattern": "tr38901",
-        "azimuth_deg": 200.0, "downtilt_deg": 6.0}
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+MONACO = {
+    "latitude": 43.7360,
+    "longitude": 7.4190,
+    "radius_m": 250.0,
+    "buildings": "monaco/monaco-latest.osm.pbf",
+    "terrain_source": "monaco/N43E007.hgt.zip",
+}
+SITE = {
+    "latitude": 43.7365,
+    "longitude": 7.4195,
+    "height_agl": 25.0,
+    "power_dbm": 40.0,
+    "pattern": "tr38901",
+    "azimuth_deg": 200.0,
+    "downtilt_deg": 6.0,
+}
 
 
 def launch_chromium(playwright):
@@ -41,8 +61,21 @@ def main() -> int:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     with tempfile.TemporaryDirectory() as work:
-        serve = subprocess.Popen([sys.executable, "-m", "owrt.cli", "serve", "--port", str(port), "--data-dir", work,
-                                  "--source-dir", str(data)], cwd=ROOT)
+        serve = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "owrt.cli",
+                "serve",
+                "--port",
+                str(port),
+                "--data-dir",
+                work,
+                "--source-dir",
+                str(data),
+            ],
+            cwd=ROOT,
+        )
         url = f"http://127.0.0.1:{port}"
         try:
             with Client(url) as client:
@@ -56,8 +89,15 @@ def main() -> int:
                 print("compiling Monaco 250 m ...", file=sys.stderr)
                 scene = client.scene(**MONACO)
                 print("solving the radio map (2e6 rays, diffraction) ...", file=sys.stderr)
-                radio = client.radiomap(scene_id=scene["id"], transmitters=[SITE], frequency_hz=3.5e9, cell_size=2.5,
-                                        samples_per_tx=2 * 10**6, metric="rss", diffraction=True)
+                radio = client.radiomap(
+                    scene_id=scene["id"],
+                    transmitters=[SITE],
+                    frequency_hz=3.5e9,
+                    cell_size=2.5,
+                    samples_per_tx=2 * 10**6,
+                    metric="rss",
+                    diffraction=True,
+                )
                 shoot(client, url, radio)
             print(f"wrote {ROOT / 'docs' / 'map-monaco.png'}", file=sys.stderr)
         finally:
@@ -76,12 +116,20 @@ def shoot(client, url: str, radio: dict) -> None:
         page.goto(f"{url}/#radiomap={radio['id']}")
         page.wait_for_function(f"window.owrt && window.owrt.ready === '{radio['id']}'", timeout=120_000)
         page.locator("#show-terrain").check()
-        page.evaluate("window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; });"
-                      "window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})")
+        page.evaluate(
+            "window.owrt.ready = null; window.owrt.map.once('idle', () => { window.owrt.ready = 'shot'; });"
+            "window.owrt.map.jumpTo({pitch: 55, bearing: -25, zoom: window.owrt.map.getZoom() + 0.3})"
+        )
         page.wait_for_function("window.owrt.ready === 'shot'", timeout=120_000)
         near = ((SITE["longitude"] + k * 1e-4, SITE["latitude"] - k * 1e-4) for k in range(1, 30))
-        point = next(p for p in near if client.http.get(f"/radiomaps/{radio['id']}/value", params={
-            "longitude": p[0], "latitude": p[1]}).json()["value"] is not None)
+        point = next(
+            p
+            for p in near
+            if client.http.get(f"/radiomaps/{radio['id']}/value", params={"longitude": p[0], "latitude": p[1]}).json()[
+                "value"
+            ]
+            is not None
+        )
         box = page.locator("#map").bounding_box()
         pixel = page.evaluate("p => window.owrt.map.project(p)", list(point))
         page.mouse.move(box["x"] + pixel["x"], box["y"] + pixel["y"])

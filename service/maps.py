@@ -37,16 +37,38 @@ HEIGHT_GRID_NODES = 1025  # at most, per side of the grid that terrain tiles are
 # viridis at nine stops: the tiles' colours and the page's legend both come from these
 COLORMAP = ("#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962", "#addc30", "#fde725")
 # the colours of a plan's categorical bands: tab20 for the serving sectors (cycled), red and green for coverage
-SECTOR_COLOURS = ("#1f77b4", "#aec7e8", "#ff7f0e", "#ffbb78", "#2ca02c", "#98df8a", "#d62728", "#ff9896", "#9467bd", "#c5b0d5",
-                  "#8c564b", "#c49c94", "#e377c2", "#f7b6d2", "#7f7f7f", "#c7c7c7", "#bcbd22", "#dbdb8d", "#17becf", "#9edae5")
+SECTOR_COLOURS = (
+    "#1f77b4",
+    "#aec7e8",
+    "#ff7f0e",
+    "#ffbb78",
+    "#2ca02c",
+    "#98df8a",
+    "#d62728",
+    "#ff9896",
+    "#9467bd",
+    "#c5b0d5",
+    "#8c564b",
+    "#c49c94",
+    "#e377c2",
+    "#f7b6d2",
+    "#7f7f7f",
+    "#c7c7c7",
+    "#bcbd22",
+    "#dbdb8d",
+    "#17becf",
+    "#9edae5",
+)
 COVERED_COLOURS = ("#c62828", "#2e7d32")
 LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
-LEGEND_LOW_PERCENTILE = 2  # ... from this percentile of the values (a few deep shadows do not squash the scale) to the top
+LEGEND_LOW_PERCENTILE = (
+    2  # ... from this percentile of the values (a few deep shadows do not squash the scale) to the top
+)
 
 
 def _lut() -> np.ndarray:
     """256 RGB colours interpolated between the COLORMAP stops."""
-    stops = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in COLORMAP], dtype=float)
+    stops = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for c in COLORMAP], dtype=float)
     at = np.linspace(0, 1, len(stops))
     t = np.linspace(0, 1, 256)
     return np.stack([np.interp(t, at, stops[:, k]) for k in range(3)], axis=1).round().astype(np.uint8)
@@ -66,7 +88,7 @@ def colours(values: np.ndarray, range_db: tuple[float, float]) -> np.ndarray:
 
 
 def _rgb(colour: str) -> list[int]:
-    return [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
+    return [int(colour[i : i + 2], 16) for i in (1, 3, 5)]
 
 
 def category_colours(values: np.ndarray, palette: list[str]) -> np.ndarray:
@@ -91,7 +113,9 @@ def _palette(unit: str, values: np.ndarray) -> list[str] | None:
 def _legend_range(values: list[np.ndarray]) -> tuple[float, float]:
     """Whole LEGEND_STEP_DB steps from the LEGEND_LOW_PERCENTILE of the values to their top."""
     finite = np.concatenate([a[np.isfinite(a)] for a in values])
-    low, high = (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
+    low, high = (
+        (float(np.percentile(finite, LEGEND_LOW_PERCENTILE)), float(finite.max())) if finite.size else (-1.0, 0.0)
+    )
     low = math.floor(low / LEGEND_STEP_DB) * LEGEND_STEP_DB
     return low, max(math.ceil(high / LEGEND_STEP_DB) * LEGEND_STEP_DB, low + LEGEND_STEP_DB)
 
@@ -164,20 +188,37 @@ def _read(path: str, modified_ns: int) -> MapRaster:
         units = {n: u or "dB" for n, u in zip(names, dataset.units)}
         crs = CRS.from_wkt(dataset.crs.to_wkt())
         inverse = ~dataset.transform
-        west, south, east, north = rasterio.warp.transform_bounds(dataset.crs, "EPSG:4326", *dataset.bounds, densify_pts=64)
+        west, south, east, north = rasterio.warp.transform_bounds(
+            dataset.crs, "EPSG:4326", *dataset.bounds, densify_pts=64
+        )
     padded = {n: _bordered(a, np.nan) for n, a in zip(names, data)}
     values = {n: a[1:-1, 1:-1] for n, a in padded.items() if not n.endswith(" sigma")}  # views: one copy in memory
-    sigma = {n[:-len(" sigma")]: a[1:-1, 1:-1] for n, a in padded.items() if n.endswith(" sigma")}
+    sigma = {n[: -len(" sigma")]: a[1:-1, 1:-1] for n, a in padded.items() if n.endswith(" sigma")}
     palettes = {n: p for n, a in values.items() if (p := _palette(units[n], a)) is not None}
     ranges = {}
     for unit in {units[n] for n in values if n not in palettes}:
         group = [n for n in values if units[n] == unit and n not in palettes]
         ranges.update(dict.fromkeys(group, _legend_range([values[n] for n in group])))
     to_file = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-    coloured = {n: _bordered((category_colours(a, palettes[n]) if n in palettes else colours(a, ranges[n]))
-                             .view(np.uint32)[..., 0], 0) for n, a in values.items()}
-    return MapRaster(values, sigma, units, inverse, to_file, (west, south, east, north), ranges, palettes, padded, coloured,
-                     abs(1 / inverse.a))
+    coloured = {
+        n: _bordered(
+            (category_colours(a, palettes[n]) if n in palettes else colours(a, ranges[n])).view(np.uint32)[..., 0], 0
+        )
+        for n, a in values.items()
+    }
+    return MapRaster(
+        values,
+        sigma,
+        units,
+        inverse,
+        to_file,
+        (west, south, east, north),
+        ranges,
+        palettes,
+        padded,
+        coloured,
+        abs(1 / inverse.a),
+    )
 
 
 def read(path: Path) -> MapRaster:
@@ -188,25 +229,32 @@ def read(path: Path) -> MapRaster:
 
 def point_value(raster: MapRaster, band: str, longitude: float, latitude: float) -> dict:
     """The band's value and sigma (None where there is none) at one point, as the page reads it out."""
+
     def at(sigma: bool) -> float | None:
         value = raster.lookup(band, longitude, latitude, sigma)
         return float(value) if np.isfinite(value) else None
 
-    return {"band": band, "units": raster.units[band], "longitude": longitude, "latitude": latitude, "value": at(False),
-            "sigma_db": at(True) if band in raster.sigma else None}
+    return {
+        "band": band,
+        "units": raster.units[band],
+        "longitude": longitude,
+        "latitude": latitude,
+        "value": at(False),
+        "sigma_db": at(True) if band in raster.sigma else None,
+    }
 
 
 def _check_tile(z: int, x: int, y: int) -> None:
     if not 0 <= z <= MAX_ZOOM:
         raise InvalidSpecError("z", f"must be within 0..{MAX_ZOOM}, got {z}")
     for field, value in (("x", x), ("y", y)):
-        if not 0 <= value < 2 ** z:
-            raise InvalidSpecError(field, f"must be within 0..{2 ** z - 1} at zoom {z}, got {value}")
+        if not 0 <= value < 2**z:
+            raise InvalidSpecError(field, f"must be within 0..{2**z - 1} at zoom {z}, got {value}")
 
 
 def _tile_lonlat_at(z: int, x: int, y: int, across: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lon, lat) in degrees at fractions ``across`` (west to east) x ``down`` (north to south) of tile z/x/y."""
-    scale = 2.0 ** z
+    scale = 2.0**z
     lon = (x + across) / scale * 360.0 - 180.0
     lat = np.degrees(np.arctan(np.sinh(np.pi * (1 - 2 * (y + down) / scale))))
     return np.meshgrid(lon, lat)
@@ -230,7 +278,9 @@ def tile_place(raster: MapRaster, z: int, x: int, y: int) -> tuple[np.ndarray, n
     # bilinear errors peak mid-block and mid-edge (there, the two directions' curvatures need not cancel)
     middle, first = np.arange(NODE_PX // 2, TILE_PX, NODE_PX), np.arange(0, TILE_PX, NODE_PX)
     for rows, columns in ((middle, middle), (middle, first), (first, middle)):
-        exact_column, exact_row = raster.place(*_tile_lonlat_at(z, x, y, (columns + 0.5) / TILE_PX, (rows + 0.5) / TILE_PX))
+        exact_column, exact_row = raster.place(
+            *_tile_lonlat_at(z, x, y, (columns + 0.5) / TILE_PX, (rows + 0.5) / TILE_PX)
+        )
         error_cells = np.hypot(column[rows][:, columns] - exact_column, row[rows][:, columns] - exact_row)
         if not np.all(error_cells * raster.cell_m <= NODE_TOLERANCE_M):
             return raster.place(*tile_lonlat(z, x, y))
@@ -292,11 +342,16 @@ def scene_view(job_id: str, directory: Path) -> dict:
     ring = square_lonlat(frame)
     lons, lats = zip(*ring)
     terrain = json.loads((directory / "terrain" / "scene_info.json").read_text()).get("terrain")
-    return {"id": job_id, "center": [frame.longitude, frame.latitude], "radius_m": frame.radius_m,
-            "terrain": f"/scenes/{job_id}/terrain/{{z}}/{{x}}/{{y}}.png" if terrain == "elevation" else None,
-            "bounds": [min(lons), min(lats), max(lons), max(lats)],
-            "square": {"type": "Polygon", "coordinates": [ring]},
-            "buildings": f"/scenes/{job_id}/buildings.geojson", "ground": f"/scenes/{job_id}/ground.geojson"}
+    return {
+        "id": job_id,
+        "center": [frame.longitude, frame.latitude],
+        "radius_m": frame.radius_m,
+        "terrain": f"/scenes/{job_id}/terrain/{{z}}/{{x}}/{{y}}.png" if terrain == "elevation" else None,
+        "bounds": [min(lons), min(lats), max(lons), max(lats)],
+        "square": {"type": "Polygon", "coordinates": [ring]},
+        "buildings": f"/scenes/{job_id}/buildings.geojson",
+        "ground": f"/scenes/{job_id}/ground.geojson",
+    }
 
 
 def ground_classes(directory: Path) -> dict:
@@ -319,8 +374,13 @@ def _ground_classes(directory: Path) -> dict:
         lon, lat, _ = frame.to_geographic(*mesh.vertices.T)
         triangles = shapely.polygons(np.stack([lon, lat], axis=1)[mesh.faces])
         merged = shapely.coverage_union_all(triangles)  # the triangles of one class tile it without overlap
-        features.append({"type": "Feature", "properties": {"class": name, "triangles": len(mesh.faces)},
-                         "geometry": shapely.geometry.mapping(merged)})
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"class": name, "triangles": len(mesh.faces)},
+                "geometry": shapely.geometry.mapping(merged),
+            }
+        )
     return {"type": "FeatureCollection", "features": features}
 
 
@@ -359,28 +419,46 @@ def terrain_png(directory: Path, z: int, x: int, y: int) -> bytes:
     u, v = (np.clip((a + frame.radius_m) / spacing_m, 0, last) for a in (east, north))
     i, j = np.minimum(v.astype(int), last - 1), np.minimum(u.astype(int), last - 1)
     fv, fu = v - i, u - j
-    height = ((heights[i, j] * (1 - fu) + heights[i, j + 1] * fu) * (1 - fv)
-              + (heights[i + 1, j] * (1 - fu) + heights[i + 1, j + 1] * fu) * fv)
+    height = (heights[i, j] * (1 - fu) + heights[i, j + 1] * fu) * (1 - fv) + (
+        heights[i + 1, j] * (1 - fu) + heights[i + 1, j + 1] * fu
+    ) * fv
     code = np.clip(np.round((height + 32768.0) * 256), 0, 2**24 - 1).astype(np.uint32)
     return _png(np.stack([code >> 16, (code >> 8) & 255, code & 255], axis=-1).astype(np.uint8))
 
 
 def legends(raster: MapRaster, names: dict[str, list[str]] | None = None) -> dict:
     """Per band, what its legend shows: units and colour range, or a colour per value with ``names[band]``."""
-    return {band: ({"units": raster.units[band], "palette": raster.palettes[band], "names": (names or {})[band]}
-                   if band in raster.palettes else {"units": raster.units[band], "range_db": list(raster.ranges[band])})
-            for band in raster.values}
+    return {
+        band: (
+            {"units": raster.units[band], "palette": raster.palettes[band], "names": (names or {})[band]}
+            if band in raster.palettes
+            else {"units": raster.units[band], "range_db": list(raster.ranges[band])}
+        )
+        for band in raster.values
+    }
 
 
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
     """What the page needs to draw a finished radio map: bands, colours, legend range, transmitters."""
     strongest = list(raster.values)[-1]
-    return {"id": job_id, "kind": "radiomap", "scene_id": request["scene_id"], "metric": request["metric"],
-            "units": raster.units[strongest], "frequency_hz": request["frequency_hz"], "bands": list(raster.values),
-            "band": strongest, "sigma_bands": list(raster.sigma), "range_db": list(raster.ranges[strongest]),
-            "legends": legends(raster), "colormap": list(COLORMAP), "bounds": list(raster.bounds_lonlat),
-            "transmitters": request["transmitters"], "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
-            "value": f"/radiomaps/{job_id}/value"}
+    return {
+        "id": job_id,
+        "kind": "radiomap",
+        "scene_id": request["scene_id"],
+        "metric": request["metric"],
+        "units": raster.units[strongest],
+        "frequency_hz": request["frequency_hz"],
+        "bands": list(raster.values),
+        "band": strongest,
+        "sigma_bands": list(raster.sigma),
+        "range_db": list(raster.ranges[strongest]),
+        "legends": legends(raster),
+        "colormap": list(COLORMAP),
+        "bounds": list(raster.bounds_lonlat),
+        "transmitters": request["transmitters"],
+        "tiles": f"/radiomaps/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
+        "value": f"/radiomaps/{job_id}/value",
+    }
 
 
 def plan_view(job_id: str, request: dict, raster: MapRaster) -> dict:
@@ -389,15 +467,33 @@ def plan_view(job_id: str, request: dict, raster: MapRaster) -> dict:
     transmitters = []
     for entry in arguments["sites"]:
         site = plan.make_site("site", entry)
-        transmitters += [{"name": name, "latitude": site.latitude, "longitude": site.longitude,
-                          "height_agl": site.height_agl, "power_dbm": sector.power_dbm, "pattern": arguments["pattern"],
-                          "azimuth_deg": sector.azimuth_deg, "downtilt_deg": sector.downtilt_deg}
-                         for name, sector in zip(site.sector_names(), site.sectors)]
+        transmitters += [
+            {
+                "name": name,
+                "latitude": site.latitude,
+                "longitude": site.longitude,
+                "height_agl": site.height_agl,
+                "power_dbm": sector.power_dbm,
+                "pattern": arguments["pattern"],
+                "azimuth_deg": sector.azimuth_deg,
+                "downtilt_deg": sector.downtilt_deg,
+            }
+            for name, sector in zip(site.sector_names(), site.sectors)
+        ]
     area = arguments["area"]
     square = square_lonlat(SceneFrame(area["latitude"], area["longitude"], 0.0, area["radius_m"]))
     names = {"server": [t["name"] for t in transmitters], "covered": ["not covered", "covered"]}
-    return {"id": job_id, "kind": "plan", "frequency_hz": arguments["frequency_hz"], "bands": list(raster.values),
-            "band": "rss", "legends": legends(raster, names), "colormap": list(COLORMAP),
-            "bounds": list(raster.bounds_lonlat), "square": {"type": "Polygon", "coordinates": [square]},
-            "transmitters": transmitters, "tiles": f"/plans/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
-            "value": f"/plans/{job_id}/value"}
+    return {
+        "id": job_id,
+        "kind": "plan",
+        "frequency_hz": arguments["frequency_hz"],
+        "bands": list(raster.values),
+        "band": "rss",
+        "legends": legends(raster, names),
+        "colormap": list(COLORMAP),
+        "bounds": list(raster.bounds_lonlat),
+        "square": {"type": "Polygon", "coordinates": [square]},
+        "transmitters": transmitters,
+        "tiles": f"/plans/{job_id}/tiles/{{z}}/{{x}}/{{y}}.png",
+        "value": f"/plans/{job_id}/value",
+    }

@@ -53,8 +53,9 @@ def make_plan(settings: Settings, request: dict):
 
     arguments = {k: v for k, v in request.items() if k != "scene"}
     if len(arguments["sites"]) > settings.max_plan_sites:
-        raise InvalidSpecError("sites", f"{len(arguments['sites']):,} sites exceed this service's limit of "
-                                        f"{settings.max_plan_sites:,}")
+        raise InvalidSpecError(
+            "sites", f"{len(arguments['sites']):,} sites exceed this service's limit of {settings.max_plan_sites:,}"
+        )
     return plan_of(**arguments, max_area_radius_m=settings.max_plan_radius_m, max_site_radius_m=settings.max_radius_m)
 
 
@@ -67,7 +68,12 @@ def site_jobs(settings: Settings, plan, scene_options: dict) -> list[dict]:
 
     jobs = []
     for site in plan.sites:
-        scene = {"latitude": site.latitude, "longitude": site.longitude, "radius_m": plan.site_radius_m, **scene_options}
+        scene = {
+            "latitude": site.latitude,
+            "longitude": site.longitude,
+            "radius_m": plan.site_radius_m,
+            **scene_options,
+        }
         spec = scene_spec(settings, scene)
         request = {"scene": scene, "site": dataclasses.asdict(site), "radio": dataclasses.asdict(plan.radio)}
         jobs.append({"name": site.name, "id": site_key(spec.directory_name, site, plan.radio), "request": request})

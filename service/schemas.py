@@ -7,8 +7,18 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from owrt.plan import MAX_SECTORS, SITE_NAME
-from owrt.spec import (ANTENNA_PATTERNS, DEFAULTS, MATERIAL_PROFILES, MAX_TERRAIN_RESOLUTION_M, MIN_RADIUS_M,
-                       MIN_TERRAIN_RESOLUTION_M, POLARIZATIONS, STOREY_HEIGHT_RANGE_M, TERRAIN_MODES, TERRAIN_TOLERANCE_RANGE_M)
+from owrt.spec import (
+    ANTENNA_PATTERNS,
+    DEFAULTS,
+    MATERIAL_PROFILES,
+    MAX_TERRAIN_RESOLUTION_M,
+    MIN_RADIUS_M,
+    MIN_TERRAIN_RESOLUTION_M,
+    POLARIZATIONS,
+    STOREY_HEIGHT_RANGE_M,
+    TERRAIN_MODES,
+    TERRAIN_TOLERANCE_RANGE_M,
+)
 
 # strict JSON types ("43.7" is not a number, true is not a radius), finite numbers, unknown fields refused
 REQUEST = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
@@ -33,12 +43,16 @@ class SceneOptions(BaseModel):
     terrain: Literal[TERRAIN_MODES] = DEFAULTS["terrain"]
     terrain_source: Sources = DEFAULTS["terrain_source"]
     material_profile: Literal[MATERIAL_PROFILES] = DEFAULTS["material_profile"]
-    terrain_resolution_m: float | None = Field(default=DEFAULTS["terrain_resolution_m"], ge=MIN_TERRAIN_RESOLUTION_M,
-                                               le=MAX_TERRAIN_RESOLUTION_M)
-    storey_height_m: float = Field(default=DEFAULTS["storey_height_m"], ge=STOREY_HEIGHT_RANGE_M[0],
-                                   le=STOREY_HEIGHT_RANGE_M[1])
+    terrain_resolution_m: float | None = Field(
+        default=DEFAULTS["terrain_resolution_m"], ge=MIN_TERRAIN_RESOLUTION_M, le=MAX_TERRAIN_RESOLUTION_M
+    )
+    storey_height_m: float = Field(
+        default=DEFAULTS["storey_height_m"], ge=STOREY_HEIGHT_RANGE_M[0], le=STOREY_HEIGHT_RANGE_M[1]
+    )
     terrain_tolerance_m: float | None = Field(
-        default=DEFAULTS["terrain_tolerance_m"], ge=TERRAIN_TOLERANCE_RANGE_M[0], le=TERRAIN_TOLERANCE_RANGE_M[1],
+        default=DEFAULTS["terrain_tolerance_m"],
+        ge=TERRAIN_TOLERANCE_RANGE_M[0],
+        le=TERRAIN_TOLERANCE_RANGE_M[1],
         description="largest vertical error of the ground against the terrain grid; null: the full grid",
     )
 
@@ -57,8 +71,11 @@ class Transmitter(BaseModel):
     longitude: float = Field(ge=-180, le=180)
     height_agl: float = Field(ge=0, le=1000, description="metres above the modelled ground")
     power_dbm: float = Field(default=30.0, ge=-50, le=90)
-    pattern: Literal[ANTENNA_PATTERNS] = Field(default="iso", description="Sionna's antenna pattern; tr38901: a 3GPP "
-                                               "TR 38.901 sector (8 dBi, 65 degree beams); one pattern per request")
+    pattern: Literal[ANTENNA_PATTERNS] = Field(
+        default="iso",
+        description="Sionna's antenna pattern; tr38901: a 3GPP "
+        "TR 38.901 sector (8 dBi, 65 degree beams); one pattern per request",
+    )
     polarization: Literal[POLARIZATIONS] = Field(default="V", description="one polarization per request")
     azimuth_deg: Azimuth = 0.0
     downtilt_deg: Downtilt = 0.0
@@ -74,8 +91,12 @@ class RadioMapRequest(BaseModel):
     samples_per_tx: int = Field(default=10**6, ge=1)
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)
-    diffraction: bool = Field(default=True, description="first-order diffraction: fills the shadows, about 3x the solve")
-    lattices: int = Field(default=4, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)")
+    diffraction: bool = Field(
+        default=True, description="first-order diffraction: fills the shadows, about 3x the solve"
+    )
+    lattices: int = Field(
+        default=4, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)"
+    )
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 
@@ -109,13 +130,22 @@ class PlanRequest(BaseModel):
     sites: list[Site] = Field(min_length=1, max_length=10_000)
     frequency_hz: float = Field(gt=0, le=1e12)
     area: PlanArea | None = Field(default=None, description="default: the square around the sites' squares")
-    bbox: list[float] | None = Field(default=None, min_length=4, max_length=4,
-                                     description="[west, south, east, north] degrees: the area is the square around it")
-    site_radius_m: float = Field(default=500.0, ge=MIN_RADIUS_M,
-                                 description="each site's scene is the square of this around it; beyond, it adds nothing")
+    bbox: list[float] | None = Field(
+        default=None,
+        min_length=4,
+        max_length=4,
+        description="[west, south, east, north] degrees: the area is the square around it",
+    )
+    site_radius_m: float = Field(
+        default=500.0,
+        ge=MIN_RADIUS_M,
+        description="each site's scene is the square of this around it; beyond, it adds nothing",
+    )
     bandwidth_hz: float = Field(default=20e6, ge=1e3, le=1e10)
     noise_figure_db: float = Field(default=7.0, ge=0, le=30)
-    min_rss_dbm: float = Field(default=-100.0, ge=-200, le=100, description="coverage: the best server's RSS at least this")
+    min_rss_dbm: float = Field(
+        default=-100.0, ge=-200, le=100, description="coverage: the best server's RSS at least this"
+    )
     min_sinr_db: float = Field(default=0.0, ge=-50, le=60, description="coverage: the SINR at least this")
     cell_size_m: float = Field(default=10.0, gt=0, le=10_000)
     rx_height_m: float = Field(default=1.5, gt=0, le=1000)

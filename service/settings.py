@@ -9,7 +9,6 @@ from pathlib import Path
 from owrt.errors import InvalidSpecError
 from owrt.sources.network import NetworkSources
 
-
 PREFIX = "OWRT_SERVICE_"
 
 
@@ -45,12 +44,16 @@ class Settings:
     poll_s: float = 0.2  # an idle worker looks for jobs this often
     max_job_s: float = 6 * 3600.0  # a job still running after this is stopped and fails (a hung engine)
     record_ttl_s: float = 7 * 86400.0  # finished job records are forgotten after this
-    basemap_url: str | None = None  # a {z}/{x}/{y} raster tile URL the map page draws under the scene; none: no request leaves the page
-    basemap_attribution: str | None = None  # shown on the map with that basemap (its provider's terms usually ask for it)
+    basemap_url: str | None = (
+        None  # a {z}/{x}/{y} raster tile URL the map page draws under the scene; none: no request leaves the page
+    )
+    basemap_attribution: str | None = (
+        None  # shown on the map with that basemap (its provider's terms usually ask for it)
+    )
     auto_ttl_s: float = 86400.0  # ... and those with an "auto" layer after this: a new submit takes the newest release
 
     @classmethod
-    def from_env(cls, **overrides) -> "Settings":
+    def from_env(cls, **overrides) -> Settings:
         """Settings from ``OWRT_SERVICE_<FIELD>`` variables (also the fields of the network sources, and
         ``API_KEYS`` comma-separated or ``API_KEYS_FILE``), then ``overrides``; a bad value names its variable."""
         values = _fields_from_env(cls)
@@ -100,10 +103,11 @@ def _fields_from_env(kind) -> dict:
             if base == "tuple":
                 values[field.name] = tuple(item.strip() for item in text.split(",") if item.strip())
             elif base == "bool":
-                values[field.name] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[text.lower()]
+                values[field.name] = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}[
+                    text.lower()
+                ]
             else:
                 values[field.name] = {"Path": Path, "int": int, "float": float}.get(base, str)(text)
         except (KeyError, ValueError):
             raise InvalidSpecError(name, f"must be of type {base}, got {text[:40]!r}") from None
     return values
-

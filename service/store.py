@@ -20,11 +20,35 @@ import threading
 import uuid
 from pathlib import Path
 
-FIELDS = ("id", "kind", "status", "attempt", "runs", "lease", "lease_until", "ready_at", "created", "updated",
-          "expires_at", "worker", "stage", "progress", "request", "result", "error")
+FIELDS = (
+    "id",
+    "kind",
+    "status",
+    "attempt",
+    "runs",
+    "lease",
+    "lease_until",
+    "ready_at",
+    "created",
+    "updated",
+    "expires_at",
+    "worker",
+    "stage",
+    "progress",
+    "request",
+    "result",
+    "error",
+)
 JSON_FIELDS = ("request", "result", "error")
-NUMBERS = {"attempt": int, "runs": int, "lease_until": float, "ready_at": float, "created": float, "updated": float,
-           "expires_at": float}
+NUMBERS = {
+    "attempt": int,
+    "runs": int,
+    "lease_until": float,
+    "ready_at": float,
+    "created": float,
+    "updated": float,
+    "expires_at": float,
+}
 FINISHED = ("succeeded", "failed")
 
 
@@ -64,22 +88,48 @@ def finished(status: str, now: float, ttl_s: float, **fields) -> dict:
 
 def requeued(attempt: int, ready_at: float, now: float, progress: str) -> dict:
     """The changes that put a running job back in the queue as ``attempt``, ready at ``ready_at``."""
-    return {"status": "queued", "attempt": attempt, "lease": None, "lease_until": None, "worker": None,
-            "ready_at": ready_at, "updated": now, "stage": None, "progress": progress}
+    return {
+        "status": "queued",
+        "attempt": attempt,
+        "lease": None,
+        "lease_until": None,
+        "worker": None,
+        "ready_at": ready_at,
+        "updated": now,
+        "stage": None,
+        "progress": progress,
+    }
 
 
 def abandoned(state: dict, why: str, now: float, max_attempts: int, ttl_s: float) -> dict:
     """The changes for a running job whose worker is gone: the next attempt, or failed after ``max_attempts``."""
     if state["attempt"] < max_attempts:
         return requeued(state["attempt"] + 1, now, now, f"requeued: {why}")
-    return finished("failed", now, ttl_s, error={"code": "worker_lost", "stage": state["stage"],
-                                                 "detail": f"{why}, on each of {state['attempt']} attempts"})
+    return finished(
+        "failed",
+        now,
+        ttl_s,
+        error={
+            "code": "worker_lost",
+            "stage": state["stage"],
+            "detail": f"{why}, on each of {state['attempt']} attempts",
+        },
+    )
 
 
 def retried(now: float) -> dict:
     """The changes that queue a failed job afresh."""
-    return {"status": "queued", "attempt": 1, "ready_at": now, "updated": now, "expires_at": None, "error": None,
-            "result": None, "stage": None, "progress": "retried"}
+    return {
+        "status": "queued",
+        "attempt": 1,
+        "ready_at": now,
+        "updated": now,
+        "expires_at": None,
+        "error": None,
+        "result": None,
+        "stage": None,
+        "progress": "retried",
+    }
 
 
 class Store:
@@ -96,15 +146,25 @@ class Store:
         """Queue again (or fail, after ``max_attempts``) every job whose lease ran out; returns how many."""
         changed = 0
         for state in self.expired(now):
-            changes = abandoned(state, f"its worker {state['worker']} went silent in {state['stage']}", now,
-                                max_attempts, self.ttl_s)
+            changes = abandoned(
+                state, f"its worker {state['worker']} went silent in {state['stage']}", now, max_attempts, self.ttl_s
+            )
             changed += self.update(state["id"], state["lease"], changes, expired_before=now)
         return changed
 
     @staticmethod
     def new_job(job_id: str, kind: str, request: dict, now: float) -> dict:
-        return {"id": job_id, "kind": kind, "status": "queued", "attempt": 1, "runs": 0, "ready_at": now, "created": now,
-                "updated": now, "request": request}
+        return {
+            "id": job_id,
+            "kind": kind,
+            "status": "queued",
+            "attempt": 1,
+            "runs": 0,
+            "ready_at": now,
+            "created": now,
+            "updated": now,
+            "request": request,
+        }
 
 
 class SqliteStore(Store):
@@ -148,17 +208,23 @@ class SqliteStore(Store):
 
     def get(self, job_id: str, now: float) -> dict | None:
         with self._cursor() as db:
-            return self._row(db.execute("SELECT * FROM jobs WHERE id = ? AND (expires_at IS NULL OR expires_at > ?)",
-                                        (job_id, now)).fetchone())
+            return self._row(
+                db.execute(
+                    "SELECT * FROM jobs WHERE id = ? AND (expires_at IS NULL OR expires_at > ?)", (job_id, now)
+                ).fetchone()
+            )
 
     def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
         """The records of ``job_ids`` in their order (None where absent or expired), 500 ids a query."""
         found = {}
         with self._cursor() as db:
             for start in range(0, len(job_ids), 500):  # SQLite's limit on parameters
-                chunk = job_ids[start:start + 500]
-                rows = db.execute(f"SELECT * FROM jobs WHERE id IN ({', '.join('?' * len(chunk))}) AND "
-                                  "(expires_at IS NULL OR expires_at > ?)", (*chunk, now)).fetchall()
+                chunk = job_ids[start : start + 500]
+                rows = db.execute(
+                    f"SELECT * FROM jobs WHERE id IN ({', '.join('?' * len(chunk))}) AND "
+                    "(expires_at IS NULL OR expires_at > ?)",
+                    (*chunk, now),
+                ).fetchall()
                 found.update((row["id"], self._row(row)) for row in rows)
         return [found.get(i) for i in job_ids]
 
@@ -166,8 +232,13 @@ class SqliteStore(Store):
         fields = _encode(self.new_job(job_id, kind, request, now))
         with self._cursor() as db:
             db.execute("DELETE FROM jobs WHERE id = ? AND expires_at <= ?", (job_id, now))
-            created = db.execute(f"INSERT OR IGNORE INTO jobs ({', '.join(fields)}) VALUES ({', '.join('?' * len(fields))})",
-                                 tuple(fields.values())).rowcount == 1
+            created = (
+                db.execute(
+                    f"INSERT OR IGNORE INTO jobs ({', '.join(fields)}) VALUES ({', '.join('?' * len(fields))})",
+                    tuple(fields.values()),
+                ).rowcount
+                == 1
+            )
         return self.get(job_id, now), created
 
     def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
@@ -176,7 +247,9 @@ class SqliteStore(Store):
             row = db.execute(
                 "UPDATE jobs SET status = 'running', lease = ?, lease_until = ?, worker = ?, runs = runs + 1, updated = ?, "
                 "stage = 'starting', progress = NULL WHERE id = (SELECT id FROM jobs WHERE status = 'queued' AND ready_at <= ? "
-                "ORDER BY ready_at LIMIT 1) AND status = 'queued' RETURNING *", (lease, now + lease_s, worker, now, now)).fetchone()
+                "ORDER BY ready_at LIMIT 1) AND status = 'queued' RETURNING *",
+                (lease, now + lease_s, worker, now, now),
+            ).fetchone()
         return self._row(row)
 
     def update(self, job_id: str, lease: str, changes: dict, expired_before: float | None = None) -> bool:
@@ -185,9 +258,14 @@ class SqliteStore(Store):
         fields = _encode(changes)
         expiry = "" if expired_before is None else " AND lease_until < ?"
         with self._cursor() as db:
-            return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'running' "
-                              f"AND lease = ?{expiry}", (*fields.values(), job_id, lease,
-                                                         *(() if expired_before is None else (expired_before,)))).rowcount == 1
+            return (
+                db.execute(
+                    f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'running' "
+                    f"AND lease = ?{expiry}",
+                    (*fields.values(), job_id, lease, *(() if expired_before is None else (expired_before,))),
+                ).rowcount
+                == 1
+            )
 
     def expired(self, now: float) -> list[dict]:
         with self._cursor() as db:
@@ -197,13 +275,21 @@ class SqliteStore(Store):
     def retry(self, job_id: str, now: float) -> bool:
         fields = _encode(retried(now))
         with self._cursor() as db:
-            return db.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'failed' "
-                              "AND expires_at > ?", (*fields.values(), job_id, now)).rowcount == 1
+            return (
+                db.execute(
+                    f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ? AND status = 'failed' "
+                    "AND expires_at > ?",
+                    (*fields.values(), job_id, now),
+                ).rowcount
+                == 1
+            )
 
     def recent(self, now: float, limit: int) -> list[dict]:
         with self._cursor() as db:
-            rows = db.execute("SELECT * FROM jobs WHERE expires_at IS NULL OR expires_at > ? ORDER BY created DESC LIMIT ?",
-                              (now, limit)).fetchall()
+            rows = db.execute(
+                "SELECT * FROM jobs WHERE expires_at IS NULL OR expires_at > ? ORDER BY created DESC LIMIT ?",
+                (now, limit),
+            ).fetchall()
         return [self._row(r) for r in rows]
 
     def queued(self) -> int:
@@ -216,8 +302,11 @@ class SqliteStore(Store):
 
     def mark_seen(self, now: float) -> None:
         with self._cursor() as db:
-            db.execute("INSERT INTO meta (key, value) VALUES ('workers_seen', ?) ON CONFLICT (key) DO UPDATE SET "
-                       "value = max(value, excluded.value)", (now,))
+            db.execute(
+                "INSERT INTO meta (key, value) VALUES ('workers_seen', ?) ON CONFLICT (key) DO UPDATE SET "
+                "value = max(value, excluded.value)",
+                (now,),
+            )
 
     def seen(self) -> float | None:
         with self._cursor() as db:
@@ -247,14 +336,19 @@ local function set(key, first)
 end
 """
 # KEYS: job hash, queued set, running set; ARGV: id, then field/value pairs
-_CREATE = _REINDEX + """
+_CREATE = (
+    _REINDEX
+    + """
 if redis.call('EXISTS', KEYS[1]) == 1 then return 0 end
 set(KEYS[1], 2)
 reindex(KEYS[1], ARGV[1])
 return 1
 """
+)
 # ARGV: id, lease, expired before (a time or 'inf'), then field/value pairs
-_UPDATE = _REINDEX + """
+_UPDATE = (
+    _REINDEX
+    + """
 local status, lease, lease_until = unpack(redis.call('HMGET', KEYS[1], 'status', 'lease', 'lease_until'))
 if status ~= 'running' or lease ~= ARGV[2] then return 0 end
 if ARGV[3] ~= 'inf' and tonumber(lease_until) >= tonumber(ARGV[3]) then return 0 end
@@ -262,8 +356,11 @@ set(KEYS[1], 4)
 reindex(KEYS[1], ARGV[1])
 return 1
 """
+)
 # KEYS: prefix, queued set, running set; ARGV: now, lease, lease_until, worker
-_CLAIM = _REINDEX + """
+_CLAIM = (
+    _REINDEX
+    + """
 while true do
     local ids = redis.call('ZRANGEBYSCORE', KEYS[2], '-inf', ARGV[1], 'LIMIT', 0, 1)
     if #ids == 0 then return false end
@@ -280,13 +377,17 @@ while true do
     redis.call('ZREM', KEYS[2], id)
 end
 """
+)
 # KEYS: job hash, queued set, running set; ARGV: id, now, then field/value pairs
-_RETRY = _REINDEX + """
+_RETRY = (
+    _REINDEX
+    + """
 if redis.call('HGET', KEYS[1], 'status') ~= 'failed' then return 0 end
 set(KEYS[1], 3)
 reindex(KEYS[1], ARGV[1])
 return 1
 """
+)
 
 # KEYS: the seen key; ARGV: now. The latest time any worker said it lives.
 _SEEN = """
@@ -309,7 +410,8 @@ class RedisStore(Store):
         self._errors = (redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError, redis.ReadOnlyError, OSError)
         self.redis = redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
         self._create, self._update, self._claim, self._retry, self._seen = (
-            self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY, _SEEN))
+            self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY, _SEEN)
+        )
 
     @contextlib.contextmanager
     def _guard(self):
@@ -327,8 +429,11 @@ class RedisStore(Store):
 
     @staticmethod
     def _pairs(changes: dict) -> list:
-        return [x for k, v in _encode(changes).items()
-                for x in (k, "" if v is None else repr(v) if isinstance(v, float) else v)]  # '' deletes the field
+        return [
+            x
+            for k, v in _encode(changes).items()
+            for x in (k, "" if v is None else repr(v) if isinstance(v, float) else v)
+        ]  # '' deletes the field
 
     def get(self, job_id: str, now: float) -> dict | None:
         with self._guard():
@@ -346,15 +451,19 @@ class RedisStore(Store):
 
     def create(self, job_id: str, kind: str, request: dict, now: float) -> tuple[dict, bool]:
         with self._guard():
-            created = self._create(keys=self._keys(job_id), args=[job_id, *self._pairs(self.new_job(job_id, kind, request, now))])
+            created = self._create(
+                keys=self._keys(job_id), args=[job_id, *self._pairs(self.new_job(job_id, kind, request, now))]
+            )
             if created:
                 self.redis.zadd(self.CREATED, {job_id: now})
         return self.get(job_id, now), bool(created)
 
     def claim(self, worker: str, now: float, lease_s: float) -> dict | None:
         with self._guard():  # the record comes back with the claim: no second round trip to lose
-            flat = self._claim(keys=[self.PREFIX, self.QUEUED, self.RUNNING],
-                               args=[repr(now), uuid.uuid4().hex, repr(now + lease_s), worker])
+            flat = self._claim(
+                keys=[self.PREFIX, self.QUEUED, self.RUNNING],
+                args=[repr(now), uuid.uuid4().hex, repr(now + lease_s), worker],
+            )
         return None if not flat else _decode({k.decode(): v for k, v in zip(flat[::2], flat[1::2])})
 
     def update(self, job_id: str, lease: str, changes: dict, expired_before: float | None = None) -> bool:
@@ -374,7 +483,9 @@ class RedisStore(Store):
     def recent(self, now: float, limit: int) -> list[dict]:
         with self._guard():
             ids = [i.decode() for i in self.redis.zrevrange(self.CREATED, 0, limit - 1)]
-        return [state for state in self.get_many(ids, now) if state]  # an expired record's id stays until the next purge
+        return [
+            state for state in self.get_many(ids, now) if state
+        ]  # an expired record's id stays until the next purge
 
     def queued(self) -> int:
         with self._guard():

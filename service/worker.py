@@ -39,8 +39,13 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
     from owrt.compile import compile_scene
     from owrt.writer import replace_atomically
 
-    result = compile_scene(scene_spec(settings, request), cache_dir=settings.scene_dir, progress=progress,
-                           network=settings.network, source_root=settings.source_dir)
+    result = compile_scene(
+        scene_spec(settings, request),
+        cache_dir=settings.scene_dir,
+        progress=progress,
+        network=settings.network,
+        source_root=settings.source_dir,
+    )
     progress("zip", "packing the scene directory")
     target = settings.artifact_dir / "scenes" / f"{result.path.name}.zip"  # per scene, not per request
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -53,8 +58,12 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
 
         replace_atomically(target, pack)
     materials = [o["material"] for o in json.loads((result.path / "scene_info.json").read_text())["objects"].values()]
-    return {"path": str(result.path), "zip": str(target), "directory": result.path.name,
-            "frequency_ranges_ghz": rt.frequency_ranges_ghz(materials)}  # radio-map requests are checked against it
+    return {
+        "path": str(result.path),
+        "zip": str(target),
+        "directory": result.path.name,
+        "frequency_ranges_ghz": rt.frequency_ranges_ghz(materials),
+    }  # radio-map requests are checked against it
 
 
 def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
@@ -69,14 +78,27 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
         rt.add_transmitter(scene, f"tx{i}", **tx)
     progress("solve", f"{len(request['transmitters'])} transmitter(s), {request['samples_per_tx']:,} rays each")
     radio_map = rt.compute_radio_map(
-        scene, frequency_hz=request["frequency_hz"], cell_size=request["cell_size"], height=request["rx_height"],
-        samples_per_tx=request["samples_per_tx"], max_depth=request["max_depth"], seed=request["seed"],
-        diffraction=request.get("diffraction", True), lattices=request.get("lattices", rt.LATTICES), progress=progress,
+        scene,
+        frequency_hz=request["frequency_hz"],
+        cell_size=request["cell_size"],
+        height=request["rx_height"],
+        samples_per_tx=request["samples_per_tx"],
+        max_depth=request["max_depth"],
+        seed=request["seed"],
+        diffraction=request.get("diffraction", True),
+        lattices=request.get("lattices", rt.LATTICES),
+        progress=progress,
     )
     progress("export", "GeoTIFF, PNG and statistics")
     with staging_directory(final.parent) as staging:
-        radiomap.export(scene, radio_map, staging / "map.tif", png=staging / "map.png", stats=staging / "stats.json",
-                        metric=request["metric"])
+        radiomap.export(
+            scene,
+            radio_map,
+            staging / "map.tif",
+            png=staging / "map.png",
+            stats=staging / "stats.json",
+            metric=request["metric"],
+        )
         publish(staging, final)
     return {"path": str(final)}
 
@@ -90,9 +112,16 @@ def _site(settings: Settings, job_id: str, request: dict, progress) -> dict:
     if final.is_dir():  # an earlier attempt published it, then lost its worker
         return {"path": str(final)}
     progress("scene", "the site's scene: compiled, or found in the scene cache")
-    scene = compile_scene(scene_spec(settings, request["scene"]), cache_dir=settings.scene_dir, progress=progress,
-                          network=settings.network, source_root=settings.source_dir)
-    plan.solve_site(plan.make_site("site", request["site"]), plan.Radio(**request["radio"]), scene.path, final, progress)
+    scene = compile_scene(
+        scene_spec(settings, request["scene"]),
+        cache_dir=settings.scene_dir,
+        progress=progress,
+        network=settings.network,
+        source_root=settings.source_dir,
+    )
+    plan.solve_site(
+        plan.make_site("site", request["site"]), plan.Radio(**request["radio"]), scene.path, final, progress
+    )
     return {"path": str(final), "scene_path": str(scene.path)}
 
 
@@ -104,7 +133,9 @@ def _plan(settings: Settings, job_id: str, request: dict, progress) -> dict:
     final = settings.artifact_dir / "plans" / job_id
     if final.is_dir():
         return {"path": str(final)}
-    network_plan = plan.make_plan(**request["plan"], max_area_radius_m=math.inf, max_site_radius_m=math.inf)  # checked at submit
+    network_plan = plan.make_plan(
+        **request["plan"], max_area_radius_m=math.inf, max_site_radius_m=math.inf
+    )  # checked at submit
     with staging_directory(final.parent) as staging:
         plan.combine(network_plan, request["site_dirs"], staging, progress)
         publish(staging, final)
@@ -141,7 +172,13 @@ def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
         except Exception as exc:  # a failed job is data, not a crash of the engine
             log.exception("job %s failed", job_id)
             code = type(exc).__name__ if isinstance(exc, OwrtError) else "internal_error"
-            conn.send(("failed", {"code": code, "detail": str(exc)}, isinstance(exc, SourceUnavailableError) and exc.retryable))
+            conn.send(
+                (
+                    "failed",
+                    {"code": code, "detail": str(exc)},
+                    isinstance(exc, SourceUnavailableError) and exc.retryable,
+                )
+            )
 
 
 def _die_with(parent_pid: int) -> None:
@@ -178,8 +215,9 @@ class Supervisor:
     def start_engine(self) -> None:
         context = multiprocessing.get_context("spawn")
         self.conn, child = context.Pipe()
-        self.engine = context.Process(target=_engine, args=(self.settings, self.device, child, os.getpid()),
-                                      daemon=True)
+        self.engine = context.Process(
+            target=_engine, args=(self.settings, self.device, child, os.getpid()), daemon=True
+        )
         self.engine.start()
         child.close()
         kind, variant = self.conn.recv()  # EOFError when the engine died starting up
@@ -205,7 +243,7 @@ class Supervisor:
                     failures += 1
                     log.exception("worker %s: the engine did not start (%d times in a row)", self.name, failures)
                     self.stop_engine()
-                    time.sleep(min(30.0, self.settings.heartbeat_s * 2 ** failures))
+                    time.sleep(min(30.0, self.settings.heartbeat_s * 2**failures))
                     continue
             try:
                 self.chores()
@@ -264,19 +302,29 @@ class Supervisor:
             self.write(job, requeued(job["attempt"], now + self.settings.plan_poll_s, now, why))
 
         try:
-            states = [self.site_state(site, state, now)
-                      for site, state in zip(sites, self.store.get_many([s["id"] for s in sites], now))]
+            states = [
+                self.site_state(site, state, now)
+                for site, state in zip(sites, self.store.get_many([s["id"] for s in sites], now))
+            ]
         except StoreUnavailable as exc:
             return wait(f"waiting for the job store: {exc}")
         done = sum(1 for s in states if s["status"] == "succeeded")
         failed = [(site, s) for site, s in zip(sites, states) if s["status"] == "failed"]
         if done + len(failed) < len(sites):
-            return wait(f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else ""))
+            return wait(
+                f"waiting for sites: {done} of {len(sites)} done" + (f", {len(failed)} failed" if failed else "")
+            )
         if failed:
-            named = "; ".join(f"{site['name']} ({s['error']['code']} in {s['error'].get('stage')}: {s['error']['detail']})"
-                              for site, s in failed[:10])
-            error = {"code": "sites_failed", "stage": "sites", "detail": f"{len(failed)} of {len(sites)} sites failed: "
-                     f"{named}; POST /plans/{job['id']}/retry runs them again and keeps the others"}
+            named = "; ".join(
+                f"{site['name']} ({s['error']['code']} in {s['error'].get('stage')}: {s['error']['detail']})"
+                for site, s in failed[:10]
+            )
+            error = {
+                "code": "sites_failed",
+                "stage": "sites",
+                "detail": f"{len(failed)} of {len(sites)} sites failed: "
+                f"{named}; POST /plans/{job['id']}/retry runs them again and keeps the others",
+            }
             self.write(job, finished("failed", now, self.ttl_s(job), error=error))
             return None
         return {**job["request"], "site_dirs": {site["name"]: s["result"]["path"] for site, s in zip(sites, states)}}
@@ -293,8 +341,11 @@ class Supervisor:
                 self.check_parent()
                 if time.monotonic() > deadline:  # a hung engine would renew the lease for ever
                     self.stop_engine()
-                    error = {"code": "deadline_exceeded", "stage": stage,
-                             "detail": f"still running after {self.settings.max_job_s:g} s (max_job_s)"}
+                    error = {
+                        "code": "deadline_exceeded",
+                        "stage": stage,
+                        "detail": f"still running after {self.settings.max_job_s:g} s (max_job_s)",
+                    }
                     self.write(job, finished("failed", time.time(), self.ttl_s(job), error=error))
                     return
                 if self.conn.poll(self.settings.heartbeat_s):
@@ -321,7 +372,9 @@ class Supervisor:
             self.stop_engine()
             with contextlib.suppress(StoreUnavailable):
                 now = time.time()
-                self.store.update(job["id"], job["lease"], requeued(job["attempt"], now, now, "requeued: its worker stopped"))
+                self.store.update(
+                    job["id"], job["lease"], requeued(job["attempt"], now, now, "requeued: its worker stopped")
+                )
             raise
         except Exception:  # a fault of the supervisor itself: the job counts an attempt
             log.exception("worker %s: job %s", self.name, job["id"])
@@ -342,13 +395,16 @@ class Supervisor:
         error, retryable = {**message[1], "stage": stage}, message[2]
         if retryable and job["attempt"] < self.settings.max_attempts:
             delay_s = self.settings.retry_after_s * 2 ** (job["attempt"] - 1)
-            self.write(job, requeued(job["attempt"] + 1, now + delay_s, now, f"retrying in {delay_s} s: {error['detail']}"))
+            self.write(
+                job, requeued(job["attempt"] + 1, now + delay_s, now, f"retrying in {delay_s} s: {error['detail']}")
+            )
         else:
             self.write(job, finished("failed", now, ttl_s, error=error))
 
     def lost(self, job: dict, stage: str, why: str) -> None:
-        changes = abandoned({**job, "stage": stage}, f"{why} in {stage}", time.time(), self.settings.max_attempts,
-                            self.ttl_s(job))
+        changes = abandoned(
+            {**job, "stage": stage}, f"{why} in {stage}", time.time(), self.settings.max_attempts, self.ttl_s(job)
+        )
         with contextlib.suppress(LeaseLost):
             self.write(job, changes)
 

@@ -18,10 +18,29 @@ EMBED_M = 0.5  # walls reach this far below the lowest ground under the footprin
 ROOF_MIN_EXPOSED_M = 3.0
 DEFAULT_HEIGHT_M = 9.0
 CLASS_HEIGHT_M = {  # used when neither height nor levels are given
-    "house": 6.0, "detached": 6.0, "semidetached_house": 6.0, "bungalow": 4.0, "terrace": 8.0,
-    "garage": 3.0, "garages": 3.0, "shed": 3.0, "hut": 3.0, "carport": 3.0, "roof": 4.0, "kiosk": 3.0,
-    "apartments": 15.0, "residential": 12.0, "commercial": 12.0, "office": 15.0, "retail": 8.0,
-    "industrial": 8.0, "warehouse": 8.0, "church": 15.0, "cathedral": 25.0, "school": 10.0, "hospital": 15.0,
+    "house": 6.0,
+    "detached": 6.0,
+    "semidetached_house": 6.0,
+    "bungalow": 4.0,
+    "terrace": 8.0,
+    "garage": 3.0,
+    "garages": 3.0,
+    "shed": 3.0,
+    "hut": 3.0,
+    "carport": 3.0,
+    "roof": 4.0,
+    "kiosk": 3.0,
+    "apartments": 15.0,
+    "residential": 12.0,
+    "commercial": 12.0,
+    "office": 15.0,
+    "retail": 8.0,
+    "industrial": 8.0,
+    "warehouse": 8.0,
+    "church": 15.0,
+    "cathedral": 25.0,
+    "school": 10.0,
+    "hospital": 15.0,
 }
 
 
@@ -102,11 +121,19 @@ def extrude_all(polygons, base_z, top_z, bottom) -> tuple[Mesh, np.ndarray, np.n
     i = np.arange(len(xy))
     j = np.where(last, np.flatnonzero(first)[np.cumsum(first) - 1], i + 1)  # the next vertex along the ring
     under = bottom[cap_polygon]
-    faces = np.concatenate([high[cap], low[cap[under, ::-1]],
-                            np.column_stack([low[i], low[j], high[j]]), np.column_stack([low[i], high[j], high[i]])])
+    faces = np.concatenate(
+        [
+            high[cap],
+            low[cap[under, ::-1]],
+            np.column_stack([low[i], low[j], high[j]]),
+            np.column_stack([low[i], high[j], high[i]]),
+        ]
+    )
     polygon = np.concatenate([cap_polygon, cap_polygon[under], owner, owner])
     kind = np.repeat([0, 1, 2, 2], [len(cap), under.sum(), len(xy), len(xy)])
-    wall = np.concatenate([np.zeros(len(cap) + under.sum(), int), 2 * ring, 2 * ring + 1])  # each ring's walls in two runs
+    wall = np.concatenate(
+        [np.zeros(len(cap) + under.sum(), int), 2 * ring, 2 * ring + 1]
+    )  # each ring's walls in two runs
     order = np.lexsort((wall, kind, polygon))
     vertex_polygon = np.repeat(np.arange(len(polygons)), 2 * count)
     return Mesh(vertices, faces[order]), kind[order] == 0, polygon[order], vertex_polygon
@@ -124,6 +151,6 @@ def _vertex_of(xy: np.ndarray, owner: np.ndarray, points: np.ndarray, point_owne
     same[order] = order[new][np.cumsum(new) - 1]  # the first of its equals
     if (same[: len(xy)] != np.arange(len(xy))).any():
         raise GeometryError("footprint repeats a vertex")
-    if (same[len(xy):] >= len(xy)).any():
+    if (same[len(xy) :] >= len(xy)).any():
         raise GeometryError("triangulation introduced a vertex")
-    return same[len(xy):]
+    return same[len(xy) :]

@@ -26,13 +26,13 @@ class Grid:
     heights_m: np.ndarray
 
     @classmethod
-    def spanning(cls, radius_m: float, resolution_m: float) -> "Grid":
+    def spanning(cls, radius_m: float, resolution_m: float) -> Grid:
         """A flat grid that spans [-radius_m, radius_m]^2 exactly, spacing at most ``resolution_m``."""
         cells = max(1, math.ceil(round(2 * radius_m / resolution_m, 9)))
         return cls(-radius_m, 2 * radius_m / cells, cells, np.zeros((cells + 1, cells + 1)))
 
     @classmethod
-    def covering(cls, radius_m: float, cell_size_m: float) -> "Grid":
+    def covering(cls, radius_m: float, cell_size_m: float) -> Grid:
         """A flat grid of exactly ``cell_size_m`` from the south-west corner, ceil(2r / cell) cells a side."""
         cells = max(1, math.ceil(round(2 * radius_m / cell_size_m, 9)))
         return cls(-radius_m, cell_size_m, cells, np.zeros((cells + 1, cells + 1)))
@@ -87,10 +87,10 @@ class Grid:
             inside[:] = np.repeat(np.repeat(whole, b, axis=0), b, axis=1)[:, :, None]
             offsets = (np.arange(b) + np.array([[2 / 3], [1 / 3]])) * self.spacing_m  # [lower, upper] centroid offsets
             for r, c in zip(*np.nonzero(shapely.intersects(geometry, boxes) & ~whole)):
-                east = edges[c] + offsets[:, None, :]   # (2, 1, b): along columns
+                east = edges[c] + offsets[:, None, :]  # (2, 1, b): along columns
                 north = edges[r] + offsets[::-1, :, None]  # (2, b, 1): lower triangles sit at 1/3, upper at 2/3
                 hit = shapely.contains_xy(geometry, *np.broadcast_arrays(east, north))
-                inside[r * b:(r + 1) * b, c * b:(c + 1) * b] = np.moveaxis(hit, 0, -1)
+                inside[r * b : (r + 1) * b, c * b : (c + 1) * b] = np.moveaxis(hit, 0, -1)
         return inside[:n, :n].ravel()
 
     def face_vertices(self, faces: np.ndarray) -> np.ndarray:

@@ -55,12 +55,19 @@ class GroundMesh:
 def full_grid(grid: Grid, polygons: dict[str, BaseGeometry]) -> GroundMesh:
     """Two triangles per grid cell, each of the class at its centroid; the ground under buildings is kept."""
     faces = grid.faces()
-    return GroundMesh(grid.mesh().vertices, faces, classify(*grid.face_centroids(), polygons), np.zeros(len(faces), bool))
+    return GroundMesh(
+        grid.mesh().vertices, faces, classify(*grid.face_centroids(), polygons), np.zeros(len(faces), bool)
+    )
 
 
 def error_bounded(
-    grid: Grid, tolerance_m: float, polygons: dict[str, BaseGeometry], sea: BaseGeometry,
-    footprints: BaseGeometry, sea_z, region: BaseGeometry,
+    grid: Grid,
+    tolerance_m: float,
+    polygons: dict[str, BaseGeometry],
+    sea: BaseGeometry,
+    footprints: BaseGeometry,
+    sea_z,
+    region: BaseGeometry,
 ) -> GroundMesh:
     """The TIN of ``grid`` at ``tolerance_m``, cut along class borders, the sea and ``footprints``.
 
@@ -81,8 +88,9 @@ def error_bounded(
     axis, side = _on_grid(grid.axis_m()), grid.cells + 1
     xy, z = np.column_stack([axis[used % side], axis[used // side]]), grid.heights_m.ravel()[used]
     points, edges = _constraints(xy, relief, borders)
-    triangulation = pythoncdt.Triangulation(pythoncdt.VertexInsertionOrder.AUTO,
-                                            pythoncdt.IntersectingConstraintEdges.TRY_RESOLVE, ON_EDGE_M)
+    triangulation = pythoncdt.Triangulation(
+        pythoncdt.VertexInsertionOrder.AUTO, pythoncdt.IntersectingConstraintEdges.TRY_RESOLVE, ON_EDGE_M
+    )
     try:
         triangulation.insert_vertices(points)
         triangulation.insert_edges(edges)
@@ -94,9 +102,9 @@ def error_bounded(
     faces = faces[(faces >= SUPER_TRIANGLE).all(axis=1)] - SUPER_TRIANGLE  # cheaper than CDT's erase_super_triangle
 
     vz = np.empty(len(vertices_xy))
-    vz[:len(xy)] = z  # the TIN's own vertices come first, in their order
-    added = vertices_xy[len(xy):]  # border vertices and crossings: on the plane of the TIN triangle they lie in
-    vz[len(xy):] = tin.plane_z(xy, z, relief[_containing(xy, relief, added)], added)
+    vz[: len(xy)] = z  # the TIN's own vertices come first, in their order
+    added = vertices_xy[len(xy) :]  # border vertices and crossings: on the plane of the TIN triangle they lie in
+    vz[len(xy) :] = tin.plane_z(xy, z, relief[_containing(xy, relief, added)], added)
     code, at_sea, under = _classes(*vertices_xy[faces].mean(axis=1).T, regions, sea, footprints)
     sea_vertex = np.zeros(len(vertices_xy), bool)
     sea_vertex[faces[at_sea].ravel()] = True
@@ -105,8 +113,9 @@ def error_bounded(
     return GroundMesh(*_as_float32_holds_it(vertices, faces, code, under, grid.axis_m()[[0, -1]]))
 
 
-def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry,
-             region: BaseGeometry) -> tuple[BaseGeometry, BaseGeometry, dict[str, BaseGeometry]]:
+def _regions(
+    grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, footprints: BaseGeometry, region: BaseGeometry
+) -> tuple[BaseGeometry, BaseGeometry, dict[str, BaseGeometry]]:
     """The sea, the footprints and each class where it wins (outside footprints), simplified, clipped, on the 1 mm grid.
 
     The sea is the part of the water region within the simplification distance of the sea: along
@@ -123,7 +132,9 @@ def _regions(grid: Grid, polygons: dict[str, BaseGeometry], sea: BaseGeometry, f
             regions[kind] = _areas(shapely.difference(shapely.difference(own, higher), footprints, grid_size=GRID_M))
             higher = shapely.union(higher, own)
     if not sea.is_empty:  # the water holds the sea (surfaces.class_polygons)
-        sea = _areas(shapely.intersection(regions.get("water", Polygon()), sea.buffer(tolerance_m + GRID_M), grid_size=GRID_M))
+        sea = _areas(
+            shapely.intersection(regions.get("water", Polygon()), sea.buffer(tolerance_m + GRID_M), grid_size=GRID_M)
+        )
     return sea, footprints, regions
 
 
@@ -153,8 +164,12 @@ def _constraints(xy: np.ndarray, faces: np.ndarray, borders: BaseGeometry) -> tu
     rank[order] = np.arange(len(order))
     index = rank[index.ravel()]
     joined = np.flatnonzero(part[1:] == part[:-1]) + len(xy)  # each border segment's first point
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]],
-                                    np.column_stack([index[joined], index[joined + 1]])]), axis=1)
+    edges = np.sort(
+        np.concatenate(
+            [faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]], np.column_stack([index[joined], index[joined + 1]])]
+        ),
+        axis=1,
+    )
     keys = np.unique(edges[edges[:, 0] != edges[:, 1]] @ np.array([1 << 32, 1]))
     edges = np.column_stack([keys >> 32, keys & 0xFFFFFFFF]).astype(np.uintc)
     return np.ascontiguousarray(points[first[order]]), edges
@@ -164,11 +179,15 @@ def _containing(xy: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.nda
     """For each point the face (of ``xy``, counter-clockwise) it lies in, or the one it lies least outside of."""
     corners = xy[faces]
     lower, upper = corners.min(axis=1), corners.max(axis=1)
-    boxes = shapely.box(lower[:, 0] - BOX_SLACK_M, lower[:, 1] - BOX_SLACK_M, upper[:, 0] + BOX_SLACK_M, upper[:, 1] + BOX_SLACK_M)
+    boxes = shapely.box(
+        lower[:, 0] - BOX_SLACK_M, lower[:, 1] - BOX_SLACK_M, upper[:, 0] + BOX_SLACK_M, upper[:, 1] + BOX_SLACK_M
+    )
     point, face = shapely.STRtree(boxes).query(shapely.points(points))
     a, b, c = (corners[face, i] for i in range(3))
     at = points[point]
-    inside = np.minimum(np.minimum(tin.cross_2d(b - a, at - a), tin.cross_2d(c - b, at - b)), tin.cross_2d(a - c, at - c))
+    inside = np.minimum(
+        np.minimum(tin.cross_2d(b - a, at - a), tin.cross_2d(c - b, at - b)), tin.cross_2d(a - c, at - c)
+    )
     order = np.lexsort((-inside, point))  # per point, the most inside first
     first = np.diff(point[order], prepend=-1) != 0
     found = np.full(len(points), -1)
@@ -182,7 +201,9 @@ def _as_float32_holds_it(vertices: np.ndarray, faces: np.ndarray, code: np.ndarr
     """The mesh as the PLYs' float32 holds it: vertices it cannot tell apart (crossings micrometres apart) made one,
     the faces that leaves without area dropped, the slivers it turns over collapsed, unused vertices left out."""
     xy32 = vertices[:, :2].astype(np.float32) + np.float32(0)  # -0 is 0
-    _, one, index = np.unique(np.ascontiguousarray(xy32).view(np.uint64).ravel(), return_index=True, return_inverse=True)
+    _, one, index = np.unique(
+        np.ascontiguousarray(xy32).view(np.uint64).ravel(), return_index=True, return_inverse=True
+    )
     faces = index.ravel()[faces]
     kept = ~_repeats_a_vertex(faces)
     faces, code, under = faces[kept], code[kept], under[kept]
@@ -204,12 +225,15 @@ def _collapse_turned(xy: np.ndarray, faces: np.ndarray, sides_m) -> np.ndarray:
     kept = np.ones(len(faces), bool)
     on_border = (np.abs(xy[:, :, None] - np.asarray(sides_m)) < BORDER_SLACK_M).any(axis=(1, 2))  # the square's sides
     for face in np.flatnonzero(_twice_area(xy, faces) <= 0):
-        if not kept[face] or _twice_area(xy, faces[face:face + 1])[0] > 0:
+        if not kept[face] or _twice_area(xy, faces[face : face + 1])[0] > 0:
             continue  # gone or mended with an earlier one
         f = faces[face].copy()
         for k in np.argsort([np.hypot(*(xy[f[(k + 1) % 3]] - xy[f[k]])) for k in range(3)]):
-            if any(_merged(xy, faces, kept, stay, go) for stay, go in ((f[k], f[(k + 1) % 3]), (f[(k + 1) % 3], f[k]))
-                   if not on_border[go]):
+            if any(
+                _merged(xy, faces, kept, stay, go)
+                for stay, go in ((f[k], f[(k + 1) % 3]), (f[(k + 1) % 3], f[k]))
+                if not on_border[go]
+            ):
                 break
     return kept
 
@@ -238,6 +262,7 @@ def _twice_area(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def _classes(east, north, regions, sea, footprints):
     """Class code, at-sea and under-a-building flags at each point."""
     code = classify(east, north, regions)
-    at_sea, under = (shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(east), bool)
-                     for g in (sea, footprints))
+    at_sea, under = (
+        shapely.contains_xy(g, east, north) if not g.is_empty else np.zeros(len(east), bool) for g in (sea, footprints)
+    )
     return code, at_sea, under

@@ -15,11 +15,11 @@ class Mesh:
     faces: np.ndarray
 
     @classmethod
-    def empty(cls) -> "Mesh":
+    def empty(cls) -> Mesh:
         return cls(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
 
     @classmethod
-    def concat(cls, meshes: list["Mesh"]) -> "Mesh":
+    def concat(cls, meshes: list[Mesh]) -> Mesh:
         """One mesh holding all of ``meshes`` (vertices are not shared between them)."""
         meshes = [m for m in meshes if len(m.faces)]
         if not meshes:

@@ -31,8 +31,13 @@ class PlacedBuildings:
 
 
 def place_buildings(
-    records: list[BuildingRecord], frame: SceneFrame, grid: Grid | None, radius_m: float,
-    storey_height_m: float, terrain_tolerance_m: float | None, material_profile: str,
+    records: list[BuildingRecord],
+    frame: SceneFrame,
+    grid: Grid | None,
+    radius_m: float,
+    storey_height_m: float,
+    terrain_tolerance_m: float | None,
+    material_profile: str,
 ) -> PlacedBuildings:
     """Extrude the buildings inside the square onto ``grid`` (None: no terrain, ground at z = 0).
 
@@ -67,15 +72,28 @@ def place_buildings(
         raise_m = top_z - (ground_z + heights.height_m)
         counts["roof_raised_above_uphill_ground_count"] += int(raise_m > 0)
         prisms += [(p, base_z, top_z, cut_ground and heights.min_height_m == 0, len(placed)) for p in polygons]
-        placed.append((record, outline, heights, {
-            "ground_z_m": round(ground_z, 4), "uphill_ground_z_m": round(uphill_z, 4),
-            "base_z_m": round(base_z, 4), "top_z_m": round(top_z, 4), "roof_raise_m": round(raise_m, 4)}))
+        placed.append(
+            (
+                record,
+                outline,
+                heights,
+                {
+                    "ground_z_m": round(ground_z, 4),
+                    "uphill_ground_z_m": round(uphill_z, 4),
+                    "base_z_m": round(base_z, 4),
+                    "top_z_m": round(top_z, 4),
+                    "roof_raise_m": round(raise_m, 4),
+                },
+            )
+        )
     polygons, base_z, top_z, grounded, building = np.array(prisms, dtype=object).reshape(-1, 5).T
     grounded, building = grounded.astype(bool), building.astype(int)
     mesh, roof, face_polygon, vertex_polygon = bld.extrude_all(polygons, base_z, top_z, ~grounded)
     face_building = building[face_polygon]
-    face_counts = {"wall": np.bincount(face_building[~roof], minlength=len(placed)),
-                   "roof": np.bincount(face_building[roof], minlength=len(placed))}
+    face_counts = {
+        "wall": np.bincount(face_building[~roof], minlength=len(placed)),
+        "roof": np.bincount(face_building[roof], minlength=len(placed)),
+    }
 
     defaults = {surface: material_for(material_profile, surface) for surface in ("wall", "roof")}
     materials = {f"buildings-{surface}": material for surface, material in defaults.items()}  # default objects first
@@ -84,8 +102,10 @@ def place_buildings(
     features = []
     for k, (record, _, heights, z_m) in enumerate(placed):
         placed_in = {}
-        for surface, value in (("wall", getattr(record, "facade_material", None)),
-                               ("roof", getattr(record, "roof_material", None))):
+        for surface, value in (
+            ("wall", getattr(record, "facade_material", None)),
+            ("roof", getattr(record, "roof_material", None)),
+        ):
             material, named = building_material(material_profile, surface, value)
             if value:
                 counts[f"{surface}_material_{named.removeprefix('itu_') if named else 'unknown'}_count"] += 1
@@ -98,24 +118,35 @@ def place_buildings(
             placed_in[f"{surface}_faces"] = [faces_in[name], faces_in[name] + faces]
             faces_in[name] += faces
         counts[f"exported_{'part' if record.is_part else 'building'}_count"] += 1
-        features.append({
-            "type": "Feature",
-            "geometry": None,  # set below, for all buildings at once
-            "properties": {
-                "id": record.id, "is_part": record.is_part, "height_m": heights.height_m,
-                "height_source": heights.height_source, "min_height_m": heights.min_height_m, **z_m, **placed_in,
-            },
-        })
-    lon_lat = shapely.transform(np.array([outline for _, outline, _, _ in placed], dtype=object),
-                                lambda xy: np.column_stack(frame.to_geographic(xy[:, 0], xy[:, 1])[:2]))
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": None,  # set below, for all buildings at once
+                "properties": {
+                    "id": record.id,
+                    "is_part": record.is_part,
+                    "height_m": heights.height_m,
+                    "height_source": heights.height_source,
+                    "min_height_m": heights.min_height_m,
+                    **z_m,
+                    **placed_in,
+                },
+            }
+        )
+    lon_lat = shapely.transform(
+        np.array([outline for _, outline, _, _ in placed], dtype=object),
+        lambda xy: np.column_stack(frame.to_geographic(xy[:, 0], xy[:, 1])[:2]),
+    )
     for feature, geometry in zip(features, shapely.set_precision(lon_lat, 1e-9)):
         feature["geometry"] = shapely.geometry.mapping(geometry)
 
     number = {name: i for i, name in enumerate(materials)}
     wall, top = (np.array([number[name] for name in object_of[surface]], int) for surface in ("wall", "roof"))
     face_object = np.where(roof, top[face_building], wall[face_building])
-    objects = {name: (material, _faces_of(mesh, face_object == i, face_polygon, vertex_polygon, len(polygons)))
-               for i, (name, material) in enumerate(materials.items())}
+    objects = {
+        name: (material, _faces_of(mesh, face_object == i, face_polygon, vertex_polygon, len(polygons)))
+        for i, (name, material) in enumerate(materials.items())
+    }
     return PlacedBuildings(objects, features, counts, _footprints(polygons[grounded], region))
 
 

@@ -76,7 +76,10 @@ def sea_warnings(facts: dict) -> list[str]:
         how = "the DEM decided the sea there" if facts["sea_dem_checked"] else "no sea assumed there (flat terrain)"
         notes.append(f"{facts['coastline_dangling_count']} coastline pieces end inside the square: {how}")
     for key, text in (
-        ("sea_area_rejected_by_dem_m2", f"m2 of sea behind the coastline lie above {HIGH_M:g} m on the DEM: taken as land"),
+        (
+            "sea_area_rejected_by_dem_m2",
+            f"m2 of sea behind the coastline lie above {HIGH_M:g} m on the DEM: taken as land",
+        ),
         ("sea_area_rejected_sea_polygons_m2", f"m2 of sea polygons lie above {HIGH_M:g} m on the DEM: taken as land"),
         ("sea_area_from_dem_m2", "m2 of sea taken from the DEM (low, next to the sea side of a coastline)"),
     ):
@@ -169,7 +172,9 @@ class _Lattice:
 
     def __init__(self, region: Polygon, pieces, seas, height_m: HeightSampler):
         west, south, east, north = region.bounds
-        self.shape = tuple(min(max(int(np.ceil(d / LATTICE_M)), 1), MAX_LATTICE_CELLS) for d in (north - south, east - west))
+        self.shape = tuple(
+            min(max(int(np.ceil(d / LATTICE_M)), 1), MAX_LATTICE_CELLS) for d in (north - south, east - west)
+        )
         self.x_edges = np.linspace(west, east, self.shape[1] + 1)
         self.y_edges = np.linspace(north, south, self.shape[0] + 1)
         self.step_m = min(self.y_edges[0] - self.y_edges[1], self.x_edges[1] - self.x_edges[0])

@@ -16,14 +16,45 @@ from owrt.sources import SurfaceRecord
 GROUND_CLASSES = ("ground", "vegetation", "pavement", "water")  # codes 0..3; later classes win
 LANE_WIDTH_M = 3.25
 ROAD_WIDTH_M = {  # carriageway width by OSM/Overture road class where the data has none
-    "motorway": 14.0, "trunk": 12.0, "primary": 10.0, "secondary": 9.0, "tertiary": 8.0,
-    "unclassified": 6.0, "residential": 6.0, "living_street": 5.0, "service": 4.0, "pedestrian": 5.0,
-    "footway": 2.0, "sidewalk": 2.0, "crosswalk": 3.0, "path": 1.5, "cycleway": 2.0, "steps": 2.0,
-    "track": 3.0, "bridleway": 2.0, "corridor": 2.0,
-    "motorway_link": 7.0, "trunk_link": 7.0, "primary_link": 6.0, "secondary_link": 6.0, "tertiary_link": 6.0,
+    "motorway": 14.0,
+    "trunk": 12.0,
+    "primary": 10.0,
+    "secondary": 9.0,
+    "tertiary": 8.0,
+    "unclassified": 6.0,
+    "residential": 6.0,
+    "living_street": 5.0,
+    "service": 4.0,
+    "pedestrian": 5.0,
+    "footway": 2.0,
+    "sidewalk": 2.0,
+    "crosswalk": 3.0,
+    "path": 1.5,
+    "cycleway": 2.0,
+    "steps": 2.0,
+    "track": 3.0,
+    "bridleway": 2.0,
+    "corridor": 2.0,
+    "motorway_link": 7.0,
+    "trunk_link": 7.0,
+    "primary_link": 6.0,
+    "secondary_link": 6.0,
+    "tertiary_link": 6.0,
 }
 DEFAULT_ROAD_WIDTH_M = 4.0
-UNPAVED = {"unpaved", "gravel", "fine_gravel", "dirt", "earth", "ground", "grass", "sand", "mud", "compacted", "woodchips"}
+UNPAVED = {
+    "unpaved",
+    "gravel",
+    "fine_gravel",
+    "dirt",
+    "earth",
+    "ground",
+    "grass",
+    "sand",
+    "mud",
+    "compacted",
+    "woodchips",
+}
 
 
 def road_width_m(record: SurfaceRecord) -> tuple[float, str]:
@@ -64,7 +95,9 @@ def class_polygons(
     # quad_segs=16 as BaseGeometry.buffer
     shapes["pavement"] += list(shapely.buffer(roads, half_widths, quad_segs=16, cap_style="flat")) if roads else []
     sea, sea_facts = sea_area(coastlines, seas, region, height_m)
-    polygons = {kind: _clipped_union(geoms + ([sea] if kind == "water" else []), region) for kind, geoms in shapes.items()}
+    polygons = {
+        kind: _clipped_union(geoms + ([sea] if kind == "water" else []), region) for kind, geoms in shapes.items()
+    }
     return polygons, {**sea_facts, **dict(sorted(counts.items()))}, sea
 
 

@@ -113,7 +113,8 @@ def _merge_provenance(results: list[SourceResult]) -> dict:
         return results[0].provenance
     first = results[0].provenance
     merged = {
-        "provider": first["provider"] if all(r.provenance["provider"] == first["provider"] for r in results)
+        "provider": first["provider"]
+        if all(r.provenance["provider"] == first["provider"] for r in results)
         else "+".join(r.provenance["provider"] for r in results),
         "release": first.get("release"),
         "licence": first.get("licence"),

@@ -69,7 +69,7 @@ def _neighbourhood_sum(values: np.ndarray) -> np.ndarray:
     """Sum over each cell's 3x3 neighbourhood (itself included), zero beyond the edges."""
     padded = np.pad(values, 1)
     rows, cols = values.shape
-    return sum(padded[r:r + rows, c:c + cols] for r in range(3) for c in range(3))
+    return sum(padded[r : r + rows, c : c + cols] for r in range(3) for c in range(3))
 
 
 def fill_voids(elevation_m: np.ndarray, void: np.ndarray) -> tuple[np.ndarray, int]:
@@ -148,7 +148,7 @@ def _read_hgt(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
             handle.seek(2 * side * a0)
             block = np.frombuffer(handle.read(2 * side * (a1 - a0)), ">i2").reshape(a1 - a0, side)[:, b0:b1]
         block = np.where(block < VOID_BELOW_M, np.nan, block)
-        target = z[a0 + dr - r0:a1 + dr - r0, b0 + dc - c0:b1 + dc - c0]
+        target = z[a0 + dr - r0 : a1 + dr - r0, b0 + dc - c0 : b1 + dc - c0]
         np.copyto(target, block, where=np.isnan(target))  # the first tile wins where tiles share an edge
     z, voids = fill_voids(z, np.isnan(z))
 
@@ -158,9 +158,14 @@ def _read_hgt(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     mid_lat = math.radians((bounds[1] + bounds[3]) / 2)
     resolution = math.radians(1.0 / per_deg) * EARTH_RADIUS_M * math.cos(mid_lat)
     provenance = {
-        "provider": "SRTM", "format": "hgt", "reader": f"owrt (numpy {np.__version__})",
-        "licence": "public domain", "attribution": "SRTM: NASA / USGS",
-        "crs": "EPSG:4326", "source_resolution_m": resolution, "files": file_provenance(paths),
+        "provider": "SRTM",
+        "format": "hgt",
+        "reader": f"owrt (numpy {np.__version__})",
+        "licence": "public domain",
+        "attribution": "SRTM: NASA / USGS",
+        "crs": "EPSG:4326",
+        "source_resolution_m": resolution,
+        "files": file_provenance(paths),
     }
     return Dem(z, to_pixel, voids, resolution, provenance)
 
@@ -201,8 +206,11 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         north = y0 - (math.floor((y0 - north) / dy) - margin_px) * dy
         south = y0 - (math.ceil((y0 - south) / dy) + margin_px) * dy
         array, transform = merge(
-            datasets, bounds=(west, south, east, north), res=(dx, dy),
-            nodata=nodata if nodata is not None else -32768, dtype="float64",
+            datasets,
+            bounds=(west, south, east, north),
+            res=(dx, dy),
+            nodata=nodata if nodata is not None else -32768,
+            dtype="float64",
         )
     except SourceDataError:
         raise
@@ -234,10 +242,12 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     else:
         resolution = min(dx, dy)
     provenance = {
-        "provider": "GeoTIFF", "format": "geotiff",
+        "provider": "GeoTIFF",
+        "format": "geotiff",
         "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"
-                  + ("" if project is None else f", pyproj {pyproj.__version__}"),
-        "licence": None, "attribution": None,
+        + ("" if project is None else f", pyproj {pyproj.__version__}"),
+        "licence": None,
+        "attribution": None,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,
         "files": file_provenance(paths),
@@ -293,7 +303,7 @@ def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenanc
     for (x, y), elevation in tiles.items():
         if elevation.shape != (tile_px, tile_px):
             raise SourceDataError("terrain_source", f"tile {zoom}/{x}/{y}: tiles of one zoom must be of one size")
-        mosaic[(y - ty0) * tile_px:(y - ty0 + 1) * tile_px, (x - tx0) * tile_px:(x - tx0 + 1) * tile_px] = elevation
+        mosaic[(y - ty0) * tile_px : (y - ty0 + 1) * tile_px, (x - tx0) * tile_px : (x - tx0 + 1) * tile_px] = elevation
 
     def to_pixel(lon, lat):
         px, py = _mercator_pixels(lon, lat, zoom, tile_px)
@@ -304,9 +314,17 @@ def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenanc
     z, voids = fill_voids(mosaic, mosaic < VOID_BELOW_M)
     aws = provenance.get("url_template", "").startswith(AWS_TERRAIN_TILES_URL)
     provenance = {
-        "provider": "unknown", "format": "terrarium-png", "reader": f"Pillow {PIL.__version__}", "zoom": zoom, "tile_px": tile_px,
-        "tiles": [f"{zoom}/{x}/{y}" for x, y in sorted(tiles)], "source_resolution_m": resolution,
-        "licence": None, "attribution": None, **(AWS_TERRAIN_TILES if aws else {}), **provenance,
+        "provider": "unknown",
+        "format": "terrarium-png",
+        "reader": f"Pillow {PIL.__version__}",
+        "zoom": zoom,
+        "tile_px": tile_px,
+        "tiles": [f"{zoom}/{x}/{y}" for x, y in sorted(tiles)],
+        "source_resolution_m": resolution,
+        "licence": None,
+        "attribution": None,
+        **(AWS_TERRAIN_TILES if aws else {}),
+        **provenance,
     }
     return Dem(z, to_pixel, voids, resolution, provenance)
 
@@ -367,7 +385,9 @@ def _read_pmtiles(path: str, bounds) -> Dem:
             reader = Reader(MmapSource(handle))
             header, metadata = reader.header(), reader.metadata()
             if header["tile_type"] not in (TileType.PNG, TileType.WEBP):
-                raise SourceDataError("terrain_source", f"{path} holds {header['tile_type'].name} tiles, not PNG or WebP")
+                raise SourceDataError(
+                    "terrain_source", f"{path} holds {header['tile_type'].name} tiles, not PNG or WebP"
+                )
             zooms = range(header["min_zoom"], header["max_zoom"] + 1)
             zoom, needed, blobs = _covering_tiles(zooms, reader.get, bounds, path)
     except SourceDataError:
@@ -376,11 +396,19 @@ def _read_pmtiles(path: str, bounds) -> Dem:
         raise SourceDataError("terrain_source", f"{path} is not a readable PMTiles v3 archive: {exc!r}") from exc
     tiles = {(x, y): decode_terrarium(blob, f"{path} tile {zoom}/{x}/{y}") for (x, y), blob in zip(needed, blobs)}
     attribution = metadata.get("attribution")
-    return terrarium_dem(zoom, tiles, {
-        "provider": metadata.get("name") or (re.sub(r"<[^>]*>", "", attribution).strip() if attribution else "unknown"),
-        "format": f"terrarium-{header['tile_type'].name.lower()}-pmtiles", "attribution": attribution,
-        "name": metadata.get("name"), "description": metadata.get("description"), "files": file_provenance([path]),
-    })
+    return terrarium_dem(
+        zoom,
+        tiles,
+        {
+            "provider": metadata.get("name")
+            or (re.sub(r"<[^>]*>", "", attribution).strip() if attribution else "unknown"),
+            "format": f"terrarium-{header['tile_type'].name.lower()}-pmtiles",
+            "attribution": attribution,
+            "name": metadata.get("name"),
+            "description": metadata.get("description"),
+            "files": file_provenance([path]),
+        },
+    )
 
 
 def _file_kind(path: str) -> str:

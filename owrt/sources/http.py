@@ -47,8 +47,9 @@ class Fetcher:
         progress: Callable[[str], None] | None = None,
         sleep: Callable[[float], None] = time.sleep,
     ):
-        self.client = client or httpx.Client(timeout=httpx.Timeout(30.0, connect=10.0), follow_redirects=True,
-                                             headers={"User-Agent": USER_AGENT})
+        self.client = client or httpx.Client(
+            timeout=httpx.Timeout(30.0, connect=10.0), follow_redirects=True, headers={"User-Agent": USER_AGENT}
+        )
         if "owrt" not in self.client.headers.get("User-Agent", ""):
             self.client.headers["User-Agent"] = USER_AGENT
         self.cache = None
@@ -91,7 +92,9 @@ class Fetcher:
                 response = self.client.request(method, url, content=data)
             except httpx.TransportError as exc:  # timeouts, refused connections, truncated bodies
                 if _unresolvable(exc):  # no name service (no network): trying again will not help
-                    raise SourceUnavailableError(source, f"{method} {url}: host not found ({exc})", retryable=True) from exc
+                    raise SourceUnavailableError(
+                        source, f"{method} {url}: host not found ({exc})", retryable=True
+                    ) from exc
                 last = exc
                 log.info("%s: %s %s failed: %s", source, method, url, exc)
                 continue
@@ -99,7 +102,9 @@ class Fetcher:
                 last = _RetryAfter(response)
                 continue
             if response.status_code >= 400:
-                raise SourceUnavailableError(source, f"{method} {url} answered HTTP {response.status_code}", retryable=False)
+                raise SourceUnavailableError(
+                    source, f"{method} {url} answered HTTP {response.status_code}", retryable=False
+                )
             body = response.content
             try:
                 validate(body)
@@ -112,7 +117,9 @@ class Fetcher:
             return body
         if isinstance(last, SourceDataError):
             raise SourceDataError(source, f"{url}: {last} (after {self.retries + 1} tries)") from last
-        raise SourceUnavailableError(source, f"{method} {url} failed after {self.retries + 1} tries: {last}", retryable=True) from last
+        raise SourceUnavailableError(
+            source, f"{method} {url} failed after {self.retries + 1} tries: {last}", retryable=True
+        ) from last
 
     def fetch_many(self, source: str, urls: list[str], *, validate: Callable[[bytes], None]) -> list[bytes]:
         """Several GETs with at most ``max_concurrency`` in flight; results in the order of ``urls``."""

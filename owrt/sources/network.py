@@ -28,10 +28,18 @@ OVERTURE_TYPES = {
     "surfaces": (("base", "water"), ("base", "land_cover"), ("base", "land_use"), ("transportation", "segment")),
 }
 OVERPASS_FILTERS = (
-    'nwr["building"]', 'nwr["building:part"]', 'way["highway"]', 'way["natural"="coastline"]',
-    'nwr["natural"~"^(water|bay|wood|scrub|grassland|heath|wetland)$"]', 'nwr["landuse"]',
-    'nwr["leisure"~"^(park|garden|golf_course|nature_reserve|dog_park)$"]', 'nwr["waterway"~"^(riverbank|dock)$"]',
-    'nwr["amenity"~"^(parking|marketplace)$"]', 'nwr["place"="square"]', 'nwr["area:highway"]', 'nwr["man_made"="pier"]',
+    'nwr["building"]',
+    'nwr["building:part"]',
+    'way["highway"]',
+    'way["natural"="coastline"]',
+    'nwr["natural"~"^(water|bay|wood|scrub|grassland|heath|wetland)$"]',
+    'nwr["landuse"]',
+    'nwr["leisure"~"^(park|garden|golf_course|nature_reserve|dog_park)$"]',
+    'nwr["waterway"~"^(riverbank|dock)$"]',
+    'nwr["amenity"~"^(parking|marketplace)$"]',
+    'nwr["place"="square"]',
+    'nwr["area:highway"]',
+    'nwr["man_made"="pier"]',
 )
 
 
@@ -83,9 +91,7 @@ def resolve_release(sources: NetworkSources, fetcher: Fetcher) -> str:
     catalog = json.loads(fetcher.fetch("overture_release", sources.overture_stac_url, validate=validate))
     if catalog.get("latest"):
         return str(catalog["latest"])
-    releases = sorted(
-        link["href"].strip("./").split("/")[0] for link in catalog["links"] if link.get("rel") == "child"
-    )
+    releases = sorted(link["href"].strip("./").split("/")[0] for link in catalog["links"] if link.get("rel") == "child")
     if not releases:
         raise SourceDataError("overture_release", f"{sources.overture_stac_url} lists no release")
     return releases[-1]
@@ -100,7 +106,9 @@ def _overture_location(sources: NetworkSources, release: str, theme: str, kind: 
     if "://" not in root:
         return None, f"{root.rstrip('/')}/{base}"
     if root.startswith(("http://", "https://")):
-        raise InvalidSpecError("overture_root", "reading Overture GeoParquet over https is not supported; use s3:// or a local mirror")
+        raise InvalidSpecError(
+            "overture_root", "reading Overture GeoParquet over https is not supported; use s3:// or a local mirror"
+        )
     filesystem, path = pyarrow.fs.FileSystem.from_uri(root)
     return filesystem, f"{path.rstrip('/')}/{base}"
 
@@ -112,25 +120,36 @@ def read_overture_layer(field: str, bounds, sources: NetworkSources, release: st
     from owrt.sources.overture import read_overture
 
     if sources.offline and "://" in sources.overture_root:
-        raise SourceUnavailableError(field, f"offline: Overture at {sources.overture_root} is read from object storage, "
-                                            "never from the HTTP cache")
+        raise SourceUnavailableError(
+            field,
+            f"offline: Overture at {sources.overture_root} is read from object storage, never from the HTTP cache",
+        )
     results = []
     for theme, kind in OVERTURE_TYPES[field]:
         filesystem, path = _overture_location(sources, release, theme, kind)
         try:
             info = (filesystem or pyarrow.fs.LocalFileSystem()).get_file_info(path)
         except OSError as exc:
-            raise SourceUnavailableError(field, f"Overture at {sources.overture_root} is unreachable: {exc}", retryable=True) from exc
+            raise SourceUnavailableError(
+                field, f"Overture at {sources.overture_root} is unreachable: {exc}", retryable=True
+            ) from exc
         if info.type != pyarrow.fs.FileType.Directory:
             if kind in ("building", "segment"):
-                raise SourceUnavailableError(field, f"Overture release {release} has no {theme}/{kind} at {sources.overture_root}")
+                raise SourceUnavailableError(
+                    field, f"Overture release {release} has no {theme}/{kind} at {sources.overture_root}"
+                )
             continue
         result = read_overture(field, path, bounds, filesystem=filesystem, files=[{"path": path}])
         result.provenance["release"] = release
         results.append(result)
     return SourceResult(
-        [b for r in results for b in r.buildings], [s for r in results for s in r.surfaces],
-        {**results[0].provenance, "root": sources.overture_root, "files": [f for r in results for f in r.provenance["files"]]},
+        [b for r in results for b in r.buildings],
+        [s for r in results for s in r.surfaces],
+        {
+            **results[0].provenance,
+            "root": sources.overture_root,
+            "files": [f for r in results for f in r.provenance["files"]],
+        },
     )
 
 
@@ -145,15 +164,22 @@ def overpass_query(bounds, timeout_s: int) -> str:
 def read_overpass(field: str, bounds, sources: NetworkSources, fetcher: Fetcher) -> tuple[SourceResult, str]:
     """OSM records from Overpass and the sha256 of the answer (its identity)."""
     query = overpass_query(bounds, sources.overpass_timeout_s)
-    raw = fetcher.fetch(field, sources.overpass_url, data=("data=" + query).encode(),
-                        validate=lambda body: parse_overpass(field, body, sources.overpass_url))
+    raw = fetcher.fetch(
+        field,
+        sources.overpass_url,
+        data=("data=" + query).encode(),
+        validate=lambda body: parse_overpass(field, body, sources.overpass_url),
+    )
     source, timestamp = parse_overpass(field, raw, sources.overpass_url)
-    result = read_osm_input(field, source, timestamp, bounds, [{"url": sources.overpass_url, "query": query}],
-                            label=sources.overpass_url)
+    result = read_osm_input(
+        field, source, timestamp, bounds, [{"url": sources.overpass_url, "query": query}], label=sources.overpass_url
+    )
     return result, hashlib.sha256(raw).hexdigest()
 
 
-def read_auto_buildings(bounds, sources: NetworkSources, fetcher: Fetcher, release: str) -> tuple[SourceResult, dict | None]:
+def read_auto_buildings(
+    bounds, sources: NetworkSources, fetcher: Fetcher, release: str
+) -> tuple[SourceResult, dict | None]:
     """Overture buildings; OpenStreetMap (Overpass) when Overture is unreachable or empty here.
 
     Returns the records and, after a fallback, the identity of the data actually used.

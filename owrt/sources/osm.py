@@ -32,8 +32,20 @@ WATER_TAGS = {
     "landuse": {"reservoir", "basin"},
 }
 VEGETATION_TAGS = {
-    "landuse": {"forest", "grass", "meadow", "orchard", "vineyard", "allotments", "village_green",
-                "recreation_ground", "cemetery", "farmland", "greenfield", "plant_nursery"},
+    "landuse": {
+        "forest",
+        "grass",
+        "meadow",
+        "orchard",
+        "vineyard",
+        "allotments",
+        "village_green",
+        "recreation_ground",
+        "cemetery",
+        "farmland",
+        "greenfield",
+        "plant_nursery",
+    },
     "natural": {"wood", "scrub", "grassland", "heath", "wetland", "tree_row"},
     "leisure": {"park", "garden", "golf_course", "nature_reserve", "dog_park"},
 }
@@ -46,8 +58,9 @@ PAVEMENT_TAGS = {
 }
 NOT_GROUND = {"tunnel", "bridge", "covered"}
 # the only keys that make a record: objects without any are dropped by osmium before Python sees them
-KEYS = sorted({"building", "building:part", "highway", "natural"} | set(WATER_TAGS) | set(VEGETATION_TAGS)
-              | set(PAVEMENT_TAGS))
+KEYS = sorted(
+    {"building", "building:part", "highway", "natural"} | set(WATER_TAGS) | set(VEGETATION_TAGS) | set(PAVEMENT_TAGS)
+)
 
 
 def _matches(tags: dict, table: dict) -> bool:
@@ -111,8 +124,12 @@ def _way_surface(oid: str, tags: dict, geometry) -> SurfaceRecord | None:
     if road_class in {"proposed", "construction", "abandoned", "razed", "elevator", "bus_stop"}:
         return None
     return SurfaceRecord(
-        oid, "road", geometry, road_class=road_class,
-        width_m=parse_length_m(tags.get("width")), lanes=parse_length_m(tags.get("lanes")),
+        oid,
+        "road",
+        geometry,
+        road_class=road_class,
+        width_m=parse_length_m(tags.get("width")),
+        lanes=parse_length_m(tags.get("lanes")),
         road_surface=tags.get("surface"),
     )
 
@@ -158,10 +175,13 @@ def _overpass_to_xml(payload: dict) -> bytes:
         lat, lon = nodes[nid]
         parts.append(f'<node id="{nid}" version="1" lat="{lat!r}" lon="{lon!r}"/>')
     for wid, refs, tags in sorted(ways, key=lambda w: w[0]):
-        parts.append(f'<way id="{wid}" version="1">' + "".join(f'<nd ref="{r}"/>' for r in refs) + tag_xml(tags) + "</way>")
+        parts.append(
+            f'<way id="{wid}" version="1">' + "".join(f'<nd ref="{r}"/>' for r in refs) + tag_xml(tags) + "</way>"
+        )
     for rel in sorted(relations, key=lambda r: r["id"]):
         members = "".join(
-            f'<member type="{m["type"]}" ref="{m["ref"]}" role="{escape(m.get("role", ""))}"/>' for m in rel.get("members", [])
+            f'<member type="{m["type"]}" ref="{m["ref"]}" role="{escape(m.get("role", ""))}"/>'
+            for m in rel.get("members", [])
         )
         parts.append(f'<relation id="{rel["id"]}" version="1">{members}{tag_xml(rel.get("tags", {}))}</relation>')
     parts.append("</osm>")
@@ -277,7 +297,8 @@ def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRec
     factory = osmium.geom.WKBFactory()
     multipolygons = _Multipolygons()
     processor = (
-        osmium.FileProcessor(source).with_locations()
+        osmium.FileProcessor(source)
+        .with_locations()
         .with_areas(osmium.filter.KeyFilter(*KEYS), multipolygons)
         .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY | osmium.osm.AREA))
         .with_filter(osmium.filter.KeyFilter(*KEYS))
@@ -353,7 +374,8 @@ def _count_incomplete(source, members: dict[int, list[int]], bounds) -> int:
     those whose known nodes overlap ``bounds``."""
     wanted = {ref for refs in members.values() for ref in refs}
     processor = (
-        osmium.FileProcessor(source, osmium.osm.NODE | osmium.osm.WAY).with_locations()
+        osmium.FileProcessor(source, osmium.osm.NODE | osmium.osm.WAY)
+        .with_locations()
         .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY))
         .with_filter(osmium.filter.IdFilter(wanted))
     )

@@ -22,8 +22,21 @@ from owrt.sources import (
 
 SEA_SUBTYPES = {"ocean", "sea"}  # their surface sits at 0 m, whatever the DEM's bathymetry says
 WATER_SUBTYPES = {"ocean", "lake", "pond", "reservoir", "river", "stream", "canal", "water", "lagoon", "wastewater"}
-VEGETATION_SUBTYPES = {"forest", "grass", "shrub", "crop", "wetland", "moss", "mangrove", "park", "golf",
-                       "agriculture", "horticulture", "recreation", "cemetery"}
+VEGETATION_SUBTYPES = {
+    "forest",
+    "grass",
+    "shrub",
+    "crop",
+    "wetland",
+    "moss",
+    "mangrove",
+    "park",
+    "golf",
+    "agriculture",
+    "horticulture",
+    "recreation",
+    "cemetery",
+}
 PAVEMENT_CLASSES = {"parking", "pedestrian", "plaza", "square"}
 ROAD_EXCLUDED_FLAGS = {"is_bridge", "is_tunnel", "is_covered"}
 
@@ -42,8 +55,10 @@ def _read(field: str, path: str, bounds, filesystem=None) -> pa.Table:
             raise SourceDataError(field, f"{path} has no 'geometry' column: not Overture GeoParquet")
         if "bbox" in names:
             overlap = (
-                (ds.field("bbox", "xmin") <= east) & (ds.field("bbox", "xmax") >= west)
-                & (ds.field("bbox", "ymin") <= north) & (ds.field("bbox", "ymax") >= south)
+                (ds.field("bbox", "xmin") <= east)
+                & (ds.field("bbox", "xmax") >= west)
+                & (ds.field("bbox", "ymin") <= north)
+                & (ds.field("bbox", "ymax") >= south)
             )
             return dataset.to_table(filter=overlap)
         return dataset.to_table()
@@ -78,8 +93,10 @@ def _kind(row: dict, geometry, path: str) -> str | None:
         None,
     )
     if feature_type is None:
-        feature_type = "building_part" if "building_id" in row else (
-            "segment" if geometry.geom_type.endswith("LineString") and row.get("subtype") else "building"
+        feature_type = (
+            "building_part"
+            if "building_id" in row
+            else ("segment" if geometry.geom_type.endswith("LineString") and row.get("subtype") else "building")
         )
     return feature_type
 
@@ -121,13 +138,22 @@ def _records(table: pa.Table, path: str, bounds) -> tuple[list[BuildingRecord], 
         if kind in ("building", "building_part"):
             if row.get("is_underground"):
                 continue
-            buildings.append(BuildingRecord(
-                id=oid, footprint=geometry, height_m=row.get("height"), min_height_m=row.get("min_height"),
-                levels=row.get("num_floors"), min_level=row.get("min_floor"), building_class=row.get("class"),
-                is_part=kind == "building_part", has_parts=bool(row.get("has_parts")),
-                facade_material=clean_text(row.get("facade_material")),
-                roof_material=clean_text(row.get("roof_material")), roof_shape=clean_text(row.get("roof_shape")),
-            ))
+            buildings.append(
+                BuildingRecord(
+                    id=oid,
+                    footprint=geometry,
+                    height_m=row.get("height"),
+                    min_height_m=row.get("min_height"),
+                    levels=row.get("num_floors"),
+                    min_level=row.get("min_floor"),
+                    building_class=row.get("class"),
+                    is_part=kind == "building_part",
+                    has_parts=bool(row.get("has_parts")),
+                    facade_material=clean_text(row.get("facade_material")),
+                    roof_material=clean_text(row.get("roof_material")),
+                    roof_shape=clean_text(row.get("roof_shape")),
+                )
+            )
         elif kind == "segment":
             if row.get("subtype") != "road":
                 continue
@@ -135,8 +161,11 @@ def _records(table: pa.Table, path: str, bounds) -> tuple[list[BuildingRecord], 
             surface = next((rule.get("value") for rule in row.get("road_surface") or [] if rule.get("value")), None)
             intervals = _flagged_intervals(row.get("road_flags"), ROAD_EXCLUDED_FLAGS)
             for i, piece in enumerate(_ground_pieces(geometry, intervals)):
-                surfaces.append(SurfaceRecord(f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width,
-                                              road_surface=surface))
+                surfaces.append(
+                    SurfaceRecord(
+                        f"{oid}:{i}", "road", piece, road_class=row.get("class"), width_m=width, road_surface=surface
+                    )
+                )
         elif kind in ("water", "land_cover", "land_use") and geometry.geom_type.endswith("Polygon"):
             subtype, cls = row.get("subtype"), row.get("class")
             if subtype in SEA_SUBTYPES or cls in SEA_SUBTYPES:

@@ -34,11 +34,16 @@ def osm_file(tmp_path, ways: dict[str, list[tuple[float, float]]], tags: dict[st
             next_id += 1
         refs.append(refs[0])
         tag_xml = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.get(way_id, {}).items())
-        parts.append(f'<way id="{way_id}" version="1">' + "".join(f'<nd ref="{r}"/>' for r in refs) + tag_xml + "</way>")
+        parts.append(
+            f'<way id="{way_id}" version="1">' + "".join(f'<nd ref="{r}"/>' for r in refs) + tag_xml + "</way>"
+        )
     for rel_id, members, rel_tags in relations:
         member_xml = "".join(f'<member type="way" ref="{ref}" role="{role}"/>' for ref, role in members)
-        parts.append(f'<relation id="{rel_id}" version="1">{member_xml}'
-                     + "".join(f'<tag k="{k}" v="{v}"/>' for k, v in rel_tags.items()) + "</relation>")
+        parts.append(
+            f'<relation id="{rel_id}" version="1">{member_xml}'
+            + "".join(f'<tag k="{k}" v="{v}"/>' for k, v in rel_tags.items())
+            + "</relation>"
+        )
     path = tmp_path / "case.osm"
     path.write_text('<?xml version="1.0"?><osm version="0.6">' + "".join(nodes + parts) + "</osm>")
     return str(path)
@@ -49,7 +54,9 @@ def square_ring(x, y, side):
 
 
 def compile_flat(tmp_path, path, radius_m=100.0, **changes):
-    spec = make_spec(*CENTRE, radius_m, buildings=path, surfaces="none", terrain="flat", terrain_resolution_m=2.0, **changes)
+    spec = make_spec(
+        *CENTRE, radius_m, buildings=path, surfaces="none", terrain="flat", terrain_resolution_m=2.0, **changes
+    )
     return compile_scene(spec, cache_dir=tmp_path / "scenes").path
 
 
@@ -83,13 +90,22 @@ def test_broken_footprints_are_repaired_or_dropped_and_counted(tmp_path):
 
 def test_courtyards_multipolygons_and_overlaps(tmp_path):
     ways = {
-        "10": square_ring(-40, -40, 30), "11": square_ring(-30, -30, 10),  # outer and courtyard of a relation
-        "20": square_ring(10, 10, 20), "21": square_ring(20, 20, 20),  # two overlapping buildings
-        "30": square_ring(-40, 20, 20), "31": square_ring(-35, 25, 10),  # a building and a taller part on it
+        "10": square_ring(-40, -40, 30),
+        "11": square_ring(-30, -30, 10),  # outer and courtyard of a relation
+        "20": square_ring(10, 10, 20),
+        "21": square_ring(20, 20, 20),  # two overlapping buildings
+        "30": square_ring(-40, 20, 20),
+        "31": square_ring(-35, 25, 10),  # a building and a taller part on it
     }
-    tags = {"20": {"building": "yes"}, "21": {"building": "yes", "height": "30"},
-            "30": {"building": "yes", "height": "10"}, "31": {"building:part": "yes", "height": "40", "min_height": "10"}}
-    relations = [("100", [("10", "outer"), ("11", "inner")], {"type": "multipolygon", "building": "yes", "height": "12"})]
+    tags = {
+        "20": {"building": "yes"},
+        "21": {"building": "yes", "height": "30"},
+        "30": {"building": "yes", "height": "10"},
+        "31": {"building:part": "yes", "height": "40", "min_height": "10"},
+    }
+    relations = [
+        ("100", [("10", "outer"), ("11", "inner")], {"type": "multipolygon", "building": "yes", "height": "12"})
+    ]
     directory = compile_flat(tmp_path, osm_file(tmp_path, ways, tags, relations))
     features = {f["properties"]["id"]: f for f in buildings(directory)}
     assert len(features["r100"]["geometry"]["coordinates"][0]) == 2  # exterior ring and the courtyard
@@ -99,10 +115,18 @@ def test_courtyards_multipolygons_and_overlaps(tmp_path):
 
 
 def test_extreme_heights_and_the_square_boundary(tmp_path):
-    ways = {"1": square_ring(0, 0, 10), "2": square_ring(20, 0, 10), "3": square_ring(90, 0, 10),
-            "4": square_ring(95, 20, 10)}
-    tags = {"1": {"building": "yes", "height": "0"}, "2": {"building": "yes", "height": "500"},
-            "3": {"building": "yes"}, "4": {"building": "yes"}}
+    ways = {
+        "1": square_ring(0, 0, 10),
+        "2": square_ring(20, 0, 10),
+        "3": square_ring(90, 0, 10),
+        "4": square_ring(95, 20, 10),
+    }
+    tags = {
+        "1": {"building": "yes", "height": "0"},
+        "2": {"building": "yes", "height": "500"},
+        "3": {"building": "yes"},
+        "4": {"building": "yes"},
+    }
     directory = compile_flat(tmp_path, osm_file(tmp_path, ways, tags), radius_m=100.0)
     features = {f["properties"]["id"]: f["properties"] for f in buildings(directory)}
     assert features["w1"]["height_source"] == "class_default"  # a 0 m height is no height
@@ -112,13 +136,17 @@ def test_extreme_heights_and_the_square_boundary(tmp_path):
     assert_valid(directory)
 
 
-@pytest.mark.parametrize(("place", "source", "resolution_m"), [
-    ({"latitude": 36.10, "longitude": -112.24, "radius_m": 1000.0}, "grandcanyon", 10.0),
-    ({**MONACO, "latitude": 43.7405, "longitude": 7.4300}, "monaco/N43E007.hgt.zip", 1.0),  # cliffs above Monaco
-])
+@pytest.mark.parametrize(
+    ("place", "source", "resolution_m"),
+    [
+        ({"latitude": 36.10, "longitude": -112.24, "radius_m": 1000.0}, "grandcanyon", 10.0),
+        ({**MONACO, "latitude": 43.7405, "longitude": 7.4300}, "monaco/N43E007.hgt.zip", 1.0),  # cliffs above Monaco
+    ],
+)
 def test_cliffs_give_one_watertight_ground(place, source, resolution_m, tmp_path):
-    spec = make_spec(**place, buildings="none", surfaces="none", terrain_source=data_file(source),
-                     terrain_resolution_m=resolution_m)
+    spec = make_spec(
+        **place, buildings="none", surfaces="none", terrain_source=data_file(source), terrain_resolution_m=resolution_m
+    )
     directory = compile_scene(spec, cache_dir=tmp_path).path
     assert_valid(directory)
     scene = rt.load_scene(directory)
@@ -127,9 +155,13 @@ def test_cliffs_give_one_watertight_ground(place, source, resolution_m, tmp_path
     assert np.isfinite(z).all() and np.ptp(z) > 30
 
 
-@pytest.mark.parametrize(("latitude", "longitude"), [(84.0, 10.0), (-84.0, -60.0), (0.0, 0.0), (0.0, 180.0), (10.0, -179.9995)])
+@pytest.mark.parametrize(
+    ("latitude", "longitude"), [(84.0, 10.0), (-84.0, -60.0), (0.0, 0.0), (0.0, 180.0), (10.0, -179.9995)]
+)
 def test_extreme_places_compile_flat(latitude, longitude, tmp_path):
-    spec = make_spec(latitude, longitude, 200.0, buildings="none", surfaces="none", terrain="flat", terrain_resolution_m=5.0)
+    spec = make_spec(
+        latitude, longitude, 200.0, buildings="none", surfaces="none", terrain="flat", terrain_resolution_m=5.0
+    )
     directory = compile_scene(spec, cache_dir=tmp_path).path
     assert_valid(directory)
     frame = rt.scene_frame(rt.load_scene(directory))
@@ -157,11 +189,22 @@ def test_antimeridian_with_source_data_is_a_typed_error(tmp_path):
 
 
 def test_tiny_and_largest_radius(tmp_path):
-    tiny = make_spec(*CENTRE, 10.0, buildings=data_file("monaco/monaco-latest.osm.pbf"),
-                     terrain_source=data_file("monaco/N43E007.hgt.zip"))
+    tiny = make_spec(
+        *CENTRE,
+        10.0,
+        buildings=data_file("monaco/monaco-latest.osm.pbf"),
+        terrain_source=data_file("monaco/N43E007.hgt.zip"),
+    )
     assert_valid(compile_scene(tiny, cache_dir=tmp_path).path)
-    largest = make_spec(*CENTRE, 2000.0, max_radius_m=2000.0, max_terrain_cells=250_000, buildings="none",
-                        surfaces="none", terrain_source=data_file("monaco/N43E007.hgt.zip"))
+    largest = make_spec(
+        *CENTRE,
+        2000.0,
+        max_radius_m=2000.0,
+        max_terrain_cells=250_000,
+        buildings="none",
+        surfaces="none",
+        terrain_source=data_file("monaco/N43E007.hgt.zip"),
+    )
     assert largest.terrain_resolution_m == pytest.approx(8.0)
     directory = compile_scene(largest, cache_dir=tmp_path).path
     assert_valid(directory)

@@ -59,8 +59,9 @@ def _closed_below(mesh: Mesh, base_z: float) -> Mesh:
     return Mesh(np.vstack([mesh.vertices, point]), np.vstack([mesh.faces, cap]))
 
 
-def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: int = 4,
-                under_buildings: bool = False) -> np.ndarray:
+def ground_hits(
+    directory: Path, east: np.ndarray, north: np.ndarray, max_hits: int = 4, under_buildings: bool = False
+) -> np.ndarray:
     """How many times a vertical ray at each (east, north) crosses the ground meshes (Mitsuba),
     with ``under_buildings`` also the ground cut out under buildings."""
     import mitsuba as mi
@@ -75,8 +76,9 @@ def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: 
     z = np.full(len(east), top)
     active = np.ones(len(east), dtype=bool)
     for _ in range(max_hits):
-        ray = mi.Ray3f(mi.Point3f(east.astype(np.float32), north.astype(np.float32), z.astype(np.float32)),
-                       mi.Vector3f(0, 0, -1))
+        ray = mi.Ray3f(
+            mi.Point3f(east.astype(np.float32), north.astype(np.float32), z.astype(np.float32)), mi.Vector3f(0, 0, -1)
+        )
         hit = scene.ray_intersect(ray)
         valid = np.asarray(hit.is_valid()) & active
         counts += valid
@@ -88,8 +90,11 @@ def ground_hits(directory: Path, east: np.ndarray, north: np.ndarray, max_hits: 
 def assert_one_conforming_ground(directory: Path, radius_m: float) -> None:
     """The ground's PLYs, as float32 gives them to Mitsuba: every face counter-clockwise, no edge used twice
     one way, every edge but the square's border shared (no T-junctions, no cracks), nothing outside the square."""
-    meshes = [read_ply(directory / "meshes" / f"{name}.ply") for name in TERRAIN
-              if (directory / "meshes" / f"{name}.ply").exists()]
+    meshes = [
+        read_ply(directory / "meshes" / f"{name}.ply")
+        for name in TERRAIN
+        if (directory / "meshes" / f"{name}.ply").exists()
+    ]
     meshes.append(read_ply(directory / "terrain" / "under-buildings.ply"))
     vertices = np.concatenate([m.vertices for m in meshes])
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
@@ -107,5 +112,7 @@ def assert_one_conforming_ground(directory: Path, radius_m: float) -> None:
     key, reverse = edges[:, 0] * len(xy) + edges[:, 1], edges[:, 1] * len(xy) + edges[:, 0]
     assert len(np.unique(key)) == len(key), "no edge is used twice in one direction (no overlaps)"
     a, b = xy[edges[~np.isin(key, reverse)].T]
-    on_side = ((np.abs(a[:, 0]) > radius_m - 1e-4) & (a[:, 0] == b[:, 0])) | ((np.abs(a[:, 1]) > radius_m - 1e-4) & (a[:, 1] == b[:, 1]))
+    on_side = ((np.abs(a[:, 0]) > radius_m - 1e-4) & (a[:, 0] == b[:, 0])) | (
+        (np.abs(a[:, 1]) > radius_m - 1e-4) & (a[:, 1] == b[:, 1])
+    )
     assert on_side.all(), "every edge but the square's border is shared: no T-junctions, no cracks"

@@ -72,17 +72,33 @@ BOUNDS = {100.0: (0.027, 0.12, 0.32), 250.0: (0.11, 0.65, 2.1)}
 SQUARES_M = (100.0, 250.0)
 
 
-def solve(tmp_path, terrain: str, polarization: str, frequency_hz: float = FREQUENCY_HZ, radius_m: float = 100.0,
-          samples: int = SAMPLES, lattices: int | None = None):
+def solve(
+    tmp_path,
+    terrain: str,
+    polarization: str,
+    frequency_hz: float = FREQUENCY_HZ,
+    radius_m: float = 100.0,
+    samples: int = SAMPLES,
+    lattices: int | None = None,
+):
     """Path gain in dB per cell, the cell centres (east, north) and the number of ray lattices used;
     ``lattices=None`` takes compute_radio_map's default."""
-    spec = make_spec(43.736, 7.419, radius_m, buildings="none", surfaces="none", terrain=terrain,
-                     terrain_resolution_m=CELL_M)
+    spec = make_spec(
+        43.736, 7.419, radius_m, buildings="none", surfaces="none", terrain=terrain, terrain_resolution_m=CELL_M
+    )
     scene = rt.load_scene(compile_scene(spec, cache_dir=tmp_path).path)
     rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=TX_HEIGHT_M, polarization=polarization)
-    radio_map = rt.compute_radio_map(scene, frequency_hz=frequency_hz, cell_size=CELL_M, height=RX_HEIGHT_M,
-                                     samples_per_tx=samples, max_depth=3, seed=SEED, diffraction=False,
-                                     **({} if lattices is None else {"lattices": lattices}))
+    radio_map = rt.compute_radio_map(
+        scene,
+        frequency_hz=frequency_hz,
+        cell_size=CELL_M,
+        height=RX_HEIGHT_M,
+        samples_per_tx=samples,
+        max_depth=3,
+        seed=SEED,
+        diffraction=False,
+        **({} if lattices is None else {"lattices": lattices}),
+    )
     data = radiomap.raster(scene, radio_map)
     east, north = data.layout.grid().cell_centres()
     lattices = int(rt.radio_map_run(radio_map).get("lattices", 1))
@@ -156,8 +172,12 @@ def check(values_db, oracle_db, bounds, label=""):
 @pytest.mark.parametrize("frequency_hz", [3.5e9, 28e9])  # mid-band and millimetre wave
 def test_free_space_matches_friis(tmp_path, frequency_hz, radius_m):
     values_db, east, north, _ = solve(tmp_path, "none", "V", frequency_hz, radius_m, lattices=1)
-    check(values_db, cell_mean_db(lambda e, n: friis_gain(e, n, frequency_hz), east, north), BOUNDS[radius_m],
-          f"{radius_m:g} m")
+    check(
+        values_db,
+        cell_mean_db(lambda e, n: friis_gain(e, n, frequency_hz), east, north),
+        BOUNDS[radius_m],
+        f"{radius_m:g} m",
+    )
 
 
 @pytest.mark.parametrize("radius_m", SQUARES_M)
@@ -188,8 +208,12 @@ def test_default_lattices_within_their_noise(tmp_path, radius_m):
     values_db, east, north, lattices = solve(tmp_path, "none", "V", FREQUENCY_HZ, radius_m)
     widen = lattices**0.25
     median, p95, most = BOUNDS[radius_m]
-    check(values_db, cell_mean_db(friis_gain, east, north), (median * widen, p95 * widen, most * 2 * widen),
-          f"{radius_m:g} m, {lattices} lattice(s)")
+    check(
+        values_db,
+        cell_mean_db(friis_gain, east, north),
+        (median * widen, p95 * widen, most * 2 * widen),
+        f"{radius_m:g} m, {lattices} lattice(s)",
+    )
 
 
 # 500 m square, free space, 3.5 GHz, 1e7 rays, one lattice: the far corners expect about one direct

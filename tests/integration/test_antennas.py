@@ -49,7 +49,9 @@ def sector_gain(east, north, azimuth_deg, downtilt_deg):
 
 @pytest.fixture(scope="module")
 def empty_scene(tmp_path_factory):
-    spec = make_spec(43.736, 7.419, RADIUS_M, buildings="none", surfaces="none", terrain="none", terrain_resolution_m=CELL_M)
+    spec = make_spec(
+        43.736, 7.419, RADIUS_M, buildings="none", surfaces="none", terrain="none", terrain_resolution_m=CELL_M
+    )
     return compile_scene(spec, cache_dir=tmp_path_factory.mktemp("antennas")).path
 
 
@@ -57,10 +59,27 @@ def empty_scene(tmp_path_factory):
 @pytest.mark.parametrize("azimuth_deg", [0.0, 90.0, 200.0])
 def test_a_tr38901_sector_follows_its_pattern(empty_scene, azimuth_deg, downtilt_deg):
     scene = rt.load_scene(empty_scene)
-    rt.add_transmitter(scene, "sector", latitude=43.736, longitude=7.419, height_agl=TX_HEIGHT_M, pattern="tr38901",
-                       azimuth_deg=azimuth_deg, downtilt_deg=downtilt_deg)
-    radio_map = rt.compute_radio_map(scene, frequency_hz=FREQUENCY_HZ, cell_size=CELL_M, height=RX_HEIGHT_M,
-                                     samples_per_tx=SAMPLES, max_depth=0, seed=1, diffraction=False, lattices=1)
+    rt.add_transmitter(
+        scene,
+        "sector",
+        latitude=43.736,
+        longitude=7.419,
+        height_agl=TX_HEIGHT_M,
+        pattern="tr38901",
+        azimuth_deg=azimuth_deg,
+        downtilt_deg=downtilt_deg,
+    )
+    radio_map = rt.compute_radio_map(
+        scene,
+        frequency_hz=FREQUENCY_HZ,
+        cell_size=CELL_M,
+        height=RX_HEIGHT_M,
+        samples_per_tx=SAMPLES,
+        max_depth=0,
+        seed=1,
+        diffraction=False,
+        lattices=1,
+    )
     data = radiomap.raster(scene, radio_map)
     values = data.values_db[0].ravel().astype(float)
     east, north = (a.ravel() for a in data.layout.grid().cell_centres())
@@ -91,6 +110,7 @@ def test_one_antenna_per_scene_and_a_callers_own_arrays_are_kept(empty_scene):
     assert refused.value.field == "pattern" and "tr38901" in str(refused.value)
     for field, value in (("azimuth_deg", 360.0), ("downtilt_deg", -91.0), ("pattern", "yagi"), ("polarization", "X")):
         with pytest.raises(rt.InvalidSpecError) as refused:
-            rt.add_transmitter(rt.load_scene(empty_scene), "c", latitude=43.736, longitude=7.419, height_agl=10.0,
-                               **{field: value})
+            rt.add_transmitter(
+                rt.load_scene(empty_scene), "c", latitude=43.736, longitude=7.419, height_agl=10.0, **{field: value}
+            )
         assert refused.value.field == field

@@ -24,8 +24,12 @@ LIVERPOOL_WIDE = {"latitude": 53.4055, "longitude": -2.9900, "radius_m": 700.0} 
 
 @pytest.fixture(scope="module")
 def andorra_dir(scene_cache):
-    spec = make_spec(**ANDORRA, buildings=data_file("andorra/andorra.osm.pbf"),
-                     terrain_source=data_file("andorra/N42E001.hgt.zip"), terrain_resolution_m=2.0)
+    spec = make_spec(
+        **ANDORRA,
+        buildings=data_file("andorra/andorra.osm.pbf"),
+        terrain_source=data_file("andorra/N42E001.hgt.zip"),
+        terrain_resolution_m=2.0,
+    )
     return compile_scene(spec, cache_dir=scene_cache).path
 
 
@@ -42,7 +46,10 @@ def outline_ground(directory, scene, step_m=None):
     for feature in buildings(directory):
         outline = to_local(shapely.geometry.shape(feature["geometry"]), frame)
         east, north = shapely.get_coordinates(shapely.segmentize(outline.boundary, step_m)).T
-        yield feature["properties"], rt.terrain_elevation(scene, np.clip(east, -radius, radius), np.clip(north, -radius, radius))
+        yield (
+            feature["properties"],
+            rt.terrain_elevation(scene, np.clip(east, -radius, radius), np.clip(north, -radius, radius)),
+        )
 
 
 @pytest.fixture(params=["monaco", "andorra"])
@@ -72,7 +79,9 @@ def test_raised_roofs_match_an_independent_count(sloped):
         relief_m = ground.max() - ground.min()
         expected_m = max(0.0, relief_m - max(props["height_m"] - ROOF_MIN_EXPOSED_M, 0.0))  # raise the rule needs
         assert props["roof_raise_m"] == pytest.approx(expected_m, abs=tolerance_m), props["id"]
-        assert props["top_z_m"] == pytest.approx(props["ground_z_m"] + props["height_m"] + props["roof_raise_m"], abs=1e-3)
+        assert props["top_z_m"] == pytest.approx(
+            props["ground_z_m"] + props["height_m"] + props["roof_raise_m"], abs=1e-3
+        )
         raised.update([props["id"]] if props["roof_raise_m"] > 0 else [])
         (unclear if abs(expected_m) < tolerance_m else clearly if expected_m > 0 else set()).add(props["id"])
         buried += relief_m > props["height_m"] + tolerance_m  # the flat roof would have been under the uphill ground
@@ -83,8 +92,10 @@ def test_raised_roofs_match_an_independent_count(sloped):
 
 def test_liverpool_facade_and_roof_materials_become_objects(scene_cache):
     directory = liverpool_dir(scene_cache, "itu")
-    table = pq.read_table(data_file("liverpool/overture_buildings_liverpool.parquet"),
-                          columns=["id", "facade_material", "roof_material", "geometry"]).to_pylist()
+    table = pq.read_table(
+        data_file("liverpool/overture_buildings_liverpool.parquet"),
+        columns=["id", "facade_material", "roof_material", "geometry"],
+    ).to_pylist()
     scene = rt.load_scene(directory)
     frame = rt.scene_frame(scene)
     region = square(LIVERPOOL_WIDE["radius_m"])
@@ -96,16 +107,27 @@ def test_liverpool_facade_and_roof_materials_become_objects(scene_cache):
     xml = ET.parse(directory / "scene.xml").getroot()
     shapes = {shape.get("id"): shape.find("ref").get("id") for shape in xml.iter("shape")}
     itu_types = {bsdf.get("id"): bsdf.find("string[@name='type']").get("value") for bsdf in xml.iter("bsdf")}
-    for surface, column, default in (("wall", "facade_material", "itu_concrete"), ("roof", "roof_material", "itu_metal")):
-        named = collections.Counter(DATA_MATERIALS[row[column]].removeprefix("itu_")
-                                    for row in inside.values() if row[column] and row["id"] in features)
-        assert {k: v for k, v in counts.items() if k.startswith(f"{surface}_material_")} == \
-            {f"{surface}_material_{t}_count": n for t, n in named.items()}
+    for surface, column, default in (
+        ("wall", "facade_material", "itu_concrete"),
+        ("roof", "roof_material", "itu_metal"),
+    ):
+        named = collections.Counter(
+            DATA_MATERIALS[row[column]].removeprefix("itu_")
+            for row in inside.values()
+            if row[column] and row["id"] in features
+        )
+        assert {k: v for k, v in counts.items() if k.startswith(f"{surface}_material_")} == {
+            f"{surface}_material_{t}_count": n for t, n in named.items()
+        }
         faces = collections.Counter()
         for oid, props in features.items():
             value = inside[oid][column]
             material = DATA_MATERIALS[value] if value else default
-            name = f"buildings-{surface}" if material == default else f"buildings-{surface}-{material.removeprefix('itu_')}"
+            name = (
+                f"buildings-{surface}"
+                if material == default
+                else f"buildings-{surface}-{material.removeprefix('itu_')}"
+            )
             assert (props[f"{surface}_material"], props[f"{surface}_object"]) == (material, name), oid
             start, end = props[f"{surface}_faces"]
             assert start == faces[name]

@@ -14,8 +14,12 @@ from tests.integration.helpers import info
 
 
 def small_monaco():
-    return make_spec(**{**MONACO, "radius_m": 120.0}, buildings=data_file("monaco/monaco-latest.osm.pbf"),
-                     terrain_source=data_file("monaco/N43E007.hgt.zip"), terrain_resolution_m=2.0)
+    return make_spec(
+        **{**MONACO, "radius_m": 120.0},
+        buildings=data_file("monaco/monaco-latest.osm.pbf"),
+        terrain_source=data_file("monaco/N43E007.hgt.zip"),
+        terrain_resolution_m=2.0,
+    )
 
 
 def _compile_into(root: str) -> str:

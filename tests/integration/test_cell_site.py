@@ -26,8 +26,13 @@ PLACES = {  # (latitude, longitude, what the ground there must be)
 
 @pytest.fixture(scope="module")
 def monaco_2km(scene_cache):
-    spec = make_spec(43.7360, 7.4190, RADIUS_M, buildings=data_file("monaco/monaco-latest.osm.pbf"),
-                     terrain_source=data_file("monaco/N43E007.hgt.zip"))
+    spec = make_spec(
+        43.7360,
+        7.4190,
+        RADIUS_M,
+        buildings=data_file("monaco/monaco-latest.osm.pbf"),
+        terrain_source=data_file("monaco/N43E007.hgt.zip"),
+    )
     return compile_scene(spec, cache_dir=scene_cache).path
 
 
@@ -36,7 +41,9 @@ def test_water_only_where_the_data_says_sea(monaco_2km):
     frame = rt.scene_frame(scene)
     for name, (latitude, longitude, kind) in PLACES.items():
         east, north, _ = frame.to_local(longitude, latitude)
-        assert ground_hits_in(monaco_2km, "terrain-water", np.array([east]), np.array([north]))[0] == (kind == "water"), name
+        assert ground_hits_in(monaco_2km, "terrain-water", np.array([east]), np.array([north]))[0] == (
+            kind == "water"
+        ), name
     # on a 25 m lattice: no water where the SRTM is above 10 m, but for the shore's blur the provenance states
     axis = np.arange(-RADIUS_M + 12.5, RADIUS_M, 25.0)
     east, north = (a.ravel() for a in np.meshgrid(axis, axis))

@@ -43,8 +43,16 @@ def test_unreadable_source_exits_3(tmp_path):
 
 
 def test_offline_without_a_cache_names_what_is_missing(tmp_path):
-    done = owrt(*BASE, "--terrain-source", str(data_file("monaco/N43E007.hgt.zip")), "--offline",
-                "--overture-stac-url", "http://127.0.0.1:9/catalog.json", "--output", str(tmp_path))
+    done = owrt(
+        *BASE,
+        "--terrain-source",
+        str(data_file("monaco/N43E007.hgt.zip")),
+        "--offline",
+        "--overture-stac-url",
+        "http://127.0.0.1:9/catalog.json",
+        "--output",
+        str(tmp_path),
+    )
     assert done.returncode == 3
     assert "overture_release: offline, and not in the cache: GET http://127.0.0.1:9/catalog.json" in done.stderr
     assert not list(tmp_path.glob("scene_*"))
@@ -54,9 +62,20 @@ def test_liverpool_compiles_from_the_cli_and_loads_in_plain_sionna(tmp_path):
     import sionna.rt
 
     done = owrt(
-        "--lat", "53.40625", "--lon", "-2.98775", "--radius", "250", "--terrain", "flat",
-        "--buildings", str(data_file("liverpool/overture_buildings_liverpool.parquet")),
-        "--surfaces", str(data_file("liverpool/overture_segments_liverpool.parquet")), "--output", str(tmp_path),
+        "--lat",
+        "53.40625",
+        "--lon",
+        "-2.98775",
+        "--radius",
+        "250",
+        "--terrain",
+        "flat",
+        "--buildings",
+        str(data_file("liverpool/overture_buildings_liverpool.parquet")),
+        "--surfaces",
+        str(data_file("liverpool/overture_segments_liverpool.parquet")),
+        "--output",
+        str(tmp_path),
     )
     assert done.returncode == 0, done.stderr
     scene = sionna.rt.load_scene(str(tmp_path / done.stdout.strip().split("/")[-1] / "scene.xml"))

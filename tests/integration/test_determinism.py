@@ -24,8 +24,18 @@ def test_two_processes_write_identical_bytes(tmp_path):
     for name in ("a", "b"):
         out = tmp_path / name
         out.mkdir()
-        subprocess.run([sys.executable, "-c", SCRIPT, str(out), str(data_file("monaco/monaco-latest.osm.pbf")),
-                        str(data_file("monaco/N43E007.hgt.zip"))], check=True, cwd=ROOT)
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                SCRIPT,
+                str(out),
+                str(data_file("monaco/monaco-latest.osm.pbf")),
+                str(data_file("monaco/N43E007.hgt.zip")),
+            ],
+            check=True,
+            cwd=ROOT,
+        )
         [scene] = (out / "scenes").glob("scene_*")
         files = {p.relative_to(scene): p.read_bytes() for p in sorted(scene.rglob("*")) if p.is_file()}
         outputs.append((scene.name, files, (out / "map.tif").read_bytes()))

@@ -60,8 +60,16 @@ def test_knife_edge_matches_p526(screened):
     rx = np.array([[x, 0.0, z] for x in (60.0, 120.0) for z in np.linspace(8, 36, 15)])
     for i, position in enumerate(rx):
         screened.add(sionna.rt.Receiver(f"rx{i}", position=position.tolist()))
-    paths = sionna.rt.PathSolver()(screened, max_depth=1, los=True, specular_reflection=False,
-                                   diffuse_reflection=False, refraction=False, diffraction=True, edge_diffraction=True)
+    paths = sionna.rt.PathSolver()(
+        screened,
+        max_depth=1,
+        los=True,
+        specular_reflection=False,
+        diffuse_reflection=False,
+        refraction=False,
+        diffraction=True,
+        edge_diffraction=True,
+    )
     a = np.asarray(paths.a[0].numpy()) + 1j * np.asarray(paths.a[1].numpy())
     tau = np.asarray(paths.tau.numpy())
     field = np.sum(a[:, 0, 0, 0, :] * np.exp(-2j * np.pi * FREQUENCY_HZ * tau[:, 0, :]), axis=-1)  # coherent
@@ -74,7 +82,9 @@ def test_knife_edge_matches_p526(screened):
     assert error[nu <= 1].max() < 0.15, error[nu <= 1].max()
     assert error[nu > 1].max() < 1.0, error[nu > 1].max()
     # the oracle discriminates: without the edge (free space) the shadow is off by J(nu) > 13 dB
-    assert np.all(np.abs(gain_db - 20 * np.log10(WAVELENGTH_M / (4 * np.pi * np.linalg.norm(rx - TX, axis=1))))[nu > 1] > 13)
+    assert np.all(
+        np.abs(gain_db - 20 * np.log10(WAVELENGTH_M / (4 * np.pi * np.linalg.norm(rx - TX, axis=1))))[nu > 1] > 13
+    )
 
 
 def knife_edge_oracle_db(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,9 +111,19 @@ def test_knife_edge_through_the_radio_map(screened):
     """
     from owrt import radiomap
 
-    radio_map = rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=20.0, height=15.0,
-                                     samples_per_tx=3 * 10**7, lattices=1, max_depth=1, diffraction=True,
-                                     edge_diffraction=True, specular_reflection=False, refraction=False)
+    radio_map = rt.compute_radio_map(
+        screened,
+        frequency_hz=FREQUENCY_HZ,
+        cell_size=20.0,
+        height=15.0,
+        samples_per_tx=3 * 10**7,
+        lattices=1,
+        max_depth=1,
+        diffraction=True,
+        edge_diffraction=True,
+        specular_reflection=False,
+        refraction=False,
+    )
     data = radiomap.raster(screened, radio_map)
     x, y = data.layout.grid().cell_centres()
     shadow = (x > 20) & (np.abs(y) < 100)  # away from the screen's side edges at y = +-190 m
@@ -126,10 +146,18 @@ def test_stock_sionna_still_loses_mesh_diffraction(screened):
     drop owrt.mesh_diffraction."""
     import sionna.rt
 
-    options = dict(samples_per_tx=10**6, max_depth=1, los=True, specular_reflection=False, refraction=False,
-                   diffraction=True, edge_diffraction=True)
-    planar = sionna.rt.RadioMapSolver()(screened, center=[100, 0, 15], size=[160, 160], cell_size=[5, 5],
-                                        orientation=[0, 0, 0], **options)
+    options = dict(
+        samples_per_tx=10**6,
+        max_depth=1,
+        los=True,
+        specular_reflection=False,
+        refraction=False,
+        diffraction=True,
+        edge_diffraction=True,
+    )
+    planar = sionna.rt.RadioMapSolver()(
+        screened, center=[100, 0, 15], size=[160, 160], cell_size=[5, 5], orientation=[0, 0, 0], **options
+    )
     surface = rt.measurement_surface(screened, cell_size=5.0, height=15.0)
     east = np.asarray(surface.vertex_positions_buffer()).reshape(-1, 3)[:, 0]
     shadow = east[np.asarray(surface.faces_buffer()).reshape(-1, 3)].mean(axis=1) > 20
@@ -154,7 +182,7 @@ def test_other_sionna_sources_are_refused(screened, monkeypatch):
 @pytest.fixture(scope="module")
 def flat_monaco(tmp_path_factory):
     """Monaco's real buildings on flat ground, a transmitter 20 m up: Sionna's planar map applies."""
-    from tests.conftest import data_file, MONACO
+    from tests.conftest import MONACO, data_file
 
     spec = make_spec(**MONACO, buildings=data_file("monaco/monaco-latest.osm.pbf"), terrain="flat")
     scene = rt.load_scene(compile_scene(spec, cache_dir=tmp_path_factory.mktemp("flat")).path)
@@ -171,14 +199,17 @@ def test_mesh_diffraction_matches_planar_on_flat_monaco(flat_monaco):
     from owrt import radiomap
 
     options = dict(samples_per_tx=10**6, max_depth=1, seed=1, diffraction=True)
-    data = radiomap.raster(flat_monaco, rt.compute_radio_map(
-        flat_monaco, frequency_hz=3.5e9, cell_size=5.0, height=1.5, lattices=1, **options))
+    data = radiomap.raster(
+        flat_monaco,
+        rt.compute_radio_map(flat_monaco, frequency_hz=3.5e9, cell_size=5.0, height=1.5, lattices=1, **options),
+    )
     mesh, outdoor = data.values_db[0].ravel(), ~data.layout.in_building
     threads = dr.thread_count()
     dr.set_thread_count(1)  # as compute_radio_map(deterministic=True): Sionna's diffraction depends on it
     try:
-        planar = sionna.rt.RadioMapSolver()(flat_monaco, center=[0, 0, 1.5], size=[500, 500], cell_size=[5, 5],
-                                            orientation=[0, 0, 0], **options)
+        planar = sionna.rt.RadioMapSolver()(
+            flat_monaco, center=[0, 0, 1.5], size=[500, 500], cell_size=[5, 5], orientation=[0, 0, 0], **options
+        )
         planar_gain = np.asarray(planar.path_gain.numpy())[0].ravel()  # evaluated here, on one thread
     finally:
         dr.set_thread_count(threads)

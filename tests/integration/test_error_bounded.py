@@ -24,8 +24,13 @@ def ground_triangles(directory):
 
 
 def grounded_footprints(directory, frame):
-    return shapely.union_all([to_local(shapely.geometry.shape(f["geometry"]), frame)
-                              for f in buildings(directory) if f["properties"]["min_height_m"] == 0])
+    return shapely.union_all(
+        [
+            to_local(shapely.geometry.shape(f["geometry"]), frame)
+            for f in buildings(directory)
+            if f["properties"]["min_height_m"] == 0
+        ]
+    )
 
 
 def srtm(lon, lat):
@@ -38,16 +43,18 @@ def srtm(lon, lat):
     col, row = (np.asarray(lon) - 7.0) * size, (44.0 - np.asarray(lat)) * size
     c0, r0 = np.floor(col).astype(int), np.floor(row).astype(int)
     fc, fr = col - c0, row - r0
-    return ((z[r0, c0] * (1 - fc) + z[r0, c0 + 1] * fc) * (1 - fr)
-            + (z[r0 + 1, c0] * (1 - fc) + z[r0 + 1, c0 + 1] * fc) * fr)
+    return (z[r0, c0] * (1 - fc) + z[r0, c0 + 1] * fc) * (1 - fr) + (
+        z[r0 + 1, c0] * (1 - fc) + z[r0 + 1, c0 + 1] * fc
+    ) * fr
 
 
 def near_sea(directory, east, north):
     """Within 1.5 m of water: the sea is set to 0 m whatever SRTM says there."""
     near = np.zeros(len(east), bool)
     for de, dn in ((1.5, 1.5), (1.5, -1.5), (-1.5, 1.5), (-1.5, -1.5)):
-        near |= ground_hits_in(directory, "terrain-water", np.clip(east + de, -249.99, 249.99),
-                               np.clip(north + dn, -249.99, 249.99))
+        near |= ground_hits_in(
+            directory, "terrain-water", np.clip(east + de, -249.99, 249.99), np.clip(north + dn, -249.99, 249.99)
+        )
     return near
 
 
@@ -55,7 +62,10 @@ def test_twenty_times_fewer_ground_triangles(monaco_bounded_dir, monaco_dir):
     assert ground_triangles(monaco_bounded_dir) * 20 <= ground_triangles(monaco_dir)
     terrain = json.loads((monaco_bounded_dir / "terrain" / "scene_info.json").read_text())
     assert terrain["terrain_tolerance_m"] == TOLERANCE_M
-    assert json.loads((monaco_bounded_dir / "provenance.json").read_text())["assumptions"]["terrain_tolerance_m"] == TOLERANCE_M
+    assert (
+        json.loads((monaco_bounded_dir / "provenance.json").read_text())["assumptions"]["terrain_tolerance_m"]
+        == TOLERANCE_M
+    )
 
 
 def test_one_surface_with_holes_exactly_under_buildings(monaco_bounded_dir):
@@ -69,7 +79,9 @@ def test_one_surface_with_holes_exactly_under_buildings(monaco_bounded_dir):
     hits = ground_hits(monaco_bounded_dir, east[clear], north[clear])
     assert np.all(hits[~inside[clear]] == 1), "outside buildings every vertical ray meets the ground once"
     assert np.all(hits[inside[clear]] == 0), "no ground is hidden under a building"
-    assert np.all(ground_hits(monaco_bounded_dir, east, north, under_buildings=True) == 1), "the cut-out fills the holes"
+    assert np.all(ground_hits(monaco_bounded_dir, east, north, under_buildings=True) == 1), (
+        "the cut-out fills the holes"
+    )
     assert inside.mean() > 0.2
 
 
@@ -111,8 +123,14 @@ def test_sea_at_zero_and_classes_follow_the_full_grid(monaco_bounded_dir, monaco
     water = ground_hits_in(monaco_bounded_dir, "terrain-water", east, north)
     _, _, h = frame.to_geographic(east, north, rt.terrain_elevation(scene, east, north))
     assert water.sum() > 100 and np.all(np.abs(h[water]) < 0.01), "the harbour (the only water here) sits at 0 m"
-    agree = np.mean([np.mean(ground_hits_in(monaco_bounded_dir, name, east, north) == ground_hits_in(monaco_dir, name, east, north))
-                     for name in TERRAIN])
+    agree = np.mean(
+        [
+            np.mean(
+                ground_hits_in(monaco_bounded_dir, name, east, north) == ground_hits_in(monaco_dir, name, east, north)
+            )
+            for name in TERRAIN
+        ]
+    )
     # borders are exact here and 1 m staircases in the full grid: they differ within a cell of a border
     assert agree > 0.97, agree
 
@@ -144,9 +162,11 @@ def test_cut_and_whole_tin_triangles_share_every_vertex_off_the_millimetre_grid(
     from owrt.spec import make_spec
 
     made, error_bounded = [], ground.error_bounded
-    monkeypatch.setattr(ground, "error_bounded", lambda grid, *args: made.append((grid, error_bounded(grid, *args))) or made[-1][1])
+    monkeypatch.setattr(
+        ground, "error_bounded", lambda grid, *args: made.append((grid, error_bounded(grid, *args))) or made[-1][1]
+    )
     compile_scene(make_spec(**{**monaco_options(), "terrain_resolution_m": 1.3}), cache_dir=tmp_path)
-    (grid, mesh), = made
+    ((grid, mesh),) = made
     assert grid.spacing_m * 1000 % 1 > 1e-3, "a spacing that is no whole number of millimetres"
     vertices, faces = mesh.vertices, mesh.faces
     assert len(np.unique(vertices[:, :2], axis=0)) == len(vertices), "one vertex (one z) per xy"

@@ -18,10 +18,27 @@ from tests.integration.helpers import TERRAIN, building_meshes, buildings, groun
 def test_cli_compiles_the_same_directory_as_the_library(monaco_dir, tmp_path):
     options = monaco_options()
     command = [
-        sys.executable, "-m", "owrt.cli", "scene", "compile",
-        "--lat", str(MONACO["latitude"]), "--lon", str(MONACO["longitude"]), "--radius", str(MONACO["radius_m"]),
-        "--buildings", str(options["buildings"]), "--terrain-source", str(options["terrain_source"]),
-        "--terrain-resolution", "1", "--terrain-tolerance", "full", "--output", str(tmp_path),
+        sys.executable,
+        "-m",
+        "owrt.cli",
+        "scene",
+        "compile",
+        "--lat",
+        str(MONACO["latitude"]),
+        "--lon",
+        str(MONACO["longitude"]),
+        "--radius",
+        str(MONACO["radius_m"]),
+        "--buildings",
+        str(options["buildings"]),
+        "--terrain-source",
+        str(options["terrain_source"]),
+        "--terrain-resolution",
+        "1",
+        "--terrain-tolerance",
+        "full",
+        "--output",
+        str(tmp_path),
     ]
     done = subprocess.run(command, capture_output=True, text=True, check=True)
     path = tmp_path / done.stdout.strip().split("/")[-1]
@@ -51,7 +68,11 @@ def test_every_building_is_closed_and_outward(monaco_dir):
         assert open_edge_count(mesh.faces) == 0, feature["properties"]["id"]
         assert signed_volume(mesh) > 0, feature["properties"]["id"]
         count += 1
-    assert count == info(monaco_dir)["provenance"]["exported_building_count"] + info(monaco_dir)["provenance"]["exported_part_count"]
+    assert (
+        count
+        == info(monaco_dir)["provenance"]["exported_building_count"]
+        + info(monaco_dir)["provenance"]["exported_part_count"]
+    )
     assert count > 200
 
 
@@ -106,8 +127,10 @@ def ground_hits_in(directory, name, east, north):
     import mitsuba as mi
 
     scene = mi.load_dict({"type": "scene", "s": {"type": "ply", "filename": str(directory / "meshes" / f"{name}.ply")}})
-    ray = mi.Ray3f(mi.Point3f(east.astype(np.float32), north.astype(np.float32), np.full(len(east), 1e4, np.float32)),
-                   mi.Vector3f(0, 0, -1))
+    ray = mi.Ray3f(
+        mi.Point3f(east.astype(np.float32), north.astype(np.float32), np.full(len(east), 1e4, np.float32)),
+        mi.Vector3f(0, 0, -1),
+    )
     return np.asarray(scene.ray_intersect(ray).is_valid())
 
 
@@ -124,7 +147,9 @@ def test_building_bases_never_float(monaco_dir, monaco_scene):
         east, north, _ = frame.to_local(lon, lat)
         ground = rt.terrain_elevation(monaco_scene, np.clip(east, -250, 250), np.clip(north, -250, 250))
         assert props["base_z_m"] < ground.min(), props["id"]
-        assert props["top_z_m"] == pytest.approx(props["ground_z_m"] + props["height_m"] + props["roof_raise_m"], abs=1e-3)
+        assert props["top_z_m"] == pytest.approx(
+            props["ground_z_m"] + props["height_m"] + props["roof_raise_m"], abs=1e-3
+        )
 
 
 def test_frame_and_position_agree_with_the_terrain(monaco_scene):
@@ -140,8 +165,10 @@ def test_counts_and_provenance_match_the_input(monaco_dir):
     provenance = info(monaco_dir)["provenance"]
     counts = provenance["counts"]
     assert counts["input_building_count"] == (
-        counts["exported_building_count"] + counts["boundary_excluded_building_count"]
-        + counts.get("outline_replaced_by_parts_count", 0) + counts.get("dropped_invalid_footprint_count", 0)
+        counts["exported_building_count"]
+        + counts["boundary_excluded_building_count"]
+        + counts.get("outline_replaced_by_parts_count", 0)
+        + counts.get("dropped_invalid_footprint_count", 0)
     )
     assert provenance["building_provider"] == "OpenStreetMap"
     assert provenance["building_release"] == "2021-04-21T20:21:46Z"

@@ -36,10 +36,15 @@ def server():
             z, x, y = tile.stem.split("_")[-3:]
             routes[f"/tiles/{z}/{x}/{y}.png"] = tile.read_bytes()
     routes["/overpass"] = gzip.open(data_file("sf/overpass_sf_parnassus_buildings.json.gz")).read()
-    routes["/stac/catalog.json"] = json.dumps({
-        "type": "Catalog", "id": "Overture Releases", "stac_version": "1.1.0", "description": "test",
-        "links": [{"rel": "child", "href": f"./{r}/catalog.json"} for r in ("2024-07-22.0", RELEASE)],
-    }).encode()
+    routes["/stac/catalog.json"] = json.dumps(
+        {
+            "type": "Catalog",
+            "id": "Overture Releases",
+            "stac_version": "1.1.0",
+            "description": "test",
+            "links": [{"rel": "child", "href": f"./{r}/catalog.json"} for r in ("2024-07-22.0", RELEASE)],
+        }
+    ).encode()
     served = DataServer(routes)
     yield served
     served.stop()
@@ -63,9 +68,13 @@ def overture_root(tmp_path):
 
 def network(server, tmp_path, **changes) -> NetworkSources:
     options = {
-        "overture_root": str(tmp_path / "no-overture-here"), "overture_stac_url": f"{server.url}/stac/catalog.json",
-        "overpass_url": f"{server.url}/overpass", "terrain_tiles_url": server.url + "/tiles/{z}/{x}/{y}.png",
-        "terrain_tiles_max_zoom": 13, "terrain_source_resolution_m": 10.0, "http_cache_dir": str(tmp_path / "http"),
+        "overture_root": str(tmp_path / "no-overture-here"),
+        "overture_stac_url": f"{server.url}/stac/catalog.json",
+        "overpass_url": f"{server.url}/overpass",
+        "terrain_tiles_url": server.url + "/tiles/{z}/{x}/{y}.png",
+        "terrain_tiles_max_zoom": 13,
+        "terrain_source_resolution_m": 10.0,
+        "http_cache_dir": str(tmp_path / "http"),
         "http_backoff_s": 0.05,
     }
     return NetworkSources(**{**options, **changes})
@@ -79,8 +88,11 @@ def terrain_only(place: dict, **changes):
 def test_terrain_tiles_over_http_give_the_local_scene(name, server, tmp_path):
     directory, place, zoom = TILES[name]
     local = compile_scene(terrain_only(place, terrain_source=data_file(directory)), cache_dir=tmp_path / "local").path
-    remote = compile_scene(terrain_only(place), cache_dir=tmp_path / "remote",
-                           network=network(server, tmp_path, terrain_tiles_max_zoom=zoom)).path
+    remote = compile_scene(
+        terrain_only(place),
+        cache_dir=tmp_path / "remote",
+        network=network(server, tmp_path, terrain_tiles_max_zoom=zoom),
+    ).path
     ply = "meshes/terrain-ground.ply"
     assert (remote / ply).read_bytes() == (local / ply).read_bytes()
     source = json.loads((remote / "terrain" / "scene_info.json").read_text())["terrain_source"]
@@ -90,23 +102,33 @@ def test_terrain_tiles_over_http_give_the_local_scene(name, server, tmp_path):
 
 
 def test_overpass_fallback_gives_the_recorded_scene(server, tmp_path):
-    local = compile_scene(make_spec(**SF, buildings=data_file("sf/overpass_sf_parnassus_buildings.json.gz"), terrain="flat"),
-                          cache_dir=tmp_path / "local").path
-    remote = compile_scene(make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "remote", network=network(server, tmp_path)).path
+    local = compile_scene(
+        make_spec(**SF, buildings=data_file("sf/overpass_sf_parnassus_buildings.json.gz"), terrain="flat"),
+        cache_dir=tmp_path / "local",
+    ).path
+    remote = compile_scene(
+        make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "remote", network=network(server, tmp_path)
+    ).path
     assert [f["properties"] for f in buildings(remote)] == [f["properties"] for f in buildings(local)]
     assert (remote / "meshes/buildings-wall.ply").read_bytes() == (local / "meshes/buildings-wall.ply").read_bytes()
     provenance = info(remote)["provenance"]
-    assert provenance["building_provider"] == "OpenStreetMap" and provenance["building_release"] == "2017-10-20T23:50:02Z"
+    assert (
+        provenance["building_provider"] == "OpenStreetMap" and provenance["building_release"] == "2017-10-20T23:50:02Z"
+    )
     assert any("Overture unavailable" in w for w in provenance["warnings"])
     assert info(remote)["spec"]["buildings"]["auto"] == "osm-overpass"
     assert server.requests["/overpass"] == 1  # one bbox query for buildings and surfaces
-    again = compile_scene(make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "remote", network=network(server, tmp_path))
+    again = compile_scene(
+        make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "remote", network=network(server, tmp_path)
+    )
     assert again.cached and again.path == remote and server.requests["/overpass"] == 1  # found again, not rebuilt
 
 
 def test_overture_mirror_gives_the_local_scene(server, tmp_path, overture_root):
-    files = {"buildings": data_file("liverpool/overture_buildings_liverpool.parquet"),
-             "surfaces": data_file("liverpool/overture_segments_liverpool.parquet")}
+    files = {
+        "buildings": data_file("liverpool/overture_buildings_liverpool.parquet"),
+        "surfaces": data_file("liverpool/overture_segments_liverpool.parquet"),
+    }
     local = compile_scene(make_spec(**LIVERPOOL, terrain="flat", **files), cache_dir=tmp_path / "local").path
     sources = network(server, tmp_path, overture_root=str(overture_root))
     remote = compile_scene(make_spec(**LIVERPOOL, terrain="flat"), cache_dir=tmp_path / "remote", network=sources).path
@@ -115,10 +137,15 @@ def test_overture_mirror_gives_the_local_scene(server, tmp_path, overture_root):
     assert info(remote)["provenance"]["building_release"] == RELEASE  # the newest the STAC catalogue lists
     assert info(remote)["spec"]["buildings"] == {"auto": "overture", "release": RELEASE}
     koblenz = {"latitude": 50.3462, "longitude": 7.3962, "radius_m": 120.0, "terrain": "flat", "surfaces": "none"}
-    pinned = compile_scene(make_spec(**koblenz), cache_dir=tmp_path / "remote",
-                           network=dataclass_replace(sources, overture_release="2024-07-22.0"))
-    by_file = compile_scene(make_spec(**koblenz, buildings=data_file("overture/overture_buildings_mayen_koblenz.parquet")),
-                            cache_dir=tmp_path / "local")
+    pinned = compile_scene(
+        make_spec(**koblenz),
+        cache_dir=tmp_path / "remote",
+        network=dataclass_replace(sources, overture_release="2024-07-22.0"),
+    )
+    by_file = compile_scene(
+        make_spec(**koblenz, buildings=data_file("overture/overture_buildings_mayen_koblenz.parquet")),
+        cache_dir=tmp_path / "local",
+    )
     assert info(pinned.path)["provenance"]["building_release"] == "2024-07-22.0"
     assert [f["properties"] for f in buildings(pinned.path)] == [f["properties"] for f in buildings(by_file.path)]
     assert len(buildings(pinned.path)) > 40
@@ -141,7 +168,9 @@ def test_warm_cache_makes_no_request(server, tmp_path):
     offline = compile_scene(spec, cache_dir=tmp_path / "c", network=dataclass_replace(sources, offline=True))
     assert server.total == count
     assert same.cached and not again.cached and not offline.cached
-    assert (again.path / "meshes/terrain-ground.ply").read_bytes() == (first.path / "meshes/terrain-ground.ply").read_bytes()
+    assert (again.path / "meshes/terrain-ground.ply").read_bytes() == (
+        first.path / "meshes/terrain-ground.ply"
+    ).read_bytes()
 
 
 def cached_bodies(tmp_path) -> list[bytes]:
@@ -151,20 +180,27 @@ def cached_bodies(tmp_path) -> list[bytes]:
 
 def monaco_tiles(server, tmp_path) -> list[str]:
     """The tile paths a Monaco terrain compile asks for (learnt with a throwaway HTTP cache)."""
-    compile_scene(terrain_only(MONACO), cache_dir=tmp_path / "probe",
-                  network=network(server, tmp_path, http_cache_dir=str(tmp_path / "probe-http")))
+    compile_scene(
+        terrain_only(MONACO),
+        cache_dir=tmp_path / "probe",
+        network=network(server, tmp_path, http_cache_dir=str(tmp_path / "probe-http")),
+    )
     tiles = sorted(p for p in server.requests if p.startswith("/tiles/"))
     server.requests.clear()
     return tiles
 
 
-@pytest.mark.parametrize(("fault", "tries"), [(["429:1"], 2), (["429:soon"], 2), (["500", "500"], 3), (["truncate"], 2), (["sleep:1.5"], 2)])
+@pytest.mark.parametrize(
+    ("fault", "tries"), [(["429:1"], 2), (["429:soon"], 2), (["500", "500"], 3), (["truncate"], 2), (["sleep:1.5"], 2)]
+)
 def test_transient_faults_are_retried(fault, tries, server, tmp_path):
     target = monaco_tiles(server, tmp_path)[0]
     server.faults[target] = list(fault)
     client = httpx.Client(timeout=0.5)
     started = time.monotonic()
-    result = compile_scene(terrain_only(MONACO), cache_dir=tmp_path / "s", network=network(server, tmp_path), client=client)
+    result = compile_scene(
+        terrain_only(MONACO), cache_dir=tmp_path / "s", network=network(server, tmp_path), client=client
+    )
     assert server.requests[target] == tries
     if fault[0] == "429:1":
         assert time.monotonic() - started >= 1.0  # Retry-After was honoured (a malformed one is ignored)
@@ -186,7 +222,13 @@ def test_corrupt_tile_is_a_typed_error_and_never_cached(server, tmp_path):
 
 
 def test_overpass_remark_is_an_error_not_data(server, tmp_path):
-    remark = json.dumps({"version": 0.6, "elements": [], "remark": "runtime error: Query timed out in \"query\" at line 1 after 2 seconds."})
+    remark = json.dumps(
+        {
+            "version": 0.6,
+            "elements": [],
+            "remark": 'runtime error: Query timed out in "query" at line 1 after 2 seconds.',
+        }
+    )
     server.faults["/overpass"] = [f"body:{remark}"] * 10
     with pytest.raises(SourceUnavailableError) as caught:
         compile_scene(make_spec(**SF, terrain="flat"), cache_dir=tmp_path / "s", network=network(server, tmp_path))
@@ -216,7 +258,9 @@ def test_user_agent_names_owrt(server, tmp_path):
             seen.append(request.headers["User-Agent"])
             return transport.handle_request(request)
 
-    Fetcher(httpx.Client(transport=Recording())).fetch("test", f"{server.url}/stac/catalog.json", validate=lambda b: None)
+    Fetcher(httpx.Client(transport=Recording())).fetch(
+        "test", f"{server.url}/stac/catalog.json", validate=lambda b: None
+    )
     assert seen and seen[0].startswith("owrt/")
     assert np.all([s == seen[0] for s in seen])
 
@@ -228,17 +272,27 @@ def test_auto_layers_without_network_name_the_option_and_what_to_pass(tmp_path):
     class NoNameService(httpx.BaseTransport):
         def handle_request(self, request):
             calls.append(str(request.url))
-            raise httpx.ConnectError("[Errno -2] Name or service not known", request=request) from socket.gaierror(-2, "Name or service not known")
+            raise httpx.ConnectError("[Errno -2] Name or service not known", request=request) from socket.gaierror(
+                -2, "Name or service not known"
+            )
 
     spec = make_spec(**LIVERPOOL, buildings=data_file("liverpool/overture_buildings_liverpool.parquet"), terrain="flat")
     assert spec.surfaces == "auto"
     with pytest.raises(SourceUnavailableError) as caught:
-        compile_scene(spec, cache_dir=tmp_path / "s", client=httpx.Client(transport=NoNameService()),
-                      network=NetworkSources(http_backoff_s=0.0))
+        compile_scene(
+            spec,
+            cache_dir=tmp_path / "s",
+            client=httpx.Client(transport=NoNameService()),
+            network=NetworkSources(http_backoff_s=0.0),
+        )
     assert len(calls) == 1 and caught.value.source == "overture_release"
     assert 'surfaces is "auto"' in str(caught.value) and 'surfaces="none"' in str(caught.value)
     assert "buildings is" not in str(caught.value)
     with pytest.raises(SourceUnavailableError, match='offline: Overture at s3://.*surfaces="none"'):
-        compile_scene(spec, cache_dir=tmp_path / "s", client=httpx.Client(transport=NoNameService()),
-                      network=NetworkSources(overture_release=RELEASE, offline=True))
+        compile_scene(
+            spec,
+            cache_dir=tmp_path / "s",
+            client=httpx.Client(transport=NoNameService()),
+            network=NetworkSources(overture_release=RELEASE, offline=True),
+        )
     assert len(calls) == 1 and not list((tmp_path / "s").glob("scene_*"))

@@ -10,8 +10,7 @@ from shapely import wkb
 
 from owrt.errors import SourceDataError
 from owrt.frame import SceneFrame
-from owrt.sources import clean_text, read_layer
-from owrt.sources import osm
+from owrt.sources import clean_text, osm, read_layer
 from tests.conftest import MONACO, data_file
 
 HELSINKI = (60.17165, 24.9443)
@@ -24,8 +23,11 @@ def scene_bounds(latitude, longitude, radius_m):
 def is_candidate(way) -> bool:
     """Whether the reader makes a building, road, coastline or surface area of ``way``."""
     oid, tags, closed = f"w{way.id}", way.tags, way.is_closed()
-    return bool(osm._way_surface(oid, tags, None) or (closed and osm._building(oid, tags, None))
-                or (closed and osm._area_surface(oid, tags, None)))
+    return bool(
+        osm._way_surface(oid, tags, None)
+        or (closed and osm._building(oid, tags, None))
+        or (closed and osm._area_surface(oid, tags, None))
+    )
 
 
 def known_box(nodes):
@@ -51,7 +53,8 @@ def missing_node_oracle(path, bounds) -> tuple[int, int]:
         def relation(self, rel):
             tags, oid = rel.tags, f"r{rel.id}"
             if tags.get("type") in ("multipolygon", "boundary") and (
-                    osm._building(oid, tags, None) or osm._area_surface(oid, tags, None)):
+                osm._building(oid, tags, None) or osm._area_surface(oid, tags, None)
+            ):
                 self.relations[rel.id] = [m.ref for m in rel.members if m.type == "w"]
 
     counter = Counter()

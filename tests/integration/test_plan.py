@@ -33,12 +33,30 @@ def free_space_plan(tmp_path_factory):
     sites = []
     for name, east in (("A", -50.0), ("B", 50.0)):
         lon, lat, _ = frame.to_geographic(east, 0.0)
-        sites.append({"name": name, "latitude": float(lat), "longitude": float(lon), "height_agl": TX_HEIGHT_M,
-                      "sectors": [{"power_dbm": POWER_DBM}]})
+        sites.append(
+            {
+                "name": name,
+                "latitude": float(lat),
+                "longitude": float(lon),
+                "height_agl": TX_HEIGHT_M,
+                "sectors": [{"power_dbm": POWER_DBM}],
+            }
+        )
     # each site's square (+-160 m) holds the whole area (+-100 m), so both sites reach every cell
-    made = plan.make_plan(sites, frequency_hz=FREQUENCY_HZ, area={"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 100.0},
-                          site_radius_m=160.0, cell_size_m=CELL_M, rx_height_m=RX_HEIGHT_M, pattern="iso",
-                          samples_per_tx=4 * 10**6, max_depth=0, diffraction=False, lattices=1, seed=1)
+    made = plan.make_plan(
+        sites,
+        frequency_hz=FREQUENCY_HZ,
+        area={"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 100.0},
+        site_radius_m=160.0,
+        cell_size_m=CELL_M,
+        rx_height_m=RX_HEIGHT_M,
+        pattern="iso",
+        samples_per_tx=4 * 10**6,
+        max_depth=0,
+        diffraction=False,
+        lattices=1,
+        seed=1,
+    )
     output = tmp_path_factory.mktemp("plan")
     summary = plan.run(made, FREE_SPACE, output, cache_dir=output / "scenes")
     return made, output, summary
@@ -53,8 +71,18 @@ def test_two_equal_sites_in_free_space_meet_on_the_bisector_and_give_the_analyti
     assert np.isfinite(rss).all() and np.isfinite(server).all()
 
     def friis(site_east):
-        return cell_mean_db(lambda e, n: (C / FREQUENCY_HZ / (4 * np.pi)) ** 2
-                            / ((e - site_east) ** 2 + n**2 + (TX_HEIGHT_M - RX_HEIGHT_M) ** 2), east, north, CELL_M) + POWER_DBM
+        return (
+            cell_mean_db(
+                lambda e, n: (
+                    (C / FREQUENCY_HZ / (4 * np.pi)) ** 2
+                    / ((e - site_east) ** 2 + n**2 + (TX_HEIGHT_M - RX_HEIGHT_M) ** 2)
+                ),
+                east,
+                north,
+                CELL_M,
+            )
+            + POWER_DBM
+        )
 
     a, b = friis(-50.0), friis(50.0)
     # best server: A west of the bisector (east = 0), B east of it; only the cells along it (their centres
@@ -69,7 +97,11 @@ def test_two_equal_sites_in_free_space_meet_on_the_bisector_and_give_the_analyti
     error = np.abs(sinr - oracle)
     # measured: median 0.013 dB, p95 0.10, max 0.26 over the 1,600 cells (the lattice noise of two maps;
     # 2 cells on the bisector went to the other site, whose SINR is the same there within that noise)
-    assert np.median(error) < 0.2 and np.percentile(error, 95) < 0.3, (np.median(error), np.percentile(error, 95), error.max())
+    assert np.median(error) < 0.2 and np.percentile(error, 95) < 0.3, (
+        np.median(error),
+        np.percentile(error, 95),
+        error.max(),
+    )
     assert np.median(np.abs(rss - near)) < 0.05
     assert json.loads(tags["sectors"])[1]["name"] == "B-1"
     # the summary says what the rasters say
@@ -95,11 +127,42 @@ nice,43.7000,7.2700,30,0,0,40
 def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
     sites = tmp_path / "sites.csv"
     sites.write_text(MONACO_SITES)
-    command = [sys.executable, "-m", "owrt.cli", "plan", str(sites), "--output", str(tmp_path / "out"),
-               "--frequency", "3.5e9", "--site-radius", "150", "--cell-size", "5", "--samples", "2e5",
-               "--max-depth", "1", "--no-diffraction", "--lattices", "1", "--area-lat", "43.7335", "--area-lon", "7.4210",
-               "--area-radius", "300", "--buildings", str(data_file("monaco/monaco-latest.osm.pbf")),
-               "--terrain-source", str(DATA / "monaco/N43E007.hgt.zip"), "--terrain-resolution", "5", "--device", "cpu"]
+    command = [
+        sys.executable,
+        "-m",
+        "owrt.cli",
+        "plan",
+        str(sites),
+        "--output",
+        str(tmp_path / "out"),
+        "--frequency",
+        "3.5e9",
+        "--site-radius",
+        "150",
+        "--cell-size",
+        "5",
+        "--samples",
+        "2e5",
+        "--max-depth",
+        "1",
+        "--no-diffraction",
+        "--lattices",
+        "1",
+        "--area-lat",
+        "43.7335",
+        "--area-lon",
+        "7.4210",
+        "--area-radius",
+        "300",
+        "--buildings",
+        str(data_file("monaco/monaco-latest.osm.pbf")),
+        "--terrain-source",
+        str(DATA / "monaco/N43E007.hgt.zip"),
+        "--terrain-resolution",
+        "5",
+        "--device",
+        "cpu",
+    ]
     first = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert first.returncode == 0, first.stderr
     assert "left out 1 site(s) whose square misses the area: nice" in first.stderr
@@ -122,10 +185,12 @@ def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
     heard = np.zeros((6, len(pick)))
     for k, path in enumerate(site_maps):
         with rasterio.open(path) as site:
-            sx, sy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(site.crs.to_wkt()), always_xy=True).transform(lon, lat)
+            sx, sy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(site.crs.to_wkt()), always_xy=True).transform(
+                lon, lat
+            )
             inside = (np.abs(sx) < 150) & (np.abs(sy) < 150)
             values = np.array(list(site.sample(zip(sx, sy), indexes=[1, 2, 3]))).T
-            heard[3 * k:3 * k + 3] = np.where(inside & np.isfinite(values), 10 ** (values / 10), 0.0)
+            heard[3 * k : 3 * k + 3] = np.where(inside & np.isfinite(values), 10 ** (values / 10), 0.0)
     assert (server[rows[pick], columns[pick]] == heard.argmax(axis=0)).all()
     assert np.allclose(rss[rows[pick], columns[pick]], 10 * np.log10(heard.max(axis=0)), atol=1e-3)
     interference = heard.sum(axis=0) - heard.max(axis=0) + 10 ** (float(tags["noise_dbm"]) / 10)

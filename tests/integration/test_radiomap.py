@@ -23,8 +23,9 @@ def solved(monaco_bounded_dir):
     scene = rt.load_scene(monaco_bounded_dir)
     rt.add_transmitter(scene, "north", latitude=43.7370, longitude=7.4190, height_agl=25.0, power_dbm=30.0)
     rt.add_transmitter(scene, "south", latitude=43.7345, longitude=7.4180, height_agl=15.0, power_dbm=40.0)
-    radio_map = rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5,
-                                     samples_per_tx=2 * 10**6, max_depth=3, seed=11)
+    radio_map = rt.compute_radio_map(
+        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
+    )
     return scene, radio_map
 
 
@@ -34,7 +35,9 @@ def test_measurement_surface_follows_the_terrain(monaco_bounded_dir, solved):
     mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.ply")
     assert data["rows"] == data["columns"] == 50 and len(mesh.faces) == 2 * 50 * 50 == data["triangles"]
     assert "rows run south to north" in data["layout"]
-    ground = rt.terrain_elevation(scene, np.clip(mesh.vertices[:, 0], -250, 250), np.clip(mesh.vertices[:, 1], -250, 250))
+    ground = rt.terrain_elevation(
+        scene, np.clip(mesh.vertices[:, 0], -250, 250), np.clip(mesh.vertices[:, 1], -250, 250)
+    )
     assert np.allclose(mesh.vertices[:, 2] - ground, 1.5, atol=1e-3)
     # cell k owns triangles 2k and 2k + 1: both centroids lie in the k-th square, counted south-west first
     k = 50 * 7 + 3  # row 7, column 3
@@ -61,10 +64,17 @@ def test_geotiff_reads_back_identically_with_rasterio_and_gdal(solved, tmp_path)
     assert np.array_equal(read[:3], data.values_db[:, ::-1, :], equal_nan=True)
     assert np.array_equal(read[3:], data.sigma_db[:, ::-1, :], equal_nan=True)
     assert np.array_equal(np.isfinite(read[3:]), np.isfinite(read[:3]))  # a sigma wherever there is a value
-    assert (float(tags["frequency_hz"]), int(tags["samples_per_tx"]), int(tags["max_depth"]), int(tags["seed"])) == (3.5e9, 2 * 10**6, 3, 11)
+    assert (float(tags["frequency_hz"]), int(tags["samples_per_tx"]), int(tags["max_depth"]), int(tags["seed"])) == (
+        3.5e9,
+        2 * 10**6,
+        3,
+        11,
+    )
     assert tags["scene_key"] == rt.scene_info(scene)["key"] and tags["owrt_version"]
     assert [t["name"] for t in json.loads(tags["transmitters"])] == ["north", "south"]
-    info = json.loads(subprocess.run(["gdalinfo", "-json", "-stats", str(path)], capture_output=True, text=True, check=True).stdout)
+    info = json.loads(
+        subprocess.run(["gdalinfo", "-json", "-stats", str(path)], capture_output=True, text=True, check=True).stdout
+    )
     assert info["metadata"]["IMAGE_STRUCTURE"]["LAYOUT"] == "COG"
     for band, gdal_band in zip(read, info["bands"]):
         assert gdal_band["minimum"] == pytest.approx(float(np.nanmin(band)), abs=1e-3)  # printed to 3 decimals
@@ -72,8 +82,12 @@ def test_geotiff_reads_back_identically_with_rasterio_and_gdal(solved, tmp_path)
         assert gdal_band["mean"] == pytest.approx(float(np.nanmean(band)), abs=1e-3)
     finite = np.argwhere(np.isfinite(read[2]))[::97]
     for row, col in finite[:20]:
-        out = subprocess.run(["gdallocationinfo", "-valonly", "-b", "3", str(path), str(col), str(row)],
-                             capture_output=True, text=True, check=True).stdout
+        out = subprocess.run(
+            ["gdallocationinfo", "-valonly", "-b", "3", str(path), str(col), str(row)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert float(out) == pytest.approx(float(read[2, row, col]), abs=1e-3)  # printed to 3 decimals
 
 
@@ -140,11 +154,13 @@ def test_same_seed_same_bytes_and_render_changes_nothing(monaco_bounded_dir, sol
     camera = sionna.rt.Camera(position=[0, 0, 600], look_at=[0, 0, 0])
     scene.render(camera=camera, radio_map=radio_map, rm_metric="rss", resolution=(64, 48), num_samples=4)
     assert radiomap.write_geotiff(scene, radio_map, tmp_path / "b.tif", metric="rss").read_bytes() == first
-    again = rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5,
-                                 samples_per_tx=2 * 10**6, max_depth=3, seed=11)
+    again = rt.compute_radio_map(
+        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
+    )
     assert radiomap.write_geotiff(scene, again, tmp_path / "c.tif", metric="rss").read_bytes() == first
-    other_seed = rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5,
-                                      samples_per_tx=2 * 10**6, max_depth=3, seed=12)
+    other_seed = rt.compute_radio_map(
+        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=12
+    )
     assert radiomap.write_geotiff(scene, other_seed, tmp_path / "d.tif", metric="rss").read_bytes() != first
 
 
@@ -162,10 +178,13 @@ def test_png_and_statistics(solved, tmp_path):
     assert strongest["covered_fraction"] >= stats["bands"]["north"]["covered_fraction"]
 
 
-@pytest.mark.parametrize(("frequency_hz", "material", "allowed"), [
-    (28e9, "itu_medium_dry_ground", "1-10 GHz"),
-    (0.5e9, "itu_concrete", "1-100 GHz"),
-])
+@pytest.mark.parametrize(
+    ("frequency_hz", "material", "allowed"),
+    [
+        (28e9, "itu_medium_dry_ground", "1-10 GHz"),
+        (0.5e9, "itu_concrete", "1-100 GHz"),
+    ],
+)
 def test_frequency_outside_a_material_range_is_refused(monaco_bounded_dir, frequency_hz, material, allowed):
     scene = rt.load_scene(monaco_bounded_dir)
     rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=10)
@@ -177,24 +196,92 @@ def test_frequency_outside_a_material_range_is_refused(monaco_bounded_dir, frequ
 
 def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
     tif, png, stats = tmp_path / "m.tif", tmp_path / "m.png", tmp_path / "m.json"
-    done = subprocess.run([
-        sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir),
-        "--tx-lat", "43.7370", "--tx-lon", "7.4190", "--tx-height-agl", "25",
-        "--tx-lat", "43.7345", "--tx-lon", "7.4180", "--tx-height-agl", "15",
-        "--frequency", "3.5e9", "--power-dbm", "30", "--cell-size", "20", "--rx-height", "1.5",
-        "--samples", "2e5", "--max-depth", "2", "--seed", "1", "--metric", "rss",
-        "--pattern", "tr38901", "--azimuth", "90", "--azimuth", "200", "--downtilt", "6",
-        "--output", str(tif), "--png", str(png), "--stats", str(stats),
-    ], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "owrt.cli",
+            "radiomap",
+            "--scene",
+            str(monaco_bounded_dir),
+            "--tx-lat",
+            "43.7370",
+            "--tx-lon",
+            "7.4190",
+            "--tx-height-agl",
+            "25",
+            "--tx-lat",
+            "43.7345",
+            "--tx-lon",
+            "7.4180",
+            "--tx-height-agl",
+            "15",
+            "--frequency",
+            "3.5e9",
+            "--power-dbm",
+            "30",
+            "--cell-size",
+            "20",
+            "--rx-height",
+            "1.5",
+            "--samples",
+            "2e5",
+            "--max-depth",
+            "2",
+            "--seed",
+            "1",
+            "--metric",
+            "rss",
+            "--pattern",
+            "tr38901",
+            "--azimuth",
+            "90",
+            "--azimuth",
+            "200",
+            "--downtilt",
+            "6",
+            "--output",
+            str(tif),
+            "--png",
+            str(png),
+            "--stats",
+            str(stats),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr
     assert "solving: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
     with rasterio.open(tif) as dataset:
         assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
-        antennas = [(t["pattern"], t["azimuth_deg"], t["downtilt_deg"]) for t in json.loads(dataset.tags()["transmitters"])]
+        antennas = [
+            (t["pattern"], t["azimuth_deg"], t["downtilt_deg"]) for t in json.loads(dataset.tags()["transmitters"])
+        ]
     assert antennas == [("tr38901", 90.0, 6.0), ("tr38901", 200.0, 6.0)]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(stats.read_text())["units"] == "dBm"
-    bad = subprocess.run([sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir), "--tx-lat", "43.7370",
-                          "--tx-lon", "7.4190", "--tx-height-agl", "25", "--frequency", "3.5e9", "--cell-size", "0.01",
-                          "--output", str(tmp_path / "x.tif")], capture_output=True, text=True)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "owrt.cli",
+            "radiomap",
+            "--scene",
+            str(monaco_bounded_dir),
+            "--tx-lat",
+            "43.7370",
+            "--tx-lon",
+            "7.4190",
+            "--tx-height-agl",
+            "25",
+            "--frequency",
+            "3.5e9",
+            "--cell-size",
+            "0.01",
+            "--output",
+            str(tmp_path / "x.tif"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "cell_size" in bad.stderr and not (tmp_path / "x.tif").exists()

@@ -18,8 +18,18 @@ from owrt.spec import make_spec
 
 CELL_M = 5.0
 C = 299_792_458.0
-SIDECAR_KEYS = {"layout", "rows", "columns", "cell_size_m", "origin_m", "radius_m", "height_agl_m", "triangles",
-                "in_building_cell_count", "in_building_cell_runs"}
+SIDECAR_KEYS = {
+    "layout",
+    "rows",
+    "columns",
+    "cell_size_m",
+    "origin_m",
+    "radius_m",
+    "height_agl_m",
+    "triangles",
+    "in_building_cell_count",
+    "in_building_cell_runs",
+}
 
 
 def bare_scene(tmp_path, latitude, longitude, radius_m, terrain="flat"):
@@ -30,8 +40,16 @@ def bare_scene(tmp_path, latitude, longitude, radius_m, terrain="flat"):
 
 
 def solve(scene, cell_size, height=1.5, samples=2 * 10**5, max_depth=2):
-    return rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=cell_size, height=height,
-                                samples_per_tx=samples, max_depth=max_depth, seed=3, diffraction=False)
+    return rt.compute_radio_map(
+        scene,
+        frequency_hz=3.5e9,
+        cell_size=cell_size,
+        height=height,
+        samples_per_tx=samples,
+        max_depth=max_depth,
+        seed=3,
+        diffraction=False,
+    )
 
 
 def two_ray_db(east, north, tx_z, rx_z, frequency_hz=3.5e9):
@@ -53,7 +71,7 @@ def assert_every_cell_kept(path, data):
     n = grid.cells
     with rasterio.open(path) as dataset:
         read = dataset.read(list(range(1, len(data.band_names) + 1))).reshape(len(data.band_names), -1)
-        rows, cols = np.mgrid[0:dataset.height, 0:dataset.width]
+        rows, cols = np.mgrid[0 : dataset.height, 0 : dataset.width]
         x, y = dataset.xy(rows.ravel(), cols.ravel())
         to_scene = Transformer.from_crs(dataset.crs.to_wkt(), radiomap.scene_crs(data.frame), always_xy=True)
     east, north = to_scene.transform(np.asarray(x), np.asarray(y))
@@ -113,8 +131,14 @@ def test_cell_size_must_divide_the_side():
     with pytest.raises(InvalidSpecError) as caught:
         measurement.validate(250.0, 0.3, 1.5)
     assert "0.300120048 m (1666 cells) or 0.299940012 m (1667 cells)" in str(caught.value)
-    for cell, cells in ((0.300120048, 1666), (0.299940012, 1667), (2.0, 250), (500 / 1501, 1501), (0.333333333333, 1500),
-                        (500.0, 1)):
+    for cell, cells in (
+        (0.300120048, 1666),
+        (0.299940012, 1667),
+        (2.0, 250),
+        (500 / 1501, 1501),
+        (0.333333333333, 1500),
+        (500.0, 1),
+    ):
         snapped, _ = measurement.validate(250.0, cell, 1.5)
         grid = Grid.covering(250.0, snapped)
         assert grid.cells == cells and grid.axis_m()[-1] == pytest.approx(250.0, abs=1e-9)

@@ -67,10 +67,12 @@ def overpass_oracle_footprints() -> dict[str, Polygon]:
 @pytest.fixture(scope="module")
 def sf_dirs(scene_cache):
     common = {**SF, "terrain_source": data_file("sf/N37W123_sfbay_srtm1_crop.tif"), "terrain_resolution_m": 2.0}
-    json_dir = compile_scene(make_spec(buildings=data_file("sf/overpass_sf_parnassus_buildings.json.gz"), **common),
-                             cache_dir=scene_cache).path
-    pbf_dir = compile_scene(make_spec(buildings=data_file("sf/sf_parnassus_buildings.osm.pbf"), **common),
-                            cache_dir=scene_cache).path
+    json_dir = compile_scene(
+        make_spec(buildings=data_file("sf/overpass_sf_parnassus_buildings.json.gz"), **common), cache_dir=scene_cache
+    ).path
+    pbf_dir = compile_scene(
+        make_spec(buildings=data_file("sf/sf_parnassus_buildings.osm.pbf"), **common), cache_dir=scene_cache
+    ).path
     return json_dir, pbf_dir
 
 
@@ -94,14 +96,17 @@ def test_sf_overpass_json_and_pbf_give_the_same_buildings(sf_dirs):
     json_dir, pbf_dir = sf_dirs
     a, b = buildings(json_dir), buildings(pbf_dir)
     assert [f["properties"] for f in a] == [f["properties"] for f in b]
-    assert (json_dir / "meshes" / "buildings-wall.ply").read_bytes() == (pbf_dir / "meshes" / "buildings-wall.ply").read_bytes()
+    assert (json_dir / "meshes" / "buildings-wall.ply").read_bytes() == (
+        pbf_dir / "meshes" / "buildings-wall.ply"
+    ).read_bytes()
     assert info(json_dir)["provenance"]["building_release"] == "2017-10-20T23:50:02Z"
 
 
 @pytest.mark.parametrize("terrain_source", ["monaco/monaco_srtm3_crop.tif", "monaco/terrarium_z13_from_srtm3"])
 def test_other_terrain_formats_compile(terrain_source, tmp_path):
-    spec = make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=data_file(terrain_source),
-                     terrain_resolution_m=5.0)
+    spec = make_spec(
+        **MONACO, buildings="none", surfaces="none", terrain_source=data_file(terrain_source), terrain_resolution_m=5.0
+    )
     path = compile_scene(spec, cache_dir=tmp_path).path
     terrain = json.loads((path / "terrain" / "scene_info.json").read_text())
     low, high = terrain["dem_height_range_m"]
@@ -113,19 +118,27 @@ def test_corrupt_and_foreign_files_are_typed_errors(tmp_path):
     broken = tmp_path / "broken.osm.pbf"
     broken.write_bytes(b"\x00\x00\x00\x0dnot a pbf at all")
     with pytest.raises(SourceDataError, match="buildings"):
-        compile_scene(make_spec(**LIVERPOOL, buildings=broken, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c")
+        compile_scene(
+            make_spec(**LIVERPOOL, buildings=broken, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c"
+        )
     not_json = tmp_path / "answer.json"
     not_json.write_text("<html>rate limited</html>")
     with pytest.raises(SourceDataError, match="Overpass"):
-        compile_scene(make_spec(**LIVERPOOL, buildings=not_json, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c")
+        compile_scene(
+            make_spec(**LIVERPOOL, buildings=not_json, surfaces="none", terrain="flat"), cache_dir=tmp_path / "c"
+        )
     tile_dir = tmp_path / "tiles"
     tile_dir.mkdir()
     (tile_dir / "13_4264_2986.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     with pytest.raises(SourceDataError, match="terrain_source"):
-        compile_scene(make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=tile_dir), cache_dir=tmp_path / "c")
+        compile_scene(
+            make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=tile_dir), cache_dir=tmp_path / "c"
+        )
     far_dem = data_file("sf/osmnx_elevation1.tif")
     with pytest.raises(SourceDataError, match="does not cover"):
-        compile_scene(make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=far_dem), cache_dir=tmp_path / "c")
+        compile_scene(
+            make_spec(**MONACO, buildings="none", surfaces="none", terrain_source=far_dem), cache_dir=tmp_path / "c"
+        )
     assert not list((tmp_path / "c").glob("scene_*")) and not list((tmp_path / "c").glob(".tmp-*"))
 
 
@@ -145,7 +158,9 @@ def test_overture_releases_and_encodings_read_alike(relative, bounds):
     result = read_overture("buildings", str(data_file(relative)), bounds)
     assert len(result.buildings) == table.num_rows
     assert sum(b.height_m is not None for b in result.buildings) == table.num_rows - table.column("height").null_count
-    assert sum(b.building_class is not None for b in result.buildings) == table.num_rows - table.column("class").null_count
+    assert (
+        sum(b.building_class is not None for b in result.buildings) == table.num_rows - table.column("class").null_count
+    )
     assert all(b.footprint.area > 0 for b in result.buildings)
 
 
@@ -168,8 +183,15 @@ def test_overture_bridges_and_tunnels_are_not_ground():
 
 def test_dem_voids_are_filled_and_counted(tmp_path):
     # monaco_srtm3_crop.tif keeps SRTM voids on the cliffs, e.g. at 43.7592 N 7.4292 E
-    spec = make_spec(43.7592, 7.4292, 150.0, buildings="none", surfaces="none",
-                     terrain_source=data_file("monaco/monaco_srtm3_crop.tif"), terrain_resolution_m=5.0)
+    spec = make_spec(
+        43.7592,
+        7.4292,
+        150.0,
+        buildings="none",
+        surfaces="none",
+        terrain_source=data_file("monaco/monaco_srtm3_crop.tif"),
+        terrain_resolution_m=5.0,
+    )
     path = compile_scene(spec, cache_dir=tmp_path).path
     terrain = json.loads((path / "terrain" / "scene_info.json").read_text())
     voids = terrain["terrain_source"]["void_filled_count"]

@@ -64,8 +64,15 @@ def test_pmtiles_that_miss_the_square_name_the_file():
 
 
 def test_a_pmtiles_scene_compiles_with_the_archive_attribution(tmp_path):
-    spec = make_spec(latitude=50.917, longitude=14.155, radius_m=1000.0, buildings="none", surfaces="none",
-                     terrain_source=data_file(PMTILES), terrain_resolution_m=25.0)
+    spec = make_spec(
+        latitude=50.917,
+        longitude=14.155,
+        radius_m=1000.0,
+        buildings="none",
+        surfaces="none",
+        terrain_source=data_file(PMTILES),
+        terrain_resolution_m=25.0,
+    )
     terrain = json.loads((compile_scene(spec, cache_dir=tmp_path).path / "terrain" / "scene_info.json").read_text())
     assert "Mapterhorn" in terrain["terrain_source"]["attribution"]
     low, high = terrain["dem_height_range_m"]
@@ -95,10 +102,16 @@ def test_hgt_reads_as_rasterio_reads_it(files, latitude, longitude, radius_m, mo
     np.testing.assert_allclose(dem.sample(lon, lat), reference.sample(lon, lat), rtol=0, atol=1e-8)
     provenance = dem.provenance
     assert {k: provenance[k] for k in ("provider", "format", "licence", "attribution")} == {
-        "provider": "SRTM", "format": "hgt", "licence": "public domain", "attribution": "SRTM: NASA / USGS"}
+        "provider": "SRTM",
+        "format": "hgt",
+        "licence": "public domain",
+        "attribution": "SRTM: NASA / USGS",
+    }
     assert provenance["crs"] == reference.provenance["crs"] == "EPSG:4326"
     assert provenance["source_resolution_m"] == reference.provenance["source_resolution_m"]
-    assert [f["path"] for f in provenance["files"]] == list(paths) and all(len(f["sha256"]) == 64 for f in provenance["files"])
+    assert [f["path"] for f in provenance["files"]] == list(paths) and all(
+        len(f["sha256"]) == 64 for f in provenance["files"]
+    )
 
 
 def test_hgt_voids_are_filled_and_counted():
@@ -118,8 +131,12 @@ def brute_force_fill(z: np.ndarray, void: np.ndarray) -> np.ndarray:
     while not valid.all():
         grown = valid.copy()
         for i, j in zip(*np.nonzero(~valid)):
-            near = [z[a, b] for a in range(i - 1, i + 2) for b in range(j - 1, j + 2)
-                    if 0 <= a < z.shape[0] and 0 <= b < z.shape[1] and valid[a, b]]
+            near = [
+                z[a, b]
+                for a in range(i - 1, i + 2)
+                for b in range(j - 1, j + 2)
+                if 0 <= a < z.shape[0] and 0 <= b < z.shape[1] and valid[a, b]
+            ]
             if near:
                 z[i, j], grown[i, j] = sum(near) / len(near), True
         valid = grown

@@ -24,7 +24,9 @@ def test_the_band_covers_the_error_against_a_finer_reference(scene):
     map's), 10 m cells, no diffraction. Measured: 92 % of the cells covered in both lie within
     2 sigma (with diffraction 84 %: docs/speed-vs-error.md)."""
     common = dict(frequency_hz=3.5e9, cell_size=10.0, max_depth=3, diffraction=False, deterministic=False)
-    reference = radiomap.raster(scene, rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common))
+    reference = radiomap.raster(
+        scene, rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common)
+    )
     assert reference.sigma_db is None, "one lattice has no spread to tell"
     data = radiomap.raster(scene, rt.compute_radio_map(scene, samples_per_tx=10**6, lattices=8, seed=1, **common))
     value, sigma, truth = data.values_db[0], data.sigma_db[0], reference.values_db[0]
@@ -51,15 +53,20 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     area_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2
     solid_angle = np.abs(np.sum(area_normal * offset, axis=1)) / np.linalg.norm(offset, axis=1) ** 3
     per_cell = (solid_angle[0::2] + solid_angle[1::2]) * 1000 / (4 * np.pi)
-    data = radiomap.raster(scene, rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**6,
-                                                      max_depth=0, lattices=1, diffraction=False))
+    data = radiomap.raster(
+        scene,
+        rt.compute_radio_map(
+            scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**6, max_depth=0, lattices=1, diffraction=False
+        ),
+    )
     expected = np.median(per_cell[~data.layout.in_building])
     assert stated == pytest.approx(expected, rel=0.05)  # printed to two digits
     assert "samples_per_tx >=" in message
     with warnings.catch_warnings():
         warnings.simplefilter("error", OwrtWarning)  # enough rays: no warning
-        rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**5, max_depth=0, lattices=1,
-                             diffraction=False)
+        rt.compute_radio_map(
+            scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**5, max_depth=0, lattices=1, diffraction=False
+        )
 
 
 def test_lattices_are_distinct_and_sum_to_the_rays():

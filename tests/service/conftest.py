@@ -49,11 +49,17 @@ class Service:
         # every network source of the workers points at a closed loopback port unless a test says otherwise
         closed = "http://127.0.0.1:9"
         self.env = {
-            **os.environ, "OWRT_SERVICE_STALE_AFTER_S": "4", "OWRT_SERVICE_OVERTURE_ROOT": str(data_dir / "no-overture"),
-            "OWRT_SERVICE_OVERTURE_STAC_URL": f"{closed}/catalog.json", "OWRT_SERVICE_OVERPASS_URL": f"{closed}/overpass",
-            "OWRT_SERVICE_TERRAIN_TILES_URL": closed + "/{z}/{x}/{y}.png", **{k: str(v) for k, v in env.items()},
+            **os.environ,
+            "OWRT_SERVICE_STALE_AFTER_S": "4",
+            "OWRT_SERVICE_OVERTURE_ROOT": str(data_dir / "no-overture"),
+            "OWRT_SERVICE_OVERTURE_STAC_URL": f"{closed}/catalog.json",
+            "OWRT_SERVICE_OVERPASS_URL": f"{closed}/overpass",
+            "OWRT_SERVICE_TERRAIN_TILES_URL": closed + "/{z}/{x}/{y}.png",
+            **{k: str(v) for k, v in env.items()},
         }
-        self.common = ["--data-dir", str(data_dir), "--source-dir", str(DATA)] + (["--redis-url", redis_url] if redis_url else [])
+        self.common = ["--data-dir", str(data_dir), "--source-dir", str(DATA)] + (
+            ["--redis-url", redis_url] if redis_url else []
+        )
         if api_key:
             self.env["OWRT_SERVICE_API_KEYS"] = api_key
         command = [sys.executable, "-m", "owrt.cli", "serve", "--workers", "0", "--port", str(self.port), *self.common]
@@ -64,8 +70,11 @@ class Service:
 
     def start_worker(self, prefix: tuple[str, ...] = ()) -> subprocess.Popen:
         """A worker process; ``prefix`` runs it under another command (``unshare ...``)."""
-        worker = subprocess.Popen([*prefix, sys.executable, "-m", "owrt.cli", "worker", "--device", "cpu", *self.common],
-                                  env=self.env, cwd=ROOT)
+        worker = subprocess.Popen(
+            [*prefix, sys.executable, "-m", "owrt.cli", "worker", "--device", "cpu", *self.common],
+            env=self.env,
+            cwd=ROOT,
+        )
         self.workers.append(worker)
         return worker
 
@@ -109,8 +118,21 @@ class RedisServer:
         directory.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
         self.url = f"redis://127.0.0.1:{self.port}/0"
-        self.command = [binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "yes",
-                        "--appendfsync", "always", "--dir", str(directory)]
+        self.command = [
+            binary,
+            "--port",
+            str(self.port),
+            "--bind",
+            "127.0.0.1",
+            "--save",
+            "",
+            "--appendonly",
+            "yes",
+            "--appendfsync",
+            "always",
+            "--dir",
+            str(directory),
+        ]
         self.start()
 
     def start(self) -> None:
@@ -142,7 +164,10 @@ def redis_url(redis_server):
 
 
 MONACO_SCENE = {
-    "latitude": 43.7360, "longitude": 7.4190, "radius_m": 250.0,
-    "buildings": "monaco/monaco-latest.osm.pbf", "terrain_source": "monaco/N43E007.hgt.zip",
+    "latitude": 43.7360,
+    "longitude": 7.4190,
+    "radius_m": 250.0,
+    "buildings": "monaco/monaco-latest.osm.pbf",
+    "terrain_source": "monaco/N43E007.hgt.zip",
     "terrain_resolution_m": 2.0,
 }

@@ -16,8 +16,13 @@ from tests.service.conftest import MONACO_SCENE, RedisServer, Service
 
 FAST = {"OWRT_SERVICE_STALE_AFTER_S": 3, "OWRT_SERVICE_HEARTBEAT_S": 0.3, "OWRT_SERVICE_POLL_S": 0.1}
 SMALL_SCENE = {**MONACO_SCENE, "radius_m": 100.0}
-RADIO = {"transmitters": [{"latitude": 43.7362, "longitude": 7.4192, "height_agl": 20.0}], "frequency_hz": 3.5e9,
-         "cell_size": 10.0, "samples_per_tx": 30_000, "max_depth": 2}
+RADIO = {
+    "transmitters": [{"latitude": 43.7362, "longitude": 7.4192, "height_agl": 20.0}],
+    "frequency_hz": 3.5e9,
+    "cell_size": 10.0,
+    "samples_per_tx": 30_000,
+    "max_depth": 2,
+}
 
 
 def engine_of(worker: subprocess.Popen) -> int | None:
@@ -68,8 +73,11 @@ def chaos(service: Service, jobs: list[dict], rounds: int, rng: random.Random) -
             if all(s["status"] in ("succeeded", "failed") for s in states):
                 return
             alive = {w.pid: w for w in service.workers}
-            running = [alive[pid] for s in states if s["status"] == "running"
-                       and (pid := int(s["worker"].rsplit(":", 1)[1])) in alive]
+            running = [
+                alive[pid]
+                for s in states
+                if s["status"] == "running" and (pid := int(s["worker"].rsplit(":", 1)[1])) in alive
+            ]
             if running:
                 break
             assert time.monotonic() < deadline, "no job ran"
@@ -94,13 +102,17 @@ def test_chaos_every_job_succeeds_exactly_once(tmp_path, backend, request):
     try:
         service.start_worker()
         service.start_worker()
-        scenes = [service.client.submit_scene(**{**MONACO_SCENE, "radius_m": r, "terrain_resolution_m": 1.0})
-                  for r in (150.0, 160.0, 170.0)]
+        scenes = [
+            service.client.submit_scene(**{**MONACO_SCENE, "radius_m": r, "terrain_resolution_m": 1.0})
+            for r in (150.0, 160.0, 170.0)
+        ]
         chaos(service, scenes, rounds=4, rng=rng)
         done = wait_all(service, scenes, timeout_s=240)
         assert [s["status"] for s in done] == ["succeeded"] * 3, done
-        maps = [service.client.submit_radiomap(scene_id=scenes[0]["id"], seed=seed, **{**RADIO, "samples_per_tx": 300_000})
-                for seed in (1, 2, 3)]
+        maps = [
+            service.client.submit_radiomap(scene_id=scenes[0]["id"], seed=seed, **{**RADIO, "samples_per_tx": 300_000})
+            for seed in (1, 2, 3)
+        ]
         chaos(service, maps, rounds=4, rng=rng)
         done = wait_all(service, maps, timeout_s=240)
         assert [s["status"] for s in done] == ["succeeded"] * 3, done
@@ -116,7 +128,10 @@ def test_chaos_every_job_succeeds_exactly_once(tmp_path, backend, request):
         assert len(list((service.data_dir / "artifacts" / "scenes").glob("*.zip"))) == 3
         for job in maps:
             assert {p.name for p in (service.data_dir / "artifacts" / "radiomaps" / job["id"]).iterdir()} == {
-                "map.tif", "map.png", "stats.json"}
+                "map.tif",
+                "map.png",
+                "stats.json",
+            }
         wait_for_no_temporaries(service.data_dir)
     finally:
         service.stop()
@@ -130,8 +145,9 @@ def test_a_long_solve_is_never_requeued_and_the_service_stays_ready(tmp_path):
         service.start_worker()
         scene = service.client.scene(timeout_s=300, **MONACO_SCENE)
         service.wait_ready()
-        job = service.client.submit_radiomap(scene_id=scene["id"], **{
-            **RADIO, "samples_per_tx": 15_000_000, "lattices": 1, "diffraction": False})
+        job = service.client.submit_radiomap(
+            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 15_000_000, "lattices": 1, "diffraction": False}
+        )
         ready, states, started = [], [], time.monotonic()
         while (state := service.client.job("radiomap", job["id"]))["status"] not in ("succeeded", "failed"):
             ready.append(service.client.http.get("/readyz").status_code)
@@ -155,8 +171,10 @@ def test_workers_in_separate_pid_namespaces_share_a_data_dir(tmp_path):
         namespaced = (unshare, "--pid", "--fork", "--mount-proc", "--kill-child")
         for _ in range(2):
             service.start_worker(prefix=namespaced)
-        slow = [service.client.submit_scene(**{**MONACO_SCENE, "terrain_resolution_m": 0.5, "radius_m": r})
-                for r in (150.0, 160.0)]  # long enough for the other worker to sweep many times meanwhile
+        slow = [
+            service.client.submit_scene(**{**MONACO_SCENE, "terrain_resolution_m": 0.5, "radius_m": r})
+            for r in (150.0, 160.0)
+        ]  # long enough for the other worker to sweep many times meanwhile
         done = wait_all(service, slow, timeout_s=300)
         assert [s["status"] for s in done] == ["succeeded"] * 2, done
         store = service.store()
@@ -205,12 +223,22 @@ def test_a_failed_job_can_be_retried(tmp_path):
     service = Service(tmp_path / "service", **FAST)
     try:
         service.start_worker()
-        bad = service.client.submit_scene(latitude=43.736, longitude=7.419, radius_m=100.0, buildings="README.md",
-                                          surfaces="none", terrain="flat")
+        bad = service.client.submit_scene(
+            latitude=43.736, longitude=7.419, radius_m=100.0, buildings="README.md", surfaces="none", terrain="flat"
+        )
         failed = wait_all(service, [bad], timeout_s=120)[0]
         assert failed["status"] == "failed" and failed["error"]["code"] == "SourceDataError"
-        again = service.client.http.post("/scenes", json={"latitude": 43.736, "longitude": 7.419, "radius_m": 100.0,
-                                                          "buildings": "README.md", "surfaces": "none", "terrain": "flat"})
+        again = service.client.http.post(
+            "/scenes",
+            json={
+                "latitude": 43.736,
+                "longitude": 7.419,
+                "radius_m": 100.0,
+                "buildings": "README.md",
+                "surfaces": "none",
+                "terrain": "flat",
+            },
+        )
         assert again.status_code == 202 and again.json()["status"] == "failed"  # a submit does not rerun it ...
         retried = service.client.http.post(f"/scenes/{bad['id']}/retry")  # ... an explicit retry does
         assert retried.status_code == 202 and retried.json()["status"] == "queued"
@@ -229,8 +257,9 @@ def test_a_job_past_its_deadline_fails_and_the_worker_goes_on(tmp_path):
         scene = service.client.scene(timeout_s=120, **SMALL_SCENE)  # about 2 s
         # 4e7 rays: 1.5e7 took 3-9 s of solving here and once finished inside the 4 s (an idle machine, warm
         # kernel cache), so 2.7 times that; past the deadline it costs nothing more
-        slow = service.client.submit_radiomap(scene_id=scene["id"], **{
-            **RADIO, "samples_per_tx": 40_000_000, "lattices": 1, "diffraction": False})
+        slow = service.client.submit_radiomap(
+            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 40_000_000, "lattices": 1, "diffraction": False}
+        )
         [failed] = wait_all(service, [slow], timeout_s=120)
         assert failed["status"] == "failed" and failed["error"]["code"] == "deadline_exceeded", failed
         assert "max_job_s" in failed["error"]["detail"] and failed["error"]["stage"] == "solve"

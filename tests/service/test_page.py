@@ -19,7 +19,6 @@ from pyproj import CRS, Transformer
 
 from owrt.frame import SceneFrame
 from owrt.writer import read_ply
-
 from scripts.map_screenshot import launch_chromium
 from service.maps import LUT, SECTOR_COLOURS
 from tests.service.conftest import MONACO_SCENE, Service
@@ -27,9 +26,15 @@ from tests.service.conftest import MONACO_SCENE, Service
 BACKGROUND = np.array([0xE6, 0xEA, 0xEE])  # the page's background colour
 OPACITY = 0.85  # of the radio-map layer
 COLOUR_TOLERANCE = 6  # per channel of 255: blending and PNG rounding, well below one LUT step of 16 levels
-RADIO = {"transmitters": [{"latitude": 43.7362, "longitude": 7.4193, "height_agl": 30.0, "power_dbm": 30.0}],
-         "frequency_hz": 3.5e9, "cell_size": 5.0, "samples_per_tx": 200_000, "max_depth": 2, "diffraction": False,
-         "metric": "rss"}
+RADIO = {
+    "transmitters": [{"latitude": 43.7362, "longitude": 7.4193, "height_agl": 30.0, "power_dbm": 30.0}],
+    "frequency_hz": 3.5e9,
+    "cell_size": 5.0,
+    "samples_per_tx": 200_000,
+    "max_depth": 2,
+    "diffraction": False,
+    "metric": "rss",
+}
 
 
 @pytest.fixture(scope="module")
@@ -82,15 +87,20 @@ class Page:
 
     def settle(self, script: str) -> None:
         """Run ``script`` on the map, then wait until the map has drawn everything again."""
-        self.page.evaluate(f"window.owrt.ready = null; {script}; "
-                           "window.owrt.map.once('idle', () => { window.owrt.ready = 'settled'; }); window.owrt.map.triggerRepaint()")
+        self.page.evaluate(
+            f"window.owrt.ready = null; {script}; "
+            "window.owrt.map.once('idle', () => { window.owrt.ready = 'settled'; }); window.owrt.map.triggerRepaint()"
+        )
         self.wait_ready("settled")
 
     def project(self, lonlat: np.ndarray) -> np.ndarray:
         """(lon, lat) -> page pixels (x, y), by the map's own projection."""
         box = self.page.locator("#map").bounding_box()
-        xy = np.array(self.page.evaluate("p => p.map(q => { const s = window.owrt.map.project(q); return [s.x, s.y]; })",
-                                         lonlat.tolist()))
+        xy = np.array(
+            self.page.evaluate(
+                "p => p.map(q => { const s = window.owrt.map.project(q); return [s.x, s.y]; })", lonlat.tolist()
+            )
+        )
         return xy + [box["x"], box["y"]]
 
     def screenshot(self) -> np.ndarray:
@@ -109,7 +119,7 @@ def cells(tif) -> tuple[np.ndarray, np.ndarray]:
     """(lon/lat of every cell centre, its 'strongest' value) from the GeoTIFF alone."""
     with rasterio.open(tif) as dataset:
         values = dataset.read(dataset.descriptions.index("strongest") + 1)
-        rows, columns = np.mgrid[0:dataset.height, 0:dataset.width]
+        rows, columns = np.mgrid[0 : dataset.height, 0 : dataset.width]
         x, y = rasterio.transform.xy(dataset.transform, rows.ravel(), columns.ravel())
         to_lonlat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True)
     lon, lat = to_lonlat.transform(np.asarray(x), np.asarray(y))
@@ -119,7 +129,9 @@ def cells(tif) -> tuple[np.ndarray, np.ndarray]:
 def tif_value(tif, longitude: float, latitude: float) -> float:
     """The 'strongest' value of the GeoTIFF cell holding (lon, lat), read with rasterio."""
     with rasterio.open(tif) as dataset:
-        x, y = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(longitude, latitude)
+        x, y = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(
+            longitude, latitude
+        )
         row, column = dataset.index(x, y)
         return float(dataset.read(dataset.descriptions.index("strongest") + 1)[row, column])
 
@@ -134,8 +146,10 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
 
     # colours: every valued cell's centre pixel is its value's colour over the background, and cells
     # without a value, and the ground beyond the square, show the background (buildings hidden here)
-    page.settle("window.owrt.map.setLayoutProperty('buildings', 'visibility', 'none'); "
-                "document.querySelectorAll('.tx-marker, #legend').forEach(e => e.style.visibility = 'hidden')")
+    page.settle(
+        "window.owrt.map.setLayoutProperty('buildings', 'visibility', 'none'); "
+        "document.querySelectorAll('.tx-marker, #legend').forEach(e => e.style.visibility = 'hidden')"
+    )
     image = page.screenshot()
     lonlat, values = cells(tif)
     xy = np.round(page.project(lonlat)).astype(int)
@@ -156,15 +170,20 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
     # the readout under the pointer: the GeoTIFF's value at the latitude and longitude the page reports
     rng = np.random.default_rng(7)
     for k in rng.choice(np.flatnonzero(np.isfinite(values)), size=6, replace=False):
-        [[x, y]] = page.project(lonlat[k:k + 1])
-        x, y = round(x + rng.uniform(-1.5, 1.5)), round(y + rng.uniform(-1.5, 1.5))  # whole pixels, as mouse events have
+        [[x, y]] = page.project(lonlat[k : k + 1])
+        x, y = (
+            round(x + rng.uniform(-1.5, 1.5)),
+            round(y + rng.uniform(-1.5, 1.5)),
+        )  # whole pixels, as mouse events have
         page.page.mouse.move(x, y)
         page.page.wait_for_function(
             "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
             "const box = document.getElementById('map').getBoundingClientRect();"
             "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
             "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
-            arg=[x, y], timeout=10_000)
+            arg=[x, y],
+            timeout=10_000,
+        )
         data = page.page.evaluate("({...document.getElementById('readout').dataset})")
         lon, lat, value = float(data["longitude"]), float(data["latitude"]), float(data["value"])
         assert abs(value - tif_value(tif, lon, lat)) <= 0.1
@@ -186,14 +205,24 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     page.page.mouse.click(x, y)
     site = page.page.evaluate("window.owrt.site")
     form = page.page.locator("#radiomap-form")
-    for name, value in (("height_agl", "12"), ("power_dbm", "20"), ("frequency_ghz", "2.4"), ("cell_size", "10"),
-                        ("samples_per_tx", "100000"), ("max_depth", "1"), ("azimuth_deg", "200"), ("downtilt_deg", "6")):
+    for name, value in (
+        ("height_agl", "12"),
+        ("power_dbm", "20"),
+        ("frequency_ghz", "2.4"),
+        ("cell_size", "10"),
+        ("samples_per_tx", "100000"),
+        ("max_depth", "1"),
+        ("azimuth_deg", "200"),
+        ("downtilt_deg", "6"),
+    ):
         form.locator(f"[name={name}]").fill(value)
     form.locator("[name=pattern]").select_option("tr38901")
     form.locator("[name=metric]").select_option("path_gain")
     form.locator("[name=diffraction]").uncheck()
     page.page.locator("#submit").click()
-    page.page.wait_for_function("document.getElementById('submit-status').dataset.status === 'succeeded'", timeout=180_000)
+    page.page.wait_for_function(
+        "document.getElementById('submit-status').dataset.status === 'succeeded'", timeout=180_000
+    )
     new_id = page.page.locator("#submit-status").get_attribute("data-id")
     page.wait_ready(new_id)
     job = service.client.job("radiomap", new_id)
@@ -223,8 +252,11 @@ def test_any_job_id_opens_and_a_missing_one_is_named(live, browser):
     page.open("", newest["id"])  # no id: the newest finished radio map
     links = page.page.locator("#downloads a")
     assert sorted(links.evaluate_all("a => a.map(l => l.getAttribute('href'))")) == sorted(
-        newest["links"][k] for k in ("geotiff", "png", "statistics"))
-    listed = page.page.locator("#jobs li").evaluate_all("l => l.map(i => [i.dataset.kind, i.dataset.id, i.dataset.status])")
+        newest["links"][k] for k in ("geotiff", "png", "statistics")
+    )
+    listed = page.page.locator("#jobs li").evaluate_all(
+        "l => l.map(i => [i.dataset.kind, i.dataset.id, i.dataset.status])"
+    )
     assert ["scene", scene["id"], "succeeded"] in listed and ["radiomap", radio["id"], "succeeded"] in listed
     page.page.locator(f"#jobs li[data-id='{scene['id']}']").click()
     page.wait_ready(scene["id"])
@@ -318,8 +350,11 @@ class TileServer:
 def test_a_configured_basemap_is_drawn_under_the_scene_with_its_attribution(live, browser):
     service, scene, radio, tif = live
     tiles = TileServer()
-    mapped = Service(service.data_dir, OWRT_SERVICE_BASEMAP_URL=tiles.url + "/{z}/{x}/{y}.png",
-                     OWRT_SERVICE_BASEMAP_ATTRIBUTION="Test tiles contributors")
+    mapped = Service(
+        service.data_dir,
+        OWRT_SERVICE_BASEMAP_URL=tiles.url + "/{z}/{x}/{y}.png",
+        OWRT_SERVICE_BASEMAP_ATTRIBUTION="Test tiles contributors",
+    )
     try:
         page = Page(browser, mapped.url)
         page.open(f"radiomap={radio['id']}", radio["id"])
@@ -328,7 +363,7 @@ def test_a_configured_basemap_is_drawn_under_the_scene_with_its_attribution(live
         image = page.screenshot()
         square = page.project(np.array(page.page.evaluate("window.owrt.scene.square.coordinates[0]")))
         left = int(square[:, 0].min())
-        beside = image[300:500, max(left - 40, 310):left - 5].reshape(-1, 3)  # west of the square, on the map
+        beside = image[300:500, max(left - 40, 310) : left - 5].reshape(-1, 3)  # west of the square, on the map
         assert len(beside) and np.all(np.abs(beside - [255, 0, 255]) <= 2)
         assert page.errors == []
     finally:
@@ -376,12 +411,28 @@ def test_terrain_tiles_are_the_meshed_ground(live, browser):
 
 def test_a_plan_opens_with_its_bands_and_the_best_server_reads_out_its_sector(live, browser, tmp_path):
     service, scene, radio, tif = live
-    sites = [{"name": name, "latitude": 43.7360 + dlat, "longitude": 7.4190 + dlon, "height_agl": 40.0,
-              "sectors": [{"azimuth_deg": a, "downtilt_deg": 4.0} for a in (0.0, 120.0, 240.0)]}
-             for name, dlat, dlon in (("west", 0.0, -0.0012), ("east", 0.0, 0.0012))]
-    plan = service.client.plan(sites=sites, frequency_hz=3.5e9, site_radius_m=100.0, cell_size_m=5.0, samples_per_tx=50_000,
-                               max_depth=1, diffraction=False, lattices=1, timeout_s=300,
-                               scene={k: MONACO_SCENE[k] for k in ("buildings", "terrain_source", "terrain_resolution_m")})
+    sites = [
+        {
+            "name": name,
+            "latitude": 43.7360 + dlat,
+            "longitude": 7.4190 + dlon,
+            "height_agl": 40.0,
+            "sectors": [{"azimuth_deg": a, "downtilt_deg": 4.0} for a in (0.0, 120.0, 240.0)],
+        }
+        for name, dlat, dlon in (("west", 0.0, -0.0012), ("east", 0.0, 0.0012))
+    ]
+    plan = service.client.plan(
+        sites=sites,
+        frequency_hz=3.5e9,
+        site_radius_m=100.0,
+        cell_size_m=5.0,
+        samples_per_tx=50_000,
+        max_depth=1,
+        diffraction=False,
+        lattices=1,
+        timeout_s=300,
+        scene={k: MONACO_SCENE[k] for k in ("buildings", "terrain_source", "terrain_resolution_m")},
+    )
     plan_tif = service.client.download(plan["links"]["geotiff"], tmp_path / "plan.tif")
     page = Page(browser, service.url)
     page.open(f"plan={plan['id']}", plan["id"])
@@ -394,34 +445,41 @@ def test_a_plan_opens_with_its_bands_and_the_best_server_reads_out_its_sector(li
     # each valued cell's centre pixel is its sector's colour, placed by pyproj from the plan file's own CRS
     with rasterio.open(plan_tif) as dataset:
         server = dataset.read(2).ravel()
-        rows, columns = np.mgrid[0:dataset.height, 0:dataset.width]
+        rows, columns = np.mgrid[0 : dataset.height, 0 : dataset.width]
         x, y = rasterio.transform.xy(dataset.transform, rows.ravel(), columns.ravel())
         lon, lat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True).transform(
-            np.asarray(x), np.asarray(y))
+            np.asarray(x), np.asarray(y)
+        )
     lonlat = np.stack([lon, lat], axis=1)
     image = page.screenshot()
     xy = np.round(page.project(lonlat)).astype(int)
     on_screen = (xy[:, 0] >= 0) & (xy[:, 0] < image.shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < image.shape[0])
     valued = on_screen & np.isfinite(server)
-    palette = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in SECTOR_COLOURS])
+    palette = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for c in SECTOR_COLOURS])
     expected = OPACITY * palette[server[valued].astype(int) % len(palette)] + (1 - OPACITY) * BACKGROUND
     matches = np.all(np.abs(image[xy[valued, 1], xy[valued, 0]] - expected) <= COLOUR_TOLERANCE, axis=1)
-    assert valued.sum() > 1000 and matches.mean() > 0.97, f"{matches.mean():.3f} of {valued.sum()} cells in their sector's colour"
+    assert valued.sum() > 1000 and matches.mean() > 0.97, (
+        f"{matches.mean():.3f} of {valued.sum()} cells in their sector's colour"
+    )
     assert len(np.unique(server[valued])) >= 4  # several sectors serve, so a colour mix-up would show
     # the readout names the sector that the GeoTIFF says serves the cell under the pointer
     names = [f"{site['name']}-{k}" for site in sites for k in (1, 2, 3)]
     for k in np.random.default_rng(5).choice(np.flatnonzero(valued), size=4, replace=False):
-        [[px, py]] = page.project(lonlat[k:k + 1])
+        [[px, py]] = page.project(lonlat[k : k + 1])
         page.page.mouse.move(round(px), round(py))
-        page.page.wait_for_function("([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
-                                    "const box = document.getElementById('map').getBoundingClientRect();"
-                                    "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
-                                    "return b.dataset.band === 'server' && Math.abs(b.dataset.longitude - q.lng) < 1e-7; }",
-                                    arg=[round(px), round(py)], timeout=10_000)
+        page.page.wait_for_function(
+            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
+            "const box = document.getElementById('map').getBoundingClientRect();"
+            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
+            "return b.dataset.band === 'server' && Math.abs(b.dataset.longitude - q.lng) < 1e-7; }",
+            arg=[round(px), round(py)],
+            timeout=10_000,
+        )
         data = page.page.evaluate("({...document.getElementById('readout').dataset})")
         with rasterio.open(plan_tif) as dataset:
             cx, cy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(
-                float(data["longitude"]), float(data["latitude"]))
+                float(data["longitude"]), float(data["latitude"])
+            )
             expected_index = int(dataset.read(2)[dataset.index(cx, cy)])
         assert int(float(data["value"])) == expected_index
         assert page.page.locator("#readout").inner_text().startswith(names[expected_index])

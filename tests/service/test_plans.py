@@ -15,17 +15,32 @@ from tests.service.conftest import MONACO_SCENE, Service
 from tests.service.test_faults import FAST, chaos, wait_for_no_temporaries
 
 SCENE_OPTIONS = {k: MONACO_SCENE[k] for k in ("buildings", "terrain_source")} | {"terrain_resolution_m": 5.0}
-PLAN = {"frequency_hz": 3.5e9, "site_radius_m": 100.0, "cell_size_m": 5.0, "samples_per_tx": 100_000, "max_depth": 1,
-        "diffraction": False, "lattices": 1, "area": {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 200.0},
-        "scene": SCENE_OPTIONS}
+PLAN = {
+    "frequency_hz": 3.5e9,
+    "site_radius_m": 100.0,
+    "cell_size_m": 5.0,
+    "samples_per_tx": 100_000,
+    "max_depth": 1,
+    "diffraction": False,
+    "lattices": 1,
+    "area": {"latitude": 43.7360, "longitude": 7.4190, "radius_m": 200.0},
+    "scene": SCENE_OPTIONS,
+}
 
 
 def sites(count: int) -> list[dict]:
     """``count`` three-sector sites about 150 m apart around La Condamine."""
     offsets = [(-0.0012, -0.0015), (-0.0012, 0.0015), (0.0012, -0.0015), (0.0012, 0.0015), (0.0, 0.0)]
-    return [{"name": f"S{k + 1}", "latitude": 43.7360 + dlat, "longitude": 7.4190 + dlon, "height_agl": 40.0,
-             "sectors": [{"azimuth_deg": a, "downtilt_deg": 4.0, "power_dbm": 40.0} for a in (0.0, 120.0, 240.0)]}
-            for k, (dlat, dlon) in enumerate(offsets[:count])]
+    return [
+        {
+            "name": f"S{k + 1}",
+            "latitude": 43.7360 + dlat,
+            "longitude": 7.4190 + dlon,
+            "height_agl": 40.0,
+            "sectors": [{"azimuth_deg": a, "downtilt_deg": 4.0, "power_dbm": 40.0} for a in (0.0, 120.0, 240.0)],
+        }
+        for k, (dlat, dlon) in enumerate(offsets[:count])
+    ]
 
 
 def site_jobs(plan: dict) -> list[dict]:
@@ -57,7 +72,9 @@ def test_killing_workers_during_a_plan_loses_nothing(tmp_path):
             names = [s["name"] for s in json.loads(dataset.tags()["sectors"])]
             server = dataset.read(2)
         assert names == [f"S{k}-{j}" for k in range(1, 5) for j in range(1, 4)]
-        assert set(np.unique(server[np.isfinite(server)]).astype(int)) == set(range(12))  # every sector serves somewhere
+        assert set(np.unique(server[np.isfinite(server)]).astype(int)) == set(
+            range(12)
+        )  # every sector serves somewhere
         wait_for_no_temporaries(service.data_dir)
     finally:
         service.stop()
@@ -65,8 +82,9 @@ def test_killing_workers_during_a_plan_loses_nothing(tmp_path):
 
 def test_a_failed_site_is_reported_and_retried_alone(tmp_path, redis_url):
     # one attempt per job: the site whose worker is killed fails, the others go on
-    service = Service(tmp_path / "service", redis_url=redis_url, OWRT_SERVICE_MAX_ATTEMPTS=1,
-                      OWRT_SERVICE_PLAN_POLL_S=0.3, **FAST)
+    service = Service(
+        tmp_path / "service", redis_url=redis_url, OWRT_SERVICE_MAX_ATTEMPTS=1, OWRT_SERVICE_PLAN_POLL_S=0.3, **FAST
+    )
     try:
         worker = service.start_worker()
         service.start_worker()
@@ -105,20 +123,27 @@ def test_a_failed_site_is_reported_and_retried_alone(tmp_path, redis_url):
             server, covered = dataset.read(2), dataset.read(4)
             row, column = np.argwhere(np.isfinite(server))[len(np.argwhere(np.isfinite(server))) // 2]
             x, y = rasterio.transform.xy(dataset.transform, row, column)
-            lon, lat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True).transform(x, y)
+            lon, lat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True).transform(
+                x, y
+            )
         # what the map page reads: the bands' legends, the value at a cell's centre, a tile over it
         view = service.client.http.get(done["links"]["map"]).json()
         assert view["bands"] == ["rss", "server", "sinr", "covered"] and view["legends"]["rss"]["units"] == "dBm"
         assert view["legends"]["server"]["names"] == [f"S{k}-{j}" for k in (1, 2, 3) for j in (1, 2, 3)]
-        point = service.client.http.get(f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat,
-                                                                              "band": "server"}).json()
+        point = service.client.http.get(
+            f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat, "band": "server"}
+        ).json()
         assert point["value"] == server[row, column] and point["units"] == "sector index"
-        wrong = service.client.http.get(f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat, "band": "x"})
+        wrong = service.client.http.get(
+            f"/plans/{plan['id']}/value", params={"longitude": lon, "latitude": lat, "band": "x"}
+        )
         assert wrong.status_code == 422 and wrong.json()["detail"][0]["field"] == "band"
         z = 18
         tile_x = int((lon + 180) / 360 * 2**z)
         tile_y = int((1 - math.asinh(math.tan(math.radians(lat))) / math.pi) / 2 * 2**z)
-        tile = service.client.http.get(f"/plans/{plan['id']}/tiles/{z}/{tile_x}/{tile_y}.png", params={"band": "server"})
+        tile = service.client.http.get(
+            f"/plans/{plan['id']}/tiles/{z}/{tile_x}/{tile_y}.png", params={"band": "server"}
+        )
         assert tile.status_code == 200 and tile.content[:4] == b"\x89PNG"
         cell_km2 = PLAN["cell_size_m"] ** 2 / 1e6
         for sector in summary["sectors"]:  # the summary says what the raster says
@@ -129,8 +154,10 @@ def test_a_failed_site_is_reported_and_retried_alone(tmp_path, redis_url):
             answer = service.client.http.get(done["links"][link])
             assert answer.status_code == 200 and answer.content[:4] == b"\x89PNG"
         # a file route takes its job id only: query parameters name no other file or type
-        sneaky = service.client.http.get(f"/plans/{plan['id']}.tif", params={
-            "kind": "radiomap", "name": "../../../../etc/hostname", "media_type": "text/html"})
+        sneaky = service.client.http.get(
+            f"/plans/{plan['id']}.tif",
+            params={"kind": "radiomap", "name": "../../../../etc/hostname", "media_type": "text/html"},
+        )
         assert sneaky.headers["content-type"] == "image/tiff" and sneaky.content == tif.read_bytes()
         site = service.client.job("site", done["sites"][0]["id"])
         assert service.client.http.get(site["links"]["geotiff"]).status_code == 200

@@ -20,8 +20,14 @@ from service.store import open_store
 from tests.conftest import DATA, ROOT
 from tests.service.conftest import MONACO_SCENE, Service
 
-RADIO = {"transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
-         "frequency_hz": 3.5e9, "cell_size": 10.0, "samples_per_tx": 100_000, "max_depth": 2, "seed": 3}
+RADIO = {
+    "transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
+    "frequency_hz": 3.5e9,
+    "cell_size": 10.0,
+    "samples_per_tx": 100_000,
+    "max_depth": 2,
+    "seed": 3,
+}
 
 
 def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
@@ -84,13 +90,36 @@ def refused_at_the_edge(service: Service) -> None:
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 1e-320}, "cell_size"),  # was a 500
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 300.0}, "cell_size"),  # does not divide 500 m
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height": 0.0}, "rx_height"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 300e9}, "frequency_hz"),  # beyond P.2040's concrete
+        (
+            "/radiomaps",
+            {"scene_id": scene_id, **RADIO, "frequency_hz": 300e9},
+            "frequency_hz",
+        ),  # beyond P.2040's concrete
         ("/radiomaps", {"scene_id": scene_id, **RADIO, "frequency_hz": 10e6}, "frequency_hz"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "latitude": 43.7460}]}, "transmitters.0"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "azimuth_deg": 360.0}]}, "transmitters.0.azimuth_deg"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "pattern": "yagi"}]}, "transmitters.0.pattern"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO,  # one transmit array per scene in Sionna
-                        "transmitters": [{**tx, "pattern": "tr38901"}, {**tx, "longitude": 7.4195}]}, "transmitters.1.pattern"),
+        (
+            "/radiomaps",
+            {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "latitude": 43.7460}]},
+            "transmitters.0",
+        ),
+        (
+            "/radiomaps",
+            {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "azimuth_deg": 360.0}]},
+            "transmitters.0.azimuth_deg",
+        ),
+        (
+            "/radiomaps",
+            {"scene_id": scene_id, **RADIO, "transmitters": [{**tx, "pattern": "yagi"}]},
+            "transmitters.0.pattern",
+        ),
+        (
+            "/radiomaps",
+            {
+                "scene_id": scene_id,
+                **RADIO,  # one transmit array per scene in Sionna
+                "transmitters": [{**tx, "pattern": "tr38901"}, {**tx, "longitude": 7.4195}],
+            },
+            "transmitters.1.pattern",
+        ),
     ]
     for path, body, field in cases:
         answer = http.post(path, json=body)
@@ -99,8 +128,11 @@ def refused_at_the_edge(service: Service) -> None:
         if field == "frequency_hz":  # the answer says which material and which range
             assert "itu_" in answer.json()["detail"][0]["message"] and "GHz" in answer.json()["detail"][0]["message"]
         assert len(answer.content) < 4_000, (field, len(answer.content))
-    infinite = http.post("/radiomaps", content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size": float("inf")}),
-                         headers={"content-type": "application/json"})
+    infinite = http.post(
+        "/radiomaps",
+        content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size": float("inf")}),
+        headers={"content-type": "application/json"},
+    )
     assert infinite.status_code == 422 and infinite.json()["detail"][0]["field"] == "cell_size"
     garbage = http.post("/scenes", content=b"{not json", headers={"content-type": "application/json"})
     assert garbage.status_code == 400 and garbage.json()["code"] == "bad_request"
@@ -151,7 +183,9 @@ def test_queue_limit_answers_503_with_retry_after(tmp_path):
 def test_twenty_identical_posts_compile_once(service):
     service.start_worker()
     with concurrent.futures.ThreadPoolExecutor(20) as pool:
-        answers = list(pool.map(lambda _: httpx.post(f"{service.url}/scenes", json=MONACO_SCENE, timeout=60), range(20)))
+        answers = list(
+            pool.map(lambda _: httpx.post(f"{service.url}/scenes", json=MONACO_SCENE, timeout=60), range(20))
+        )
     ids = {a.json()["id"] for a in answers}
     assert len(ids) == 1 and all(a.status_code in (200, 202) for a in answers)
     job = service.client.wait(answers[0].json(), timeout_s=300)
@@ -199,16 +233,23 @@ def test_api_keys(tmp_path):
     finally:
         service.stop()
     assert "securitySchemes" not in (ROOT / "openapi" / "openapi.json").read_text()  # no keys, no scheme
-    refused = subprocess.run([str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--host", "0.0.0.0", "--data-dir",
-                              str(tmp_path / "open")], capture_output=True, text=True, timeout=60,
-                             env={k: v for k, v in os.environ.items() if not k.startswith("OWRT_SERVICE_API_KEYS")})
+    refused = subprocess.run(
+        [str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path / "open")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={k: v for k, v in os.environ.items() if not k.startswith("OWRT_SERVICE_API_KEYS")},
+    )
     assert refused.returncode == 2 and "host" in refused.stderr and "API key" in refused.stderr
 
 
 def test_openapi_has_not_drifted():
     from service.app import create_app
 
-    current = json.dumps(create_app(Settings(data_dir=ROOT / ".cache" / "openapi-check")).openapi(), indent=2, sort_keys=True) + "\n"
+    current = (
+        json.dumps(create_app(Settings(data_dir=ROOT / ".cache" / "openapi-check")).openapi(), indent=2, sort_keys=True)
+        + "\n"
+    )
     assert (ROOT / "openapi" / "openapi.json").read_text() == current, "run scripts/make_openapi.py"
 
 
@@ -219,10 +260,28 @@ def test_schemathesis_with_every_check(tmp_path, api_key):
     try:
         auth = ["-H", f"Authorization: Bearer {api_key}"] if api_key else []
         done = subprocess.run(
-            [str(ROOT / ".venv" / "bin" / "schemathesis"), "--config-file", str(ROOT / "tests" / "service" / "schemathesis.toml"),
-             "run", f"{service.url}/openapi.json", *auth, "--exclude-path", "/readyz", "--checks", "all",
-             "--max-examples", "25", "--seed", "1", "--request-timeout", "20"],
-            capture_output=True, text=True, cwd=ROOT, timeout=600,
+            [
+                str(ROOT / ".venv" / "bin" / "schemathesis"),
+                "--config-file",
+                str(ROOT / "tests" / "service" / "schemathesis.toml"),
+                "run",
+                f"{service.url}/openapi.json",
+                *auth,
+                "--exclude-path",
+                "/readyz",
+                "--checks",
+                "all",
+                "--max-examples",
+                "25",
+                "--seed",
+                "1",
+                "--request-timeout",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=600,
         )
         assert done.returncode == 0, done.stdout[-4000:]
         assert " passed" in done.stdout and "failures" not in done.stdout.split("SUMMARY")[-1]
@@ -232,12 +291,23 @@ def test_schemathesis_with_every_check(tmp_path, api_key):
 
 def test_transient_source_errors_are_retried_then_fail(tmp_path):
     # the terrain tiles' server is gone: retryable, so the job is tried max_attempts times, then fails
-    service = Service(tmp_path / "service", OWRT_SERVICE_TERRAIN_TILES_URL="http://127.0.0.1:9/{z}/{x}/{y}.png",
-                      OWRT_SERVICE_HTTP_RETRIES=0, OWRT_SERVICE_RETRY_AFTER_S=1, OWRT_SERVICE_MAX_ATTEMPTS=3)
+    service = Service(
+        tmp_path / "service",
+        OWRT_SERVICE_TERRAIN_TILES_URL="http://127.0.0.1:9/{z}/{x}/{y}.png",
+        OWRT_SERVICE_HTTP_RETRIES=0,
+        OWRT_SERVICE_RETRY_AFTER_S=1,
+        OWRT_SERVICE_MAX_ATTEMPTS=3,
+    )
     try:
         service.start_worker()
-        job = service.client.submit_scene(latitude=43.736, longitude=7.419, radius_m=100.0, buildings="none",
-                                          surfaces="none", terrain_resolution_m=10.0)
+        job = service.client.submit_scene(
+            latitude=43.736,
+            longitude=7.419,
+            radius_m=100.0,
+            buildings="none",
+            surfaces="none",
+            terrain_resolution_m=10.0,
+        )
         with pytest.raises(JobFailed) as caught:
             service.client.wait(job, timeout_s=120, poll_s=0.2)
         failed = caught.value.job
@@ -245,8 +315,9 @@ def test_transient_source_errors_are_retried_then_fail(tmp_path):
         assert failed["error"]["code"] == "SourceUnavailableError" and failed["error"]["stage"] == "download"
         assert "terrain_source" in failed["error"]["detail"]
         # a permanent error (a file that is no OSM data) fails at once
-        bad = service.client.submit_scene(latitude=43.736, longitude=7.419, radius_m=100.0, buildings="README.md",
-                                          surfaces="none", terrain="flat")
+        bad = service.client.submit_scene(
+            latitude=43.736, longitude=7.419, radius_m=100.0, buildings="README.md", surfaces="none", terrain="flat"
+        )
         with pytest.raises(JobFailed) as caught:
             service.client.wait(bad, timeout_s=120, poll_s=0.2)
         assert caught.value.job["attempt"] == 1 and caught.value.job["error"]["code"] == "SourceDataError"
@@ -258,8 +329,19 @@ def test_serve_takes_its_worker_down_with_it(tmp_path):
     from tests.service.conftest import free_port, wait_for
 
     port = free_port()
-    serve = subprocess.Popen([str(ROOT / ".venv" / "bin" / "owrt"), "serve", "--port", str(port), "--data-dir",
-                              str(tmp_path / "service"), "--device", "cpu"], cwd=ROOT)
+    serve = subprocess.Popen(
+        [
+            str(ROOT / ".venv" / "bin" / "owrt"),
+            "serve",
+            "--port",
+            str(port),
+            "--data-dir",
+            str(tmp_path / "service"),
+            "--device",
+            "cpu",
+        ],
+        cwd=ROOT,
+    )
     try:
         wait_for(f"http://127.0.0.1:{port}/readyz", serve)
         children = _children(serve.pid)

@@ -78,7 +78,10 @@ def test_requeue_stops_at_max_attempts(store):
 
 
 def test_finished_records_expire(tmp_path, request):
-    for store in (SqliteStore(tmp_path / "jobs.sqlite3", ttl_s=1), RedisStore(request.getfixturevalue("redis_url"), ttl_s=1)):
+    for store in (
+        SqliteStore(tmp_path / "jobs.sqlite3", ttl_s=1),
+        RedisStore(request.getfixturevalue("redis_url"), ttl_s=1),
+    ):
         now = time.time()
         store.create("e" * 20, "scene", {}, now)
         job = store.claim("w", now, lease_s=10)
@@ -95,8 +98,15 @@ def test_settings_come_from_the_environment_by_field_type(monkeypatch, tmp_path)
 
     keys = tmp_path / "keys"
     keys.write_text("k1\n# a comment\nk2\n")
-    for name, value in {"PORT": "9001", "OFFLINE": "yes", "MAX_TRANSMITTERS": "4", "SOURCE_DIR": str(tmp_path),
-                        "HTTP_BACKOFF_S": "0.1", "REDIS_URL": "", "API_KEYS_FILE": str(keys)}.items():
+    for name, value in {
+        "PORT": "9001",
+        "OFFLINE": "yes",
+        "MAX_TRANSMITTERS": "4",
+        "SOURCE_DIR": str(tmp_path),
+        "HTTP_BACKOFF_S": "0.1",
+        "REDIS_URL": "",
+        "API_KEYS_FILE": str(keys),
+    }.items():
         monkeypatch.setenv(f"OWRT_SERVICE_{name}", value)
     settings = Settings.from_env(host="::1")
     assert (settings.port, settings.max_transmitters, settings.source_dir, settings.host) == (9001, 4, tmp_path, "::1")
@@ -109,7 +119,10 @@ def test_settings_come_from_the_environment_by_field_type(monkeypatch, tmp_path)
 
 
 def test_the_listing_is_newest_first_and_forgets_expired_records(tmp_path, request):
-    for store in (SqliteStore(tmp_path / "list.sqlite3", ttl_s=1), RedisStore(request.getfixturevalue("redis_url"), ttl_s=1)):
+    for store in (
+        SqliteStore(tmp_path / "list.sqlite3", ttl_s=1),
+        RedisStore(request.getfixturevalue("redis_url"), ttl_s=1),
+    ):
         now = time.time()
         ids = [f"{i:020x}" for i in range(3)]
         for i, job_id in enumerate(ids):

@@ -15,11 +15,13 @@ def enu_oracle(frame: SceneFrame, lon, lat, h):
     x0 = np.array(GEOCENTRIC.transform(frame.longitude, frame.latitude, frame.height_m))
     x = np.array(GEOCENTRIC.transform(lon, lat, h))
     phi, lam = np.radians(frame.latitude), np.radians(frame.longitude)
-    rotation = np.array([
-        [-np.sin(lam), np.cos(lam), 0],
-        [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
-        [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
-    ])
+    rotation = np.array(
+        [
+            [-np.sin(lam), np.cos(lam), 0],
+            [-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)],
+            [np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)],
+        ]
+    )
     return rotation @ (x - x0)
 
 
@@ -55,7 +57,9 @@ def test_numpy_transform_is_the_proj_pipeline_it_records(centre, offset):
     metres = np.radians(1.0) * 6_378_137.0
     assert abs((lon - proj_lon + 180) % 360 - 180) * metres * np.cos(np.radians(proj_lat)) < 1e-6
     assert abs(lat - proj_lat) * metres < 1e-6 and abs(h - proj_h) < 1e-6
-    assert np.allclose(frame.to_local(proj_lon, proj_lat, proj_h), proj.transform(proj_lon, proj_lat, proj_h), rtol=0, atol=1e-6)
+    assert np.allclose(
+        frame.to_local(proj_lon, proj_lat, proj_h), proj.transform(proj_lon, proj_lat, proj_h), rtol=0, atol=1e-6
+    )
 
 
 def test_scalars_broadcast_against_arrays_as_in_proj():
@@ -68,7 +72,9 @@ def test_scalars_broadcast_against_arrays_as_in_proj():
     assert np.allclose(frame.to_local(7.42, 43.736, heights), expected, rtol=0, atol=1e-6)
     lon, lat, h = frame.to_geographic(np.zeros(3), 10.0, heights)
     proj_lon, proj_lat, proj_h = proj.transform(np.zeros(3), np.full(3, 10.0), heights, direction="INVERSE")
-    assert np.allclose([lon, lat], [proj_lon, proj_lat], rtol=0, atol=1e-11) and np.allclose(h, proj_h, rtol=0, atol=1e-6)
+    assert np.allclose([lon, lat], [proj_lon, proj_lat], rtol=0, atol=1e-11) and np.allclose(
+        h, proj_h, rtol=0, atol=1e-6
+    )
 
 
 def test_centre_is_origin_and_bounds_enclose_the_square():
@@ -88,7 +94,9 @@ def test_lattice_transform_matches_the_transform_at_every_vertex(centre, size):
     """The interpolated lattice against the transform at every vertex: within 1 mm, and up exactly linear in height."""
     radius_m, spacing_m = size
     frame = SceneFrame(*centre, radius_m=radius_m)
-    axis = np.linspace(-radius_m, radius_m, int(2 * radius_m / spacing_m) + 1)[::7]  # a sparser lattice, same shape of error
+    axis = np.linspace(-radius_m, radius_m, int(2 * radius_m / spacing_m) + 1)[
+        ::7
+    ]  # a sparser lattice, same shape of error
     lon, lat, up_0, up_per_m = frame.lattice_to_geographic(axis, step=3)
     east, north = (a.ravel() for a in np.meshgrid(axis, axis))
     exact_lon, exact_lat, _ = frame.to_geographic(east, north)

@@ -9,10 +9,10 @@ from shapely.geometry import LineString, Polygon
 
 from owrt.geometry.buildings import extrude, resolve_heights
 from owrt.geometry.footprints import repair, square
+from owrt.geometry.grid import Grid
 from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
 from owrt.geometry.sea import sea_area
 from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify, road_width_m
-from owrt.geometry.grid import Grid
 from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
 from owrt.sources.dem import fill_voids
 
@@ -43,7 +43,9 @@ def test_extruded_prism_is_closed_and_outward(shape, with_hole, base, height):
     # walls are vertical and face away from the footprint interior
     wall = ~roof & (np.abs(normals[:, 2]) < 1e-9)
     centres = mesh.vertices[mesh.faces[wall]].mean(axis=1)
-    outside = shapely.points(centres[:, :2] + 1e-3 * normals[wall][:, :2] / np.linalg.norm(normals[wall][:, :2], axis=1)[:, None])
+    outside = shapely.points(
+        centres[:, :2] + 1e-3 * normals[wall][:, :2] / np.linalg.norm(normals[wall][:, :2], axis=1)[:, None]
+    )
     assert not shapely.contains(clean, outside).any()
 
 
@@ -72,8 +74,10 @@ def test_heights_from_tag_levels_or_class():
     assert (house.height_m, house.height_source) == (6.0, "class_default")
 
 
-@pytest.mark.parametrize(("text", "metres"), [("12", 12.0), ("12.5 m", 12.5), ("3,5", 3.5), ("40 ft", 12.192),
-                                              ("40'", 12.192), ("tall", None), ("-3", None)])
+@pytest.mark.parametrize(
+    ("text", "metres"),
+    [("12", 12.0), ("12.5 m", 12.5), ("3,5", 3.5), ("40 ft", 12.192), ("40'", 12.192), ("tall", None), ("-3", None)],
+)
 def test_parse_length(text, metres):
     assert parse_length_m(text) == (pytest.approx(metres) if metres is not None else None)
 
@@ -112,7 +116,11 @@ def test_road_width_sources_and_class_priority():
     assert road_width_m(SurfaceRecord("a", "road", None, "primary", width_m=7.0)) == (7.0, "width")
     assert road_width_m(SurfaceRecord("b", "road", None, "primary", lanes=2)) == (6.5, "lanes")
     assert road_width_m(SurfaceRecord("c", "road", None, "footway")) == (2.0, "class_default")
-    polygons = {"vegetation": shapely.box(0, 0, 10, 10), "pavement": shapely.box(5, 0, 10, 10), "water": shapely.box(8, 0, 10, 10)}
+    polygons = {
+        "vegetation": shapely.box(0, 0, 10, 10),
+        "pavement": shapely.box(5, 0, 10, 10),
+        "water": shapely.box(8, 0, 10, 10),
+    }
     assert classify(np.array([1, 6, 9, 20.0]), np.array([5, 5, 5, 5.0]), polygons).tolist() == [1, 2, 3, 0]
 
 
@@ -198,8 +206,15 @@ def test_a_sliver_that_collapses_on_the_1mm_grid_keeps_its_class_border():
     vegetation = shapely.union(shapely.box(0, 0, 8, 8), shapely.box(8, 4, 12, 4.0003))
     assert shapely.difference(vegetation, shapely.box(-9, -9, -8, -8), grid_size=1e-3).geom_type == "GeometryCollection"
     grid = Grid.spanning(16.0, 1.0)  # flat: the TIN alone is two triangles
-    ground = error_bounded(grid, 0.1, {"vegetation": vegetation}, shapely.Polygon(), shapely.box(-9, -9, -8, -8),
-                           lambda e, n: np.zeros(len(e)), region)
+    ground = error_bounded(
+        grid,
+        0.1,
+        {"vegetation": vegetation},
+        shapely.Polygon(),
+        shapely.box(-9, -9, -8, -8),
+        lambda e, n: np.zeros(len(e)),
+        region,
+    )
     kept = ground.codes == GROUND_CLASSES.index("vegetation")
     assert Mesh(ground.vertices, ground.faces[kept]).face_normals()[:, 2].sum() / 2 == pytest.approx(64.0, abs=1e-6)
 
@@ -216,8 +231,10 @@ def test_float32_keeps_the_ground_whole_4_km_from_the_centre(seed):
     grid = Grid(origin, 1.0, 32, rng.normal(size=(33, 33)))
     polygons = {}
     for kind in ("vegetation", "pavement", "water"):
-        corners = [np.round(origin + rng.uniform(0, side, (int(rng.integers(3, 7)), 2))) + rng.normal(0, 1e-4, (1, 2))
-                   for _ in range(4)]
+        corners = [
+            np.round(origin + rng.uniform(0, side, (int(rng.integers(3, 7)), 2))) + rng.normal(0, 1e-4, (1, 2))
+            for _ in range(4)
+        ]
         parts = shapely.get_parts(shapely.union_all([shapely.make_valid(Polygon(c)) for c in corners]))
         polygons[kind] = shapely.union_all(parts[shapely.get_type_id(parts) == 3])
     region = shapely.box(origin, origin, origin + side, origin + side)
@@ -228,15 +245,16 @@ def test_float32_keeps_the_ground_whole_4_km_from_the_centre(seed):
     area = mesh.face_normals()[:, 2] / 2
     assert np.all(area > 0) and area.sum() == pytest.approx(side**2, rel=1e-9)
     assert open_edge_count(faces) == sum(
-        1 for f in faces for i in range(3) if _on_boundary(xy[f[i]], xy[f[(i + 1) % 3]], origin + side, origin=origin))
+        1 for f in faces for i in range(3) if _on_boundary(xy[f[i]], xy[f[(i + 1) % 3]], origin + side, origin=origin)
+    )
 
 
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.floats(0.05, 1.0))
 @example(425, 1.0)  # water and sea simplified apart: a face in the one but not the other
 def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, tolerance):
-    from owrt.geometry.ground import error_bounded
     from owrt.geometry.grid import Grid
+    from owrt.geometry.ground import error_bounded
     from owrt.geometry.surfaces import classify
 
     rng = np.random.default_rng(seed)
@@ -244,12 +262,17 @@ def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, toleranc
     grid.heights_m = np.cumsum(np.cumsum(rng.normal(0, 0.05, grid.heights_m.shape), 0), 1)
     region = shapely.box(-32, -32, 32, 32)
     blobs = [shapely.Point(*rng.uniform(-30, 30, 2)).buffer(rng.uniform(2, 12)) for _ in range(4)]
-    polygons = {"vegetation": blobs[0].intersection(region), "pavement": shapely.union(blobs[1], blobs[2]).intersection(region),
-                "water": blobs[3].intersection(region)}
+    polygons = {
+        "vegetation": blobs[0].intersection(region),
+        "pavement": shapely.union(blobs[1], blobs[2]).intersection(region),
+        "water": blobs[3].intersection(region),
+    }
     sea = blobs[3].intersection(shapely.box(-32, -32, 32, 0))
     footprints = shapely.box(*rng.uniform(-30, -5, 2), *rng.uniform(5, 30, 2)).difference(blobs[3])
     east, north = grid.vertex_coordinates()
-    grid.heights_m[shapely.contains_xy(sea.buffer(1.5), east, north).reshape(grid.heights_m.shape)] = -7.0  # as compile sets the sea
+    grid.heights_m[
+        shapely.contains_xy(sea.buffer(1.5), east, north).reshape(grid.heights_m.shape)
+    ] = -7.0  # as compile sets the sea
     ground = error_bounded(grid, tolerance, polygons, sea, footprints, lambda e, n: np.full(len(e), -7.0), region)
     mesh = Mesh(ground.vertices, ground.faces)
     area = mesh.face_normals()[:, 2] / 2
@@ -267,7 +290,9 @@ def test_error_bounded_ground_is_cut_along_borders_and_footprints(seed, toleranc
     assert np.all(mesh.vertices[ground.faces[at_sea], 2] == -7.0)
     # interior edges pair up across classes and footprints: no T-junctions
     assert open_edge_count(ground.faces) == sum(
-        1 for f in ground.faces for i in range(3)
+        1
+        for f in ground.faces
+        for i in range(3)
         if _on_boundary(mesh.vertices[f[i]], mesh.vertices[f[(i + 1) % 3]], 32.0, origin=-32.0)
     )
     # away from the sea every grid vertex lies within the tolerance of the surface

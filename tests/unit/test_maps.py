@@ -36,11 +36,16 @@ def test_scene_square_follows_the_frame():
     # every point on the square's outline, and all four sides walked; read back on the ellipsoid rather
     # than on the frame's plane (a map outline has no height), each point is within 2 mm of it at 1 km
     assert np.abs(np.maximum(np.abs(east), np.abs(north)) - 1000.0).max() < 2e-3
-    assert {(round(a), round(b)) for a, b in zip(east, north)} >= {(-1000, -1000), (1000, -1000), (1000, 1000), (-1000, 1000)}
+    assert {(round(a), round(b)) for a, b in zip(east, north)} >= {
+        (-1000, -1000),
+        (1000, -1000),
+        (1000, 1000),
+        (-1000, 1000),
+    }
 
 
 def test_colour_table_runs_through_the_legend_stops():
-    stops = [[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in maps.COLORMAP]
+    stops = [[int(c[i : i + 2], 16) for i in (1, 3, 5)] for c in maps.COLORMAP]
     assert maps.LUT.shape == (256, 3)
     assert maps.LUT[0].tolist() == stops[0] and maps.LUT[-1].tolist() == stops[-1]
     assert maps.LUT[128].tolist() == pytest.approx(stops[4], abs=3)  # the middle stop, at the legend's middle label
@@ -61,8 +66,18 @@ def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
     values = np.random.default_rng(1).uniform(-120, -40, (100, 100)).astype(np.float32)
     values[::7, ::3] = np.nan
     path = tmp_path / "map.tif"
-    with rasterio.open(path, "w", driver="GTiff", width=100, height=100, count=1, dtype="float32", nodata=float("nan"),
-                       crs=rasterio.crs.CRS.from_wkt(scene_crs(frame).to_wkt()), transform=from_origin(-250, 250, 5, 5)) as out:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=100,
+        height=100,
+        count=1,
+        dtype="float32",
+        nodata=float("nan"),
+        crs=rasterio.crs.CRS.from_wkt(scene_crs(frame).to_wkt()),
+        transform=from_origin(-250, 250, 5, 5),
+    ) as out:
         out.write(values, 1)
         out.set_band_description(1, "strongest")
         out.set_band_unit(1, "dBm")
@@ -84,14 +99,18 @@ def test_tiles_are_the_cells_each_pixel_centre_falls_in(tmp_path):
         to_border_m = np.minimum(np.abs(column - np.round(column)), np.abs(row - np.round(row))) * raster.cell_m
         assert np.all(to_border_m[differ] <= 1e-3) and differ.mean() < 1e-3, z  # 1 mm
         covered = (np.abs(column - 50) < 50) & (np.abs(row - 50) < 50)
-        assert (shown[..., 3] > 0).sum() > 0.8 * covered.sum() * (1 - 1 / 21)  # the map's pixels are drawn (1 in 21 cells NaN)
+        assert (shown[..., 3] > 0).sum() > 0.8 * covered.sum() * (
+            1 - 1 / 21
+        )  # the map's pixels are drawn (1 in 21 cells NaN)
     far = np.asarray(Image.open(io.BytesIO(maps.tile_png(raster, "strongest", 12, 0, 0))))
     assert not far.any()
     # a point lookup is the cell rasterio names for it
     with rasterio.open(path) as dataset:
         for east, north in ((-247.5, 3.0), (101.0, -249.0), (0.1, 0.1)):
             lon, lat, _ = frame.to_geographic(east, north)
-            row, column = dataset.index(*Transformer.from_crs("EPSG:4326", scene_crs(frame), always_xy=True).transform(lon, lat))
+            row, column = dataset.index(
+                *Transformer.from_crs("EPSG:4326", scene_crs(frame), always_xy=True).transform(lon, lat)
+            )
             assert np.array_equal(raster.lookup("strongest", lon, lat), values[row, column], equal_nan=True)
     assert np.isnan(raster.lookup("strongest", 24.0, 60.0))  # off the map
 

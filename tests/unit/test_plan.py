@@ -7,24 +7,35 @@ import pytest
 from owrt import plan
 from owrt.errors import InvalidSpecError
 
-SITE = {"name": "S1", "latitude": 43.736, "longitude": 7.419, "height_agl": 25.0,
-        "sectors": [{"azimuth_deg": 0}, {"azimuth_deg": 120}, {"azimuth_deg": 240}]}
+SITE = {
+    "name": "S1",
+    "latitude": 43.736,
+    "longitude": 7.419,
+    "height_agl": 25.0,
+    "sectors": [{"azimuth_deg": 0}, {"azimuth_deg": 120}, {"azimuth_deg": 240}],
+}
 
 
 def test_a_csv_of_sector_rows_groups_into_sites(tmp_path):
     path = tmp_path / "sites.csv"
-    path.write_text("site,latitude,longitude,height_agl,azimuth_deg,downtilt_deg,power_dbm\n"
-                    "A,43.736,7.419,25,0,4,43\nA,43.736,7.419,25,120,4,43\nB,43.738,7.421,30,90,,\n")
+    path.write_text(
+        "site,latitude,longitude,height_agl,azimuth_deg,downtilt_deg,power_dbm\n"
+        "A,43.736,7.419,25,0,4,43\nA,43.736,7.419,25,120,4,43\nB,43.738,7.421,30,90,,\n"
+    )
     sites = plan.read_sites(path)
     assert [s["name"] for s in sites] == ["A", "B"]
-    assert sites[0]["sectors"] == [{"azimuth_deg": 0.0, "downtilt_deg": 4.0, "power_dbm": 43.0},
-                                   {"azimuth_deg": 120.0, "downtilt_deg": 4.0, "power_dbm": 43.0}]
+    assert sites[0]["sectors"] == [
+        {"azimuth_deg": 0.0, "downtilt_deg": 4.0, "power_dbm": 43.0},
+        {"azimuth_deg": 120.0, "downtilt_deg": 4.0, "power_dbm": 43.0},
+    ]
     made = plan.make_site("sites.1", sites[1])
     assert made.sectors == (plan.Sector(90.0, 0.0, 43.0),) and made.sector_names() == ["B-1"]
     path.write_text("site,latitude,longitude,height_agl\nA,43.736,7.419,25\nA,43.737,7.419,25\n")
     with pytest.raises(InvalidSpecError, match="line 3: site 'A' has another position"):
         plan.read_sites(path)
-    path.write_text("\ufeffsite,latitude,longitude,height_agl\nA,43.736,7.419,25\n", encoding="utf-8")  # a spreadsheet's BOM
+    path.write_text(
+        "\ufeffsite,latitude,longitude,height_agl\nA,43.736,7.419,25\n", encoding="utf-8"
+    )  # a spreadsheet's BOM
     assert plan.read_sites(path)[0]["sectors"] == [{}]
     path.write_text("name,lat,lon\nA,1,2\n")
     with pytest.raises(InvalidSpecError, match="needs the columns height_agl, latitude, longitude, site"):
@@ -33,10 +44,19 @@ def test_a_csv_of_sector_rows_groups_into_sites(tmp_path):
 
 def test_geojson_points_with_sectors_or_one_sector_of_their_own(tmp_path):
     path = tmp_path / "sites.geojson"
-    features = [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [7.419, 43.736]},
-                 "properties": {"name": "A", "height_agl": 20, "sectors": SITE["sectors"]}},
-                {"type": "Feature", "id": "B", "geometry": {"type": "Point", "coordinates": [7.42, 43.737]},
-                 "properties": {"height_agl": 12, "azimuth_deg": 45, "power_dbm": 30}}]
+    features = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [7.419, 43.736]},
+            "properties": {"name": "A", "height_agl": 20, "sectors": SITE["sectors"]},
+        },
+        {
+            "type": "Feature",
+            "id": "B",
+            "geometry": {"type": "Point", "coordinates": [7.42, 43.737]},
+            "properties": {"height_agl": 12, "azimuth_deg": 45, "power_dbm": 30},
+        },
+    ]
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
     a, b = (plan.make_site(f"sites.{i}", s) for i, s in enumerate(plan.read_sites(path)))
     assert (a.longitude, a.latitude, len(a.sectors)) == (7.419, 43.736, 3)
@@ -54,23 +74,26 @@ def test_geojson_points_with_sectors_or_one_sector_of_their_own(tmp_path):
         plan.read_sites(path)
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"sites": [{**SITE, "sectors": [{"azimuth_deg": 400}]}]}, "sites.0.sectors.0.azimuth_deg"),
-    ({"sites": [{**SITE, "name": "a/b"}]}, "sites.0.name"),
-    ({"sites": [{**SITE, "name": "a\n"}]}, "sites.0.name"),
-    ({"sites": [{**SITE, "sectors": [90.0]}]}, "sites.0.sectors.0"),
-    ({"sites": ["S1"]}, "sites.0"),
-    ({"rx_height_m": 0.0}, "rx_height_m"),
-    ({"seed": float("inf")}, "seed"),
-    ({"sites": [SITE, SITE]}, "sites"),
-    ({"sites": [{**SITE, "height_agl": -1}]}, "sites.0.height_agl"),
-    ({"cell_size_m": 7.0}, "cell_size_m"),
-    ({"bandwidth_hz": 0}, "bandwidth_hz"),
-    ({"area": {"latitude": 43.736, "longitude": 7.419, "radius_m": 20_000}}, "area.radius_m"),
-    ({"area": {"latitude": 0.0, "longitude": 0.0, "radius_m": 1000}}, "sites"),
-    ({"pattern": "yagi"}, "pattern"),
-    ({"samples_per_tx": 1.5}, "samples_per_tx"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"sites": [{**SITE, "sectors": [{"azimuth_deg": 400}]}]}, "sites.0.sectors.0.azimuth_deg"),
+        ({"sites": [{**SITE, "name": "a/b"}]}, "sites.0.name"),
+        ({"sites": [{**SITE, "name": "a\n"}]}, "sites.0.name"),
+        ({"sites": [{**SITE, "sectors": [90.0]}]}, "sites.0.sectors.0"),
+        ({"sites": ["S1"]}, "sites.0"),
+        ({"rx_height_m": 0.0}, "rx_height_m"),
+        ({"seed": float("inf")}, "seed"),
+        ({"sites": [SITE, SITE]}, "sites"),
+        ({"sites": [{**SITE, "height_agl": -1}]}, "sites.0.height_agl"),
+        ({"cell_size_m": 7.0}, "cell_size_m"),
+        ({"bandwidth_hz": 0}, "bandwidth_hz"),
+        ({"area": {"latitude": 43.736, "longitude": 7.419, "radius_m": 20_000}}, "area.radius_m"),
+        ({"area": {"latitude": 0.0, "longitude": 0.0, "radius_m": 1000}}, "sites"),
+        ({"pattern": "yagi"}, "pattern"),
+        ({"samples_per_tx": 1.5}, "samples_per_tx"),
+    ],
+)
 def test_a_bad_plan_names_its_field(change, field):
     arguments = {"sites": [SITE], "frequency_hz": 3.5e9, "site_radius_m": 500.0, **change}
     with pytest.raises(InvalidSpecError) as caught:
@@ -89,4 +112,6 @@ def test_the_area_defaults_to_the_sites_and_their_squares_and_leaves_out_far_sit
     assert [s.name for s in made.sites] == ["S1", "near"] and made.skipped == ("far",)
     again = plan.make_plan(**made.arguments())
     assert (again.sites, again.radio, again.radius_m) == (made.sites, made.radio, made.radius_m)
-    assert plan.make_plan([SITE], frequency_hz=3.5e9, bandwidth_hz=10e6, noise_figure_db=9).noise_dbm == pytest.approx(-94.98, abs=0.01)
+    assert plan.make_plan([SITE], frequency_hz=3.5e9, bandwidth_hz=10e6, noise_figure_db=9).noise_dbm == pytest.approx(
+        -94.98, abs=0.01
+    )

@@ -20,7 +20,10 @@ def heights_m(source: str, latitude: float, longitude: float, radius_m: float) -
     per_lat = math.degrees(1 / EARTH_RADIUS_M)
     per_lon = per_lat / math.cos(math.radians(latitude))
     reach_lat, reach_lon = 2 * radius_m * per_lat, 2 * radius_m * per_lon
-    dem = read_dem((str(data_file(source)),), (longitude - reach_lon, latitude - reach_lat, longitude + reach_lon, latitude + reach_lat))
+    dem = read_dem(
+        (str(data_file(source)),),
+        (longitude - reach_lon, latitude - reach_lat, longitude + reach_lon, latitude + reach_lat),
+    )
     east, north = np.meshgrid(np.arange(-radius_m, radius_m + 1), np.arange(-radius_m, radius_m + 1))
     return dem.sample(longitude + east * per_lon, latitude + north * per_lat)
 
@@ -74,4 +77,6 @@ def test_the_greedy_loop_mends_a_tin_over_the_tolerance(monkeypatch):
 
 def test_importing_the_tin_loads_neither_scipy_nor_pydelatin():
     code = "import sys, owrt.geometry.tin; print(sorted({'scipy', 'pydelatin'} & set(sys.modules)))"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    )
