@@ -64,8 +64,8 @@ def main() -> None:
             radio_map = rt.compute_radio_map(
                 scene,
                 frequency_hz=oracles.FREQUENCY_HZ,
-                cell_size=oracles.CELL_M,
-                height=oracles.RX_HEIGHT_M,
+                cell_size_m=oracles.CELL_M,
+                rx_height_m=oracles.RX_HEIGHT_M,
                 samples_per_tx=samples,
                 max_depth=3,
                 seed=oracles.SEED,

@@ -29,8 +29,8 @@ SCENE = {
 RADIO = {
     "transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 30.0, "power_dbm": 40.0}],
     "frequency_hz": 3.5e9,
-    "cell_size": 4.0,
-    "rx_height": 1.5,
+    "cell_size_m": 4.0,
+    "rx_height_m": 1.5,
     "samples_per_tx": 10**6,
     "max_depth": 2,
     "metric": "rss",
@@ -101,7 +101,7 @@ def main() -> None:
         "# Map tiles against one image",
         "",
         f"`benchmarks/map_tiles.py` on {platform.machine()}, Python {platform.python_version()}, one thread: Monaco 1000 m, "
-        f"an RSS map of {cells[0]} x {cells[1]} cells ({RADIO['cell_size']:g} m), {len(raster.values)} value bands and "
+        f"an RSS map of {cells[0]} x {cells[1]} cells ({RADIO["cell_size_m"]:g} m), {len(raster.values)} value bands and "
         f"their sigma. Reading the GeoTIFF into memory (once per file version): {read_s * 1e3:.0f} ms.",
         "",
         "| zoom | tiles over the map | ms per tile, median | p95 | max | KiB per tile, median | KiB for one 1200 x 800 view |",

@@ -97,7 +97,7 @@ def main() -> None:
         radio = client.radiomap(
             scene_id=scene["id"],
             frequency_hz=3.5e9,
-            cell_size=10.0,
+            cell_size_m=10.0,
             samples_per_tx=100_000,
             transmitters=[{"latitude": 43.7365, "longitude": 7.42, "height_agl": 20.0}],
         )

@@ -77,7 +77,7 @@ def main() -> None:
         radio_map = rt.compute_radio_map(
             loaded,
             frequency_hz=3.5e9,
-            cell_size=cell,
+            cell_size_m=cell,
             samples_per_tx=samples,
             max_depth=3,
             seed=seed,

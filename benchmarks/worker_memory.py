@@ -26,8 +26,8 @@ SCENE = {
 RADIO = {
     "transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
     "frequency_hz": 3.5e9,
-    "cell_size": 10.0,
-    "rx_height": 1.5,
+    "cell_size_m": 10.0,
+    "rx_height_m": 1.5,
     "samples_per_tx": 20_000,
     "max_depth": 2,
     "metric": "path_gain",

@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
 
-from owrt import radiomap, rt
+from owrt import radio, radiomap, rt
 
 SAMPLES_PER_TX = int(float(os.environ.get("OWRT_TUTORIAL_SAMPLES", "1e7")))
 CELL_SIZE_M = float(os.environ.get("OWRT_TUTORIAL_CELL_SIZE", "2"))
@@ -59,16 +59,18 @@ SOURCES = {
     "terrain_source": DATA / "monaco" / "N43E007.hgt.zip",
     "terrain_resolution_m": 1.0,
 }
-TX = {"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}
-SOLVER = {
-    "frequency_hz": 3.5e9,
-    "cell_size": CELL_SIZE_M,
-    "height": 1.5,
-    "samples_per_tx": SAMPLES_PER_TX,
-    "max_depth": MAX_DEPTH,
-    "diffraction": DIFFRACTION,
-    "seed": 1,
-}
+TX = {"name": "tx", "latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}
+# one radio request (validated before any work): the CLI, the service and plans make their maps with it too
+REQUEST = radio.make_request(
+    [TX],
+    frequency_hz=3.5e9,
+    cell_size_m=CELL_SIZE_M,
+    rx_height_m=1.5,
+    samples_per_tx=SAMPLES_PER_TX,
+    max_depth=MAX_DEPTH,
+    diffraction=DIFFRACTION,
+    seed=1,
+)
 
 
 def show(name):
@@ -120,21 +122,16 @@ scene.render_to_file(camera=camera, filename=str(OUT / "preview.png"), resolutio
 show("preview.png")
 
 # %% [markdown]
-# ## 4. A transmitter by latitude, longitude and height above the ground
+# ## 4. A transmitter by latitude, longitude and height above the ground, and 5. a terrain-following radio map
+# `radio.solve` places the request's transmitters (`REQUEST` above) and solves: the measurement
+# surface is draped 1.5 m above the modelled ground, and Sionna's own `RadioMapSolver` fills it.
 
 # %%
-tx = rt.add_transmitter(scene, "tx", **TX)
+scene, radio_map = radio.solve(REQUEST, scene)
+tx = scene.transmitters["tx"]
 x, y, z = (float(np.asarray(c)[0]) for c in (tx.position.x, tx.position.y, tx.position.z))
 ground_z = float(rt.terrain_elevation(scene, x, y)[0])
 print(f"transmitter at east {x:.1f} m, north {y:.1f} m, z {z:.1f} m; ground at {ground_z:.1f} m")
-
-# %% [markdown]
-# ## 5. A terrain-following radio map
-# The measurement surface is draped 1.5 m above the modelled ground; Sionna's own
-# `RadioMapSolver` fills it.
-
-# %%
-radio_map = rt.compute_radio_map(scene, **SOLVER)
 geotiff = radiomap.write_geotiff(scene, radio_map, OUT / "path_gain.tif")
 stats = radiomap.statistics(scene, radio_map)["bands"]["tx"]
 print(f"covered {stats['covered_fraction']:.1%} of the cells outside buildings, median {stats['median']:.1f} dB")
@@ -175,8 +172,7 @@ for label, changes in environments.items():
         rasters[label] = changes
         continue
     other = rt.load_scene(**PLACE, **{**SOURCES, **changes}, device=DEVICE)
-    rt.add_transmitter(other, "tx", **TX)
-    rasters[label] = radiomap.raster(other, rt.compute_radio_map(other, **SOLVER))
+    rasters[label] = radiomap.raster(*radio.solve(REQUEST, other))
 reference = rasters["ITU materials"].values_db[0]
 fig, axes = plt.subplots(1, 4, figsize=(16, 4))
 for ax, (label, data) in zip(axes, rasters.items()):

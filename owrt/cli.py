@@ -66,7 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     radio.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz (e.g. 3.5e9)")
     radio.add_argument("--cell-size", type=float, default=5.0, help="measurement cell size, m")
     radio.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
-    radio.add_argument("--samples", type=float, default=1e6, help="rays per transmitter")
+    radio.add_argument(
+        "--samples-per-tx", "--samples", type=float, default=1e6, help="rays per transmitter (--samples: former name)"
+    )
     radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     radio.add_argument("--seed", type=int, default=42)
     radio.add_argument(
@@ -142,7 +144,9 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
     plan.add_argument("--pattern", default="tr38901", help="iso | dipole | hw_dipole | tr38901: every sector's antenna")
     plan.add_argument("--polarization", default="V", help="V | H | VH | cross")
-    plan.add_argument("--samples", type=float, default=1e6, help="rays per sector")
+    plan.add_argument(
+        "--samples-per-tx", "--samples", type=float, default=1e6, help="rays per sector (--samples: former name)"
+    )
     plan.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     plan.add_argument("--lattices", type=int, default=4, help="ray lattices the rays are split over")
     plan.add_argument("--seed", type=int, default=42)
@@ -225,24 +229,17 @@ def _tolerance(value: str) -> float | None:
     return None if value == "full" else float(value)
 
 
-def _layer(values: list[str]):
+def _layer_value(values: list[str]):
     return values[0] if len(values) == 1 and values[0] in ("auto", "none") else tuple(values)
-
-
-def _samples(args) -> int:
-    """--samples (given as 1e6 and the like) as a whole number of rays."""
-    if not float(args.samples).is_integer():
-        raise InvalidSpecError("samples", f"must be a whole number, got {args.samples}")
-    return int(args.samples)
 
 
 def _scene_options(args) -> dict:
     """The keyword arguments of :func:`owrt.spec.make_spec` that the scene options give."""
     return {
-        "buildings": _layer(args.buildings),
-        "surfaces": _layer(args.surfaces),
+        "buildings": _layer_value(args.buildings),
+        "surfaces": _layer_value(args.surfaces),
         "terrain": args.terrain,
-        "terrain_source": _layer(args.terrain_source),
+        "terrain_source": _layer_value(args.terrain_source),
         "material_profile": args.material_profile,
         "terrain_resolution_m": args.terrain_resolution,
         "terrain_tolerance_m": args.terrain_tolerance,
@@ -284,8 +281,32 @@ def _compile(args) -> int:
     return 0
 
 
+def _radio_options(args) -> dict:
+    """The keyword arguments of :func:`owrt.radio.make_request` (and of a plan) that ``radiomap`` and ``plan`` share."""
+    return {
+        "frequency_hz": args.frequency,
+        "pattern": args.pattern,
+        "polarization": args.polarization,
+        "cell_size_m": args.cell_size,
+        "rx_height_m": args.rx_height,
+        "samples_per_tx": args.samples_per_tx,
+        "max_depth": args.max_depth,
+        "seed": args.seed,
+        "diffraction": not args.no_diffraction,
+        "lattices": args.lattices,
+    }
+
+
+def _writable(field: str, path) -> None:
+    """A file the command will write: its directory must exist (checked before any work)."""
+    from pathlib import Path
+
+    if path is not None and not Path(path).resolve().parent.is_dir():
+        raise InvalidSpecError(field, f"the directory of {str(path)!r} does not exist")
+
+
 def _radiomap(args) -> int:
-    from owrt import radiomap, rt
+    from owrt import radio, radiomap
 
     count = len(args.tx_lat)
     if not len(args.tx_lon) == len(args.tx_height_agl) == count:
@@ -300,52 +321,43 @@ def _radiomap(args) -> int:
         if len(values) not in (1, count):
             raise InvalidSpecError(field, f"give one value or {count}, got {len(values)}")
         per_tx[field] = values * count if len(values) == 1 else values
-    samples = _samples(args)
+    transmitters = [
+        {
+            "latitude": args.tx_lat[i],
+            "longitude": args.tx_lon[i],
+            "height_agl": args.tx_height_agl[i],
+            "power_dbm": per_tx["power-dbm"][i],
+            "azimuth_deg": per_tx["azimuth"][i],
+            "downtilt_deg": per_tx["downtilt"][i],
+        }
+        for i in range(count)
+    ]
+    request = radio.make_request(transmitters, **_radio_options(args), deterministic=not args.fast, metric=args.metric)
+    for field, path in (("output", args.output), ("png", args.png), ("stats", args.stats)):
+        _writable(field, path)
+    if args.crs is not None:
+        radiomap.check_crs(args.crs)
     started = time.perf_counter()
 
-    def step(message: str) -> None:
-        print(f"[{time.perf_counter() - started:7.2f} s] {message}", file=sys.stderr, flush=True)
+    def step(stage: str, message: str) -> None:
+        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
 
-    step(f"loading {args.scene}")
-    scene = rt.load_scene(args.scene, device=args.device)
-    for i in range(count):
-        rt.add_transmitter(
-            scene,
-            f"tx{i}",
-            latitude=args.tx_lat[i],
-            longitude=args.tx_lon[i],
-            height_agl=args.tx_height_agl[i],
-            power_dbm=per_tx["power-dbm"][i],
-            polarization=args.polarization,
-            pattern=args.pattern,
-            azimuth_deg=per_tx["azimuth"][i],
-            downtilt_deg=per_tx["downtilt"][i],
-        )
-    step(
-        f"solving: {count} transmitter(s), {samples:,} rays each over {args.lattices} lattice(s), depth "
-        f"{args.max_depth}, diffraction {'off' if args.no_diffraction else 'on'}"
-    )
-    radio_map = rt.compute_radio_map(
-        scene,
-        frequency_hz=args.frequency,
-        cell_size=args.cell_size,
-        height=args.rx_height,
-        samples_per_tx=samples,
-        max_depth=args.max_depth,
-        seed=args.seed,
-        deterministic=not args.fast,
-        diffraction=not args.no_diffraction,
-        lattices=args.lattices,
-        progress=lambda stage, message: step(message),
-    )
-    step(f"writing {args.output}")
-    stats = radiomap.export(
-        scene, radio_map, args.output, png=args.png, stats=args.stats, metric=args.metric, crs=args.crs
+    step("load", args.scene)
+    stats = radio.run(
+        request,
+        args.scene,
+        geotiff=args.output,
+        png=args.png,
+        stats=args.stats,
+        crs=args.crs,
+        device=args.device,
+        progress=step,
     )
     strongest = stats["bands"]["strongest"]
     step(
+        "done",
         f"covered {strongest['covered_fraction']:.1%}"
-        + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else "")
+        + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else ""),
     )
     print(args.output)
     return 0
@@ -361,7 +373,6 @@ def _plan(args) -> int:
         area = {"latitude": args.area_lat, "longitude": args.area_lon, "radius_m": args.area_radius}
     network_plan = plan.make_plan(
         plan.read_sites(args.sites),
-        frequency_hz=args.frequency,
         area=area,
         bbox=args.bbox,
         site_radius_m=args.site_radius,
@@ -369,15 +380,7 @@ def _plan(args) -> int:
         noise_figure_db=args.noise_figure,
         min_rss_dbm=args.min_rss,
         min_sinr_db=args.min_sinr,
-        cell_size_m=args.cell_size,
-        rx_height_m=args.rx_height,
-        pattern=args.pattern,
-        polarization=args.polarization,
-        samples_per_tx=_samples(args),
-        max_depth=args.max_depth,
-        diffraction=not args.no_diffraction,
-        lattices=args.lattices,
-        seed=args.seed,
+        **_radio_options(args),
     )
     started = time.perf_counter()
 
@@ -415,88 +418,21 @@ def _plan(args) -> int:
 
 
 def _service(args) -> int:
-    """``owrt serve`` / ``owrt worker``: the service is the edge, so only here does owrt start it."""
-    import os
-    from pathlib import Path
+    """``owrt serve`` / ``owrt worker``: the service is the edge, so only here does owrt import it, to hand over."""
+    from service.serve import main as service_main
 
-    from service.settings import Settings, is_loopback, read_keys
-
-    overrides = {
-        k: v
-        for k, v in {
-            "data_dir": Path(args.data_dir) if args.data_dir else None,
-            "source_dir": Path(args.source_dir) if args.source_dir else None,
-            "redis_url": args.redis_url,
-            "host": getattr(args, "host", None),
-            "port": getattr(args, "port", None),
-            "api_keys": read_keys(Path(args.api_key_file)) if getattr(args, "api_key_file", None) else None,
-        }.items()
-        if v is not None
-    }
-    settings = Settings.from_env(**overrides)
-    if args.command == "serve" and not settings.api_keys and not is_loopback(settings.host):
-        raise InvalidSpecError(
-            "host",
-            f"binding {settings.host} beyond loopback needs an API key (--api-key-file or OWRT_SERVICE_API_KEYS)",
-        )
-    if args.command == "worker":
-        from service.worker import main as worker_main
-
-        worker_main(settings, device=args.device, parent_pid=args.parent_pid)
-        return 0
-    import gc
-    import subprocess
-    import threading
-
-    import uvicorn
-
-    from service.app import create_app
-
-    # uvicorn re-raises SIGTERM after shutting down, which skips our clean-up: the workers watch this pid
-    command = [
-        sys.executable,
-        "-m",
-        "owrt.cli",
-        "worker",
-        "--data-dir",
-        str(settings.data_dir),
-        "--device",
-        args.device,
-        "--parent-pid",
-        str(os.getpid()),
-    ]
-    if settings.source_dir:
-        command += ["--source-dir", str(settings.source_dir)]
-    if settings.redis_url:
-        command += ["--redis-url", settings.redis_url]
-    workers = [subprocess.Popen(command) for _ in range(args.workers)]
-    stopping = threading.Event()
-
-    def restart_dead_workers() -> None:  # poll() also reaps: no zombie stays behind
-        started = [time.monotonic()] * len(workers)
-        while not stopping.wait(1.0):
-            for i, worker in enumerate(workers):
-                if worker.poll() is not None and not stopping.is_set() and time.monotonic() - started[i] > 5.0:
-                    print(
-                        f"owrt serve: worker {worker.pid} exited ({worker.returncode}); starting another",
-                        file=sys.stderr,
-                    )
-                    workers[i], started[i] = subprocess.Popen(command), time.monotonic()  # at most one start per 5 s
-
-    monitor = threading.Thread(target=restart_dead_workers, daemon=True)
-    monitor.start()
-    try:
-        app = create_app(settings)
-        gc.freeze()  # the app's import-time objects leave the collector's view: no long full-collection pauses
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
-    finally:
-        stopping.set()
-        monitor.join()
-        for worker in workers:
-            worker.terminate()
-        for worker in workers:
-            worker.wait(timeout=30)
-    return 0
+    return service_main(
+        args.command,
+        device=args.device,
+        workers=getattr(args, "workers", 1),
+        parent_pid=getattr(args, "parent_pid", None),
+        api_key_file=getattr(args, "api_key_file", None),
+        data_dir=args.data_dir,
+        source_dir=args.source_dir,
+        redis_url=args.redis_url,
+        host=getattr(args, "host", None),
+        port=getattr(args, "port", None),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -81,7 +81,7 @@ def compile_scene(
             progress(name, message)
 
     fetcher = None
-    with _naming_auto_layers(spec):
+    with _naming_auto_layers(spec), contextlib.ExitStack() as resources:
         if "auto" in (spec.buildings, spec.surfaces, spec.terrain_source):
             from owrt.sources.http import Fetcher
             from owrt.sources.network import NetworkSources
@@ -96,6 +96,7 @@ def compile_scene(
                 max_concurrency=network.http_max_concurrency,
                 progress=lambda message: stage("download", message),
             )
+            resources.enter_context(fetcher)  # closes its cache, and its client unless ``client`` was given
             spec = _resolve_auto(spec, network, fetcher)
         final = root / spec.directory_name
         fallback = _fallback_of(root, final.name)

@@ -13,9 +13,9 @@ import shapely
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.geometry.footprints import to_local
-from owrt.geometry.grid import Grid
+from owrt.geometry.grid import Grid, points_in_boxes
 from owrt.geometry.mesh import Mesh
-from owrt.writer import read_ply, replace_atomically, write_ply
+from owrt.writer import publish, read_ply, staging_directory, write_ply
 
 LAYOUT = (
     "rows run south to north, columns west to east; cell k = row * columns + column owns "
@@ -44,7 +44,8 @@ class SurfaceLayout:
 
     @property
     def name(self) -> str:
-        return f"surface_c{self.cell_size_m:g}m_h{self.height_agl_m:g}m".replace(".", "p")  # an id without dots
+        """``surface_c<cell>m_h<height>m`` with the exact floats (repr, dots as p): 1.5 and 1.5000001 differ."""
+        return f"surface_c{self.cell_size_m!r}m_h{self.height_agl_m!r}m".replace(".", "p")
 
     def grid(self) -> Grid:
         return Grid.covering(self.radius_m, self.cell_size_m)
@@ -83,23 +84,23 @@ def validate(radius_m: float, cell_size_m, height_agl_m) -> tuple[float, float]:
     try:
         cell, height = float(cell_size_m), float(height_agl_m)
     except (TypeError, ValueError):
-        raise InvalidSpecError("cell_size", "cell_size and height must be numbers") from None
+        raise InvalidSpecError("cell_size_m", "cell_size_m and rx_height_m must be numbers") from None
     side = 2 * radius_m
     finest = side / np.sqrt(MAX_CELLS)
     if not np.isfinite(cell) or not finest <= cell <= side:
         raise InvalidSpecError(
-            "cell_size", f"must be in [{finest:.3g}, {side:g}] m for radius {radius_m:g} m, got {cell_size_m!r}"
+            "cell_size_m", f"must be in [{finest:.3g}, {side:g}] m for radius {radius_m:g} m, got {cell_size_m!r}"
         )
     cells = side / cell
     if abs(cells - round(cells)) > CELL_TOLERANCE * round(cells):
         nearest = " or ".join(f"{side / k:.9g} m ({k} cells)" for k in (math.floor(cells), math.ceil(cells)))
         raise InvalidSpecError(
-            "cell_size",
+            "cell_size_m",
             f"must divide the square's side of {side:g} m into whole cells, so that the raster covers "
             f"the scene exactly; the nearest such sizes are {nearest}, got {cell_size_m!r}",
         )
     if not np.isfinite(height) or not 0 < height <= 1000.0:
-        raise InvalidSpecError("height", f"must be in (0, 1000] m above ground, got {height_agl_m!r}")
+        raise InvalidSpecError("rx_height_m", f"must be in (0, 1000] m above ground, got {height_agl_m!r}")
     return side / round(cells), height
 
 
@@ -151,14 +152,7 @@ def in_building_cells(grid: Grid, receiver_z_m: np.ndarray, buildings) -> np.nda
     footprints, base, top = buildings
     n = grid.cells
     axis = grid.axis_m()[:-1] + grid.spacing_m / 2
-    bounds = shapely.bounds(footprints).reshape(-1, 4)
-    c0, r0 = np.searchsorted(axis, bounds[:, :2]).T
-    c1, r1 = np.searchsorted(axis, bounds[:, 2:], side="right").T
-    width = np.maximum(c1 - c0, 0)
-    sizes = width * np.maximum(r1 - r0, 0)
-    owner = np.repeat(np.arange(len(footprints)), sizes)  # each centre of each box, row by row
-    k = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    rows, cols = r0[owner] + k // width[owner], c0[owner] + k % width[owner]
+    owner, rows, cols = points_in_boxes(axis, shapely.bounds(footprints).reshape(-1, 4))
     z = receiver_z_m[rows * n + cols]
     between = (base[owner] < z) & (z < top[owner])
     owner, rows, cols = owner[between], rows[between], cols[between]
@@ -169,23 +163,34 @@ def in_building_cells(grid: Grid, receiver_z_m: np.ndarray, buildings) -> np.nda
     return result
 
 
+SURFACE_FILE, LAYOUT_FILE = "surface.ply", "layout.json"
+
+
+def surface_directory(directory: Path, name: str) -> Path:
+    """Where a scene keeps the measurement surface ``name``: ``measurement/<name>/``."""
+    return directory / "measurement" / name
+
+
 def store(directory: Path, layout: SurfaceLayout, mesh: Mesh) -> Path:
-    """Write ``measurement/<name>.ply`` and its ``.json`` sidecar into a scene directory."""
-    folder = directory / "measurement"
-    folder.mkdir(exist_ok=True)
-    ply = folder / f"{layout.name}.ply"
-    replace_atomically(ply, lambda p: write_ply(p, mesh))
-    replace_atomically(
-        folder / f"{layout.name}.json", lambda p: p.write_text(json.dumps(layout.sidecar(), indent=1) + "\n")
-    )
-    return ply
+    """Publish ``measurement/<name>/`` (the mesh and its layout sidecar) into a scene directory at once.
+
+    A surface is published once per (scene, layout): a directory another process published first is kept.
+    """
+    final = surface_directory(directory, layout.name)
+    if final.is_dir():
+        return final
+    with staging_directory(final.parent) as staging:
+        write_ply(staging / SURFACE_FILE, mesh)
+        (staging / LAYOUT_FILE).write_text(json.dumps(layout.sidecar(), indent=1) + "\n")
+        publish(staging, final)
+    return final
 
 
 def load_layout(directory: Path, name: str) -> SurfaceLayout:
     """The layout of a stored measurement surface (its sidecar only)."""
-    return SurfaceLayout.from_sidecar(json.loads((directory / "measurement" / f"{name}.json").read_text()))
+    return SurfaceLayout.from_sidecar(json.loads((surface_directory(directory, name) / LAYOUT_FILE).read_text()))
 
 
 def load(directory: Path, name: str) -> tuple[SurfaceLayout, Mesh]:
     """The layout and mesh of a stored measurement surface."""
-    return load_layout(directory, name), read_ply(directory / "measurement" / f"{name}.ply")
+    return load_layout(directory, name), read_ply(surface_directory(directory, name) / SURFACE_FILE)

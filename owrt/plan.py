@@ -2,7 +2,7 @@
 
 A plan is an area (the square of ``radius_m`` around a centre), sites (a point, a height above the
 ground and its sectors), one carrier (frequency, bandwidth, receiver noise figure) and the settings
-every site's radio map is solved with (:class:`Radio`). Each site's scene is the square of
+every site's radio map is solved with (an :class:`owrt.radio.RadioRequest` without transmitters). Each site's scene is the square of
 ``site_radius_m`` around it, and beyond that square the site contributes nothing. :func:`combine`
 puts the sites' RSS maps onto the plan grid (each plan cell takes the value of the site cell its
 centre falls in) and gives the best server, its RSS, the SINR against every other sector (one
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import json
 import math
 import re
@@ -27,8 +26,10 @@ from owrt import measurement, radiomap
 from owrt.errors import InvalidSpecError, OwrtError, SourceDataError
 from owrt.frame import SceneFrame
 from owrt.geometry.grid import Grid
-from owrt.spec import ANTENNA_PATTERNS, DEFAULT_MAX_RADIUS_M, MIN_RADIUS_M, POLARIZATIONS, number_in, one_of
-from owrt.writer import publish, replace_atomically, staging_directory
+from owrt.radio import IN_BUILDING_FILE, MAP_FILE, RadioRequest, Transmitter, make_request
+from owrt.radio import publish as publish_radio_map
+from owrt.spec import DEFAULT_MAX_RADIUS_M, MIN_RADIUS_M, number_in
+from owrt.writer import replace_atomically
 
 THERMAL_NOISE_DBM_PER_HZ = 10 * math.log10(1.380649e-23 * 290.0 * 1e3)  # kT at 290 K: -173.98 dBm/Hz
 SITE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # whole names (fullmatch)
@@ -37,7 +38,6 @@ MAX_PLAN_CELLS = 16_000_000
 DEFAULT_MAX_AREA_RADIUS_M = 10_000.0
 SERVER_UNIT, COVERED_UNIT = "sector index", "1 covered, 0 not"
 BANDS = (("rss", "dBm"), ("server", SERVER_UNIT), ("sinr", "dB"), ("covered", COVERED_UNIT))
-SITE_MAP, IN_BUILDING = "map.tif", "in_building.tif"  # the files of a site's directory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,20 +59,10 @@ class Site:
         return [f"{self.name}-{k + 1}" for k in range(len(self.sectors))]
 
 
-@dataclasses.dataclass(frozen=True)
-class Radio:
-    """What every site's radio map is solved with (arguments of :func:`owrt.rt.compute_radio_map`)."""
-
-    frequency_hz: float
-    cell_size_m: float = 10.0
-    rx_height_m: float = 1.5
-    pattern: str = "tr38901"
-    polarization: str = "V"
-    samples_per_tx: int = 10**6
-    max_depth: int = 3
-    diffraction: bool = True
-    lattices: int = 4
-    seed: int = 42
+RADIO_FIELDS = (  # the radio settings make_plan takes: those of owrt.radio.make_request but transmitters and metric
+    "frequency_hz", "cell_size_m", "rx_height_m", "pattern", "polarization", "samples_per_tx", "max_depth",
+    "diffraction", "lattices", "seed",
+)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +73,7 @@ class Plan:
     longitude: float
     radius_m: float
     sites: tuple[Site, ...]
-    radio: Radio
+    radio: RadioRequest  # without transmitters: each site's are its sectors (site_request)
     site_radius_m: float
     bandwidth_hz: float
     noise_figure_db: float
@@ -108,7 +98,7 @@ class Plan:
         """The keyword arguments of :func:`make_plan` that give this plan again (JSON types)."""
         return {
             "sites": [dataclasses.asdict(s) for s in self.sites],
-            **dataclasses.asdict(self.radio),
+            **{k: getattr(self.radio, k) for k in RADIO_FIELDS},
             "area": {"latitude": self.latitude, "longitude": self.longitude, "radius_m": self.radius_m},
             **{
                 k: getattr(self, k)
@@ -201,38 +191,20 @@ def make_plan(
             "sites", f"site names must be unique: {sorted({n for n in names if names.count(n) > 1})[:5]}"
         )
     site_radius_m = number_in("site_radius_m", site_radius_m, MIN_RADIUS_M, max_site_radius_m)
-    try:
-        cell_size_m, rx_height_m = measurement.validate(site_radius_m, cell_size_m, rx_height_m)
-    except InvalidSpecError as error:  # named as the plan names them
-        field = {"cell_size": "cell_size_m", "height": "rx_height_m"}[error.field]
-        raise InvalidSpecError(field, str(error).removeprefix(f"{error.field}: ")) from None
-    for field, value, low, high in (
-        ("samples_per_tx", samples_per_tx, 1, 10**10),
-        ("max_depth", max_depth, 0, 10),
-        ("lattices", lattices, 1, 64),
-        ("seed", seed, 0, 2**31 - 1),
-    ):
-        whole = (
-            isinstance(value, (int, float))
-            and not isinstance(value, bool)
-            and math.isfinite(value)
-            and value == int(value)
-        )
-        if not whole or not low <= value <= high:
-            raise InvalidSpecError(field, f"must be a whole number in [{low}, {high:,}], got {value!r}")
-    if not isinstance(diffraction, bool):
-        raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
-    radio = Radio(
-        number_in("frequency_hz", frequency_hz, 1e6, 1e12),
-        cell_size_m,
-        rx_height_m,
-        one_of("pattern", pattern, ANTENNA_PATTERNS),
-        one_of("polarization", polarization, POLARIZATIONS),
-        int(samples_per_tx),
-        int(max_depth),
-        diffraction,
-        int(lattices),
-        int(seed),
+    cell_size_m, rx_height_m = measurement.validate(site_radius_m, cell_size_m, rx_height_m)
+    radio = make_request(
+        (),
+        frequency_hz=frequency_hz,
+        pattern=pattern,
+        polarization=polarization,
+        cell_size_m=cell_size_m,
+        rx_height_m=rx_height_m,
+        samples_per_tx=samples_per_tx,
+        max_depth=max_depth,
+        seed=seed,
+        diffraction=diffraction,
+        lattices=lattices,
+        metric="rss",
     )
     latitude, longitude, radius_m = _area(made, area, bbox, site_radius_m)
     radius_m = number_in("area.radius_m", radius_m, cell_size_m / 2, max_area_radius_m)
@@ -368,72 +340,27 @@ def _csv_sites(path: Path, text: str) -> list[dict]:
     return list(sites.values())
 
 
-def site_key(scene_directory: str, site: Site, radio: Radio) -> str:
-    """A site map's id: its scene (whose name carries the scene key), the site, the radio settings and
-    the software versions."""
-    text = json.dumps(
-        {
-            "scene": scene_directory,
-            "site": dataclasses.asdict(site),
-            "radio": dataclasses.asdict(radio),
-            "software": radiomap.software_versions(),
-        },
-        sort_keys=True,
+def site_request(site: Site, radio: RadioRequest) -> RadioRequest:
+    """The radio request of a site: the plan's settings ``radio`` with a transmitter per sector
+    (named as :meth:`Site.sector_names`), exported as RSS."""
+    transmitters = tuple(
+        Transmitter(name, site.latitude, site.longitude, site.height_agl, s.power_dbm, s.azimuth_deg, s.downtilt_deg)
+        for name, s in zip(site.sector_names(), site.sectors)
     )
-    return hashlib.sha256(text.encode()).hexdigest()[:20]
+    return dataclasses.replace(radio, transmitters=transmitters, metric="rss")
 
 
-def solve_site(site: Site, radio: Radio, scene_dir, directory, progress=None) -> Path:
+def site_key(scene_directory: str, site: Site, radio: RadioRequest) -> str:
+    """A site map's id: the :meth:`owrt.radio.RadioRequest.key` of its :func:`site_request`."""
+    return site_request(site, radio).key(scene_directory)
+
+
+def solve_site(site: Site, radio: RadioRequest, scene_dir, directory, progress=None) -> Path:
     """The RSS map of every sector of ``site`` in its compiled scene, published as ``directory``:
     ``map.tif`` (a band per sector, dBm), ``stats.json`` and ``in_building.tif`` (1 where a cell's
     receiver lies in a building). A directory another process published first is kept."""
-    from rasterio.transform import from_origin
-
-    from owrt import rt
-
-    directory = Path(directory)
-    scene = rt.load_scene(scene_dir)
-    for name, sector in zip(site.sector_names(), site.sectors):
-        rt.add_transmitter(
-            scene,
-            name,
-            latitude=site.latitude,
-            longitude=site.longitude,
-            height_agl=site.height_agl,
-            power_dbm=sector.power_dbm,
-            polarization=radio.polarization,
-            pattern=radio.pattern,
-            azimuth_deg=sector.azimuth_deg,
-            downtilt_deg=sector.downtilt_deg,
-        )
-    radio_map = rt.compute_radio_map(
-        scene,
-        frequency_hz=radio.frequency_hz,
-        cell_size=radio.cell_size_m,
-        height=radio.rx_height_m,
-        samples_per_tx=radio.samples_per_tx,
-        max_depth=radio.max_depth,
-        seed=radio.seed,
-        diffraction=radio.diffraction,
-        lattices=radio.lattices,
-        progress=progress,
-    )
-    layout = measurement.load_layout(rt.scene_path(scene), rt.surface_name(radio_map))
-    grid, frame = layout.grid(), rt.scene_frame(scene)
-    indoor = layout.in_building.reshape(1, layout.cells, layout.cells)[:, ::-1].astype(np.float32)
-    with staging_directory(directory.parent) as staging:
-        radiomap.export(scene, radio_map, staging / SITE_MAP, stats=staging / "stats.json", metric="rss")
-        radiomap.write_cog(
-            staging / IN_BUILDING,
-            indoor,
-            radiomap.scene_crs(frame).to_wkt(),
-            from_origin(grid.origin_m, grid.origin_m + grid.cells * grid.spacing_m, grid.spacing_m, grid.spacing_m),
-            ["in_building"],
-            ["1 in a building, 0 not"],
-            {"site": site.name},
-        )
-        publish(staging, directory)
-    return directory
+    request = site_request(site, radio)
+    return publish_radio_map(request, scene_dir, directory, png=False, in_building=True, progress=progress)
 
 
 def _on_plan_grid(path: Path, bands: list[str], plan_crs: CRS, grid: Grid):
@@ -494,11 +421,11 @@ def combine(plan: Plan, site_dirs: dict, directory, progress=None) -> dict:
             {"index": first + k, "name": name, "site": site.name, **dataclasses.asdict(sector)}
             for k, (name, sector) in enumerate(zip(site.sector_names(), site.sectors))
         ]
-        sampled = _on_plan_grid(folder / SITE_MAP, site.sector_names(), plan_crs, grid)
+        sampled = _on_plan_grid(folder / MAP_FILE, site.sector_names(), plan_crs, grid)
         if sampled is None:  # its square misses the plan grid
             continue
         window, inside, rss_dbm = sampled
-        _, _, [in_building] = _on_plan_grid(folder / IN_BUILDING, ["in_building"], plan_crs, grid)
+        _, _, [in_building] = _on_plan_grid(folder / IN_BUILDING_FILE, ["in_building"], plan_crs, grid)
         reached[window] |= inside
         indoor[window] |= inside & (in_building == 1)
         for index, values in enumerate(rss_dbm, start=first):
@@ -584,17 +511,17 @@ def _summary(plan: Plan, bands: np.ndarray, indoor: np.ndarray, reached: np.ndar
 
 
 def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int) -> None:
-    """best_server.png (a colour per sector) and sinr.png, with the sites marked."""
+    """best_server.png (a colour per sector) and sinr.png, with the sites marked (750 x 650 pixels
+    each; matplotlib's backend and pyplot are left alone: :mod:`owrt.figures`)."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
+
+    from owrt import figures
 
     grid = plan.grid()
     west, east = grid.origin_m, grid.origin_m + grid.cells * grid.spacing_m
     east_m, north_m, _ = plan.frame.to_local([s.longitude for s in plan.sites], [s.latitude for s in plan.sites])
-    colours = plt.get_cmap("tab20").colors
+    colours = matplotlib.colormaps["tab20"].colors
     pictures = (
         (
             "best_server.png",
@@ -607,7 +534,7 @@ def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int)
         ("sinr.png", bands[2], "RdYlGn", (-10.0, 30.0), "SINR [dB]", "SINR"),
     )
     for name, image, cmap, (low, high), label, title in pictures:
-        fig, ax = plt.subplots(figsize=(7.5, 6.5), dpi=100)
+        fig, ax = figures.map_figure()
         shown = ax.imshow(
             image,
             origin="lower",
@@ -631,8 +558,7 @@ def _pictures(plan: Plan, bands: np.ndarray, directory: Path, sector_count: int)
         ax.set_xlim(west, east)
         ax.set_ylim(west, east)
         fig.tight_layout()
-        replace_atomically(directory / name, lambda target: fig.savefig(target, format="png"))
-        plt.close(fig)
+        figures.save_png(fig, directory / name)
 
 
 def run(plan: Plan, scene_options: dict, directory, *, cache_dir, network=None, progress=None) -> dict:

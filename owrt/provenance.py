@@ -24,7 +24,8 @@ BUILDING_NOTES = (  # count key -> what a warning says about it
     ("outline_replaced_by_parts_count", "building outlines were replaced by their parts"),
     (
         "roof_raised_above_uphill_ground_count",
-        f"roofs on slopes were raised to stand at least min(height, {bld.ROOF_MIN_EXPOSED_M:g} m) above their uphill ground",
+        f"roofs on slopes were raised to stand at least min(height, {bld.ROOF_MIN_EXPOSED_M:g} m) "
+        "above their uphill ground",
     ),
     ("wall_material_unknown_count", "facade materials in the data are not modelled and took the wall default"),
     ("roof_material_unknown_count", "roof materials in the data are not modelled and took the roof default"),
@@ -62,6 +63,7 @@ def warnings(counts, ground_facts: dict, dem, building_provenance: dict, surface
         skipped = sum(p.get("skipped", {}).get(key, 0) for p in readings)
         if skipped:
             notes.append(f"{skipped} {text}")
+    notes += [note for p in readings for note in p.get("warnings", [])]  # the readers' own: a file off the square
     if not counts["exported_building_count"] and not counts["exported_part_count"]:
         notes.append("no buildings in the scene square")
     notes += [f"{counts[key]} {text}" for key, text in BUILDING_NOTES if counts[key]]
@@ -77,7 +79,7 @@ def warnings(counts, ground_facts: dict, dem, building_provenance: dict, surface
 
 
 def software_versions(spec) -> dict:
-    """Versions of owrt, Python, the libraries every compile uses, and pydelatin and pythoncdt where they made the ground."""
+    """Versions of owrt, Python, every compile's libraries, and pydelatin and pythoncdt where they made the ground."""
     versions = {"owrt": owrt.__version__, "compiler": owrt.COMPILER_VERSION, "python": platform.python_version()}
     for name, (module, attribute) in VERSIONS.items():
         versions[name] = str(getattr(sys.modules[module], attribute))

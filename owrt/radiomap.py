@@ -25,7 +25,6 @@ from owrt.writer import replace_atomically
 
 UNITS = {"path_gain": "dB", "rss": "dBm", "sinr": "dB"}
 MAX_PIXELS_PER_CELL = 16  # reprojected: about 4 pixels a cell at any rotation; more means a torn or distorted square
-REPROJECT_ROWS = 256
 PERCENTILES = (5, 25, 50, 75, 95)
 RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
 
@@ -123,10 +122,12 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
     )
 
 
-def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | None = None) -> Path:
+def write_geotiff(
+    scene, radio_map, path, metric: str = "path_gain", crs: str | None = None, tags: dict | None = None
+) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
     transmitter plus the strongest, then (for a map of several lattices) the same bands' sigma in
-    dB named "<band> sigma", in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326", by
+    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326", by
     nearest neighbour with every cell keeping at least one pixel: see :func:`_reproject`).
     """
     import rasterio
@@ -144,8 +145,8 @@ def write_geotiff(scene, radio_map, path, metric: str = "path_gain", crs: str | 
     source_crs = rasterio.crs.CRS.from_wkt(scene_crs(data.frame).to_wkt())
     transform = from_origin(west, north, cell, cell)
     if crs is not None:
-        array, transform, source_crs = _reproject(array, data.layout, data.frame, crs)
-    return write_cog(path, array, source_crs, transform, names, units, data.tags)
+        array, transform, source_crs = _reproject(array, source_crs, transform, data.layout, crs)
+    return write_cog(path, array, source_crs, transform, names, units, {**data.tags, **(tags or {})})
 
 
 def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: list[str], tags: dict) -> Path:
@@ -182,27 +183,34 @@ def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: 
     return replace_atomically(Path(path), write)
 
 
-def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: SceneFrame, crs: str):
-    """``array`` (bands x rows north to south) onto a north-up grid in ``crs`` by nearest neighbour.
+def _reproject(array: np.ndarray, source_crs, transform, layout: measurement.SurfaceLayout, crs: str):
+    """``array`` (bands x rows north to south, in ``source_crs`` at ``transform``) onto a north-up grid
+    in ``crs`` by :func:`rasterio.warp.reproject` with nearest resampling.
 
-    Each pixel copies the value of the cell its centre falls in (NaN outside the square). Pixels
-    are half the smallest extent of a cell along each axis of ``crs``: a square, however rotated,
-    holds an axis-aligned square of half its bounding box, so every cell keeps a pixel centre.
-    A square that does not map onto one such grid (across the antimeridian) is refused.
+    Each pixel copies the value of the cell its centre falls in (NaN outside the square), as GDAL
+    finds it: through its linear approximation of the transform, within 1/8 of a cell (gdalwarp's
+    default error, fixed in rasterio 1.4), so a pixel whose centre lies that close to a cell edge may
+    take the neighbour's value. The grid is chosen here, not by ``calculate_default_transform``
+    (about one pixel a cell: it left whole rows of cells without a pixel). Pixels are half the
+    smallest extent of a cell along each axis of ``crs``: a square, however rotated, holds an
+    axis-aligned square of half its bounding box, so every cell keeps a pixel centre; shrunk by that
+    1/8 cell on each side, still for a cell turned by up to 15 degrees against the axes of ``crs``
+    (lon/lat, Web Mercator and UTM turn a scene's cells by the meridian convergence, 3 degrees at most
+    inside a UTM zone). A square that does not map onto one such grid (across the antimeridian, or too
+    distorted) is refused.
     """
     import rasterio
     from rasterio.errors import CRSError
     from rasterio.transform import from_origin
+    from rasterio.warp import Resampling, reproject
 
     try:
         target = rasterio.crs.CRS.from_user_input(crs)
     except CRSError as error:
         raise InvalidSpecError("crs", f"{crs!r} is not a CRS that PROJ knows: {error}") from None
-    scene, destination = scene_crs(frame), CRS.from_wkt(target.to_wkt())
-    grid, n = layout.grid(), layout.cells
-    x, y = Transformer.from_crs(scene, destination, always_xy=True).transform(
-        *np.meshgrid(grid.axis_m(), grid.axis_m())
-    )
+    axis, n = layout.grid().axis_m(), layout.cells
+    to_target = Transformer.from_crs(CRS.from_wkt(source_crs.to_wkt()), CRS.from_wkt(target.to_wkt()), always_xy=True)
+    x, y = to_target.transform(*np.meshgrid(axis, axis))  # the cells' corners
     pixel_x, pixel_y = (np.ptp([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], axis=0).min() / 2 for a in (x, y))
     west, north = x.min(), y.max()
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -213,18 +221,20 @@ def _reproject(array: np.ndarray, layout: measurement.SurfaceLayout, frame: Scen
             f"the scene square does not map onto one north-up grid in {crs} (it crosses the antimeridian or "
             "an edge of that CRS, or is too distorted there); write the GeoTIFF in the scene CRS (crs=None)",
         )
-    width, height = int(width), int(height)
-    to_scene = Transformer.from_crs(destination, scene, always_xy=True)
-    out = np.full((len(array), height, width), np.nan, dtype=np.float32)
-    columns = west + (np.arange(width) + 0.5) * pixel_x
-    for top in range(0, height, REPROJECT_ROWS):
-        rows = north - (np.arange(top, min(top + REPROJECT_ROWS, height)) + 0.5) * pixel_y
-        east, northing = to_scene.transform(*np.meshgrid(columns, rows))
-        j = np.floor((east - grid.origin_m) / grid.spacing_m)
-        i = n - 1 - np.floor((northing - grid.origin_m) / grid.spacing_m)  # array rows run north to south
-        inside = (0 <= i) & (i < n) & (0 <= j) & (j < n)
-        out[:, top : top + len(rows)][:, inside] = array[:, i[inside].astype(int), j[inside].astype(int)]
-    return out, from_origin(west, north, pixel_x, pixel_y), target
+    out = np.full((len(array), int(height), int(width)), np.nan, dtype=np.float32)
+    out_transform = from_origin(west, north, pixel_x, pixel_y)
+    reproject(
+        np.ascontiguousarray(array, dtype=np.float32),
+        out,
+        src_transform=transform,
+        src_crs=source_crs,
+        src_nodata=np.nan,
+        dst_transform=out_transform,
+        dst_crs=target,
+        dst_nodata=np.nan,
+        resampling=Resampling.nearest,
+    )
+    return out, out_transform, target
 
 
 def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
@@ -264,16 +274,15 @@ def statistics(scene, radio_map, metric: str = "path_gain") -> dict:
 
 
 def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
-    """A top-down picture of the strongest band over the building footprints, transmitters marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """A top-down picture of the strongest band over the building footprints, transmitters marked
+    (750 x 650 pixels; matplotlib's backend and pyplot are left alone: :mod:`owrt.figures`)."""
     import shapely
+
+    from owrt import figures
 
     data = raster(scene, radio_map, metric)
     west, south, east, north = data.bounds_m
-    fig, ax = plt.subplots(figsize=(7.5, 6.5), dpi=100)
+    fig, ax = figures.map_figure()
     image = ax.imshow(data.values_db[-1], origin="lower", extent=(west, east, south, north), cmap="viridis")
     footprints = measurement.building_footprints(rt.scene_path(scene), data.frame)
     for polygon in shapely.get_parts(footprints):
@@ -293,23 +302,53 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
     ax.set_xlim(west, east)
     ax.set_ylim(south, north)
     fig.tight_layout()
-    result = replace_atomically(Path(path), lambda target: fig.savefig(target, format="png"))
-    plt.close(fig)
-    return result
+    return figures.save_png(fig, path)
 
 
 def export(
-    scene, radio_map, geotiff, *, png=None, stats=None, metric: str = "path_gain", crs: str | None = None
+    scene,
+    radio_map,
+    geotiff,
+    *,
+    png=None,
+    stats=None,
+    metric: str = "path_gain",
+    crs: str | None = None,
+    tags: dict | None = None,
 ) -> dict:
-    """Write the GeoTIFF and, where given, the PNG and the statistics JSON, each atomically; returns
-    the statistics. The CLI and the service's worker both write a radio map with this."""
-    write_geotiff(scene, radio_map, geotiff, metric=metric, crs=crs)
+    """Write the GeoTIFF (with ``tags``) and, where given, the PNG and the statistics JSON, each
+    atomically; returns the statistics. :func:`owrt.radio.run` writes every radio map with this."""
+    write_geotiff(scene, radio_map, geotiff, metric=metric, crs=crs, tags=tags)
     if png is not None:
         write_png(scene, radio_map, png, metric=metric)
     figures = statistics(scene, radio_map, metric=metric)
     if stats is not None:
         replace_atomically(Path(stats), lambda target: target.write_text(json.dumps(figures, indent=2) + "\n"))
     return figures
+
+
+def check_crs(crs: str):
+    """The rasterio CRS of ``crs`` (e.g. "EPSG:4326"); one PROJ does not know is an :class:`InvalidSpecError`."""
+    import rasterio
+    from rasterio.errors import CRSError
+
+    try:
+        return rasterio.crs.CRS.from_user_input(crs)
+    except CRSError as error:
+        raise InvalidSpecError("crs", f"{crs!r} is not a CRS that PROJ knows: {error}") from None
+
+
+def write_in_building(scene, radio_map, path) -> Path:
+    """A COG of the cells whose receiver lies in a building (1) or not (0), on the radio map's grid."""
+    from rasterio.transform import from_origin
+
+    layout = measurement.load_layout(rt.scene_path(scene), rt.surface_name(radio_map))
+    grid, n = layout.grid(), layout.cells
+    indoor = layout.in_building.reshape(1, n, n)[:, ::-1].astype(np.float32)  # rows north to south
+    north = grid.origin_m + n * grid.spacing_m
+    transform = from_origin(grid.origin_m, north, grid.spacing_m, grid.spacing_m)
+    crs = scene_crs(rt.scene_frame(scene)).to_wkt()
+    return write_cog(path, indoor, crs, transform, ["in_building"], ["1 in a building, 0 not"], {})
 
 
 def file_crs_transformer(path) -> Transformer:

@@ -198,21 +198,48 @@ MEASUREMENT_PREFIX = "owrt-measurement-"
 _radio_map_runs: weakref.WeakKeyDictionary[object, dict] = weakref.WeakKeyDictionary()
 
 
-def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
-    """A ``mi.Mesh`` draped ``height`` metres above the modelled ground, for RadioMapSolver.
+RENAMED = {"cell_size": "cell_size_m", "height": "rx_height_m"}  # owrt 0.1's keywords, deprecated
+
+
+def _renamed(options: dict, values: dict) -> dict:
+    """``values`` with the deprecated keywords in ``options`` (popped) moved to their new names, warning once each."""
+    for old, new in RENAMED.items():
+        if old in options:
+            warnings.warn(f"{old}= is deprecated: use {new}=", DeprecationWarning, stacklevel=3)
+            values[new] = options.pop(old)
+    return values
+
+
+def measurement_surface(scene, *, cell_size_m: float | None = None, rx_height_m: float = 1.5, **renamed):
+    """A ``mi.Mesh`` draped ``rx_height_m`` metres above the modelled ground, for RadioMapSolver.
 
     The layout is that of :mod:`owrt.measurement` (rows south to north, cell k owns triangles
     2k and 2k + 1); the mesh and a JSON sidecar stating the layout and the cells whose receiver
-    point (the centre, ``height`` above the ground there) lies inside a building are stored in
-    the scene's ``measurement/`` folder. A height below :func:`owrt.measurement.lowest_height`
-    for this scene and cell size is refused.
+    point (the centre, ``rx_height_m`` above the ground there) lies inside a building are published
+    once per layout in the scene's ``measurement/<name>/`` folder and read back after that. A height
+    below :func:`owrt.measurement.lowest_height` for this scene and cell size is refused.
     """
     from owrt import measurement
 
+    values = _renamed(renamed, {"cell_size_m": cell_size_m, "rx_height_m": rx_height_m})
+    if renamed:
+        raise TypeError(f"measurement_surface() got unexpected keyword arguments {sorted(renamed)}")
     directory = scene_path(scene)
     frame = scene_frame(scene)
-    cell_size, height = measurement.validate(frame.radius_m, cell_size, height)
-    grid = measurement.SurfaceLayout(frame.radius_m, cell_size, height, np.zeros(0, bool)).grid()
+    cell_size, height = measurement.validate(frame.radius_m, values["cell_size_m"], values["rx_height_m"])
+    name = measurement.SurfaceLayout(frame.radius_m, cell_size, height, np.zeros(0, bool)).name
+    if not measurement.surface_directory(directory, name).is_dir():
+        measurement.store(directory, *_draped_surface(scene, cell_size, height))
+    _, mesh = measurement.load(directory, name)
+    return _mitsuba_mesh(MEASUREMENT_PREFIX + name, mesh)
+
+
+def _draped_surface(scene, cell_size_m: float, rx_height_m: float):
+    """The layout and mesh of a measurement surface ``rx_height_m`` above the ground; refuses too low a height."""
+    from owrt import measurement
+
+    directory, frame = scene_path(scene), scene_frame(scene)
+    grid = measurement.SurfaceLayout(frame.radius_m, cell_size_m, rx_height_m, np.zeros(0, bool)).grid()
     east, north = grid.vertex_coordinates()
     limit = frame.radius_m
     ground = terrain_elevation(scene, np.clip(east, -limit, limit), np.clip(north, -limit, limit))
@@ -220,23 +247,20 @@ def measurement_surface(scene, *, cell_size: float, height: float = 1.5):
     centres = grid.cell_centres()
     centre_ground = terrain_elevation(scene, *centres)
     in_building = measurement.in_building_cells(
-        grid, centre_ground + height, measurement.building_volumes(directory, frame)
+        grid, centre_ground + rx_height_m, measurement.building_volumes(directory, frame)
     )
     extent = max(limit, float(np.abs(ground).max()))
     lowest = measurement.lowest_height(extent, (centre_ground - grid.height_at(*centres))[~in_building])
-    if height < lowest:
+    if rx_height_m < lowest:
         raise InvalidSpecError(
-            "height",
-            f"must be in [{lowest:g}, 1000] m above the ground for this scene at cell_size {cell_size:g} m, "
-            f"got {height:g}: lower, the surface misses the rays reflected off the ground (Mitsuba's ray offset) "
-            f"or the ground between the cell vertices rises above more than "
-            f"{measurement.UNDERGROUND_CELLS:.0%} of the receivers (a smaller cell_size follows it closer)",
+            "rx_height_m",
+            f"must be in [{lowest:g}, 1000] m above the ground for this scene at cell_size_m {cell_size_m:g} m, "
+            f"got {rx_height_m:g}: lower, the surface misses the rays reflected off the ground (Mitsuba's ray "
+            f"offset) or the ground between the cell vertices rises above more than "
+            f"{measurement.UNDERGROUND_CELLS:.0%} of the receivers (a smaller cell_size_m follows it closer)",
         )
-    grid.heights_m = grid.heights_m + height
-    layout = measurement.SurfaceLayout(frame.radius_m, cell_size, height, in_building)
-    mesh = grid.mesh()
-    measurement.store(directory, layout, mesh)
-    return _mitsuba_mesh(MEASUREMENT_PREFIX + layout.name, mesh)
+    grid.heights_m = grid.heights_m + rx_height_m
+    return measurement.SurfaceLayout(frame.radius_m, cell_size_m, rx_height_m, in_building), grid.mesh()
 
 
 def _mitsuba_mesh(name: str, mesh):
@@ -269,8 +293,8 @@ def compute_radio_map(
     scene,
     *,
     frequency_hz: float,
-    cell_size: float,
-    height: float = 1.5,
+    cell_size_m: float | None = None,
+    rx_height_m: float = 1.5,
     samples_per_tx: int = 10**6,
     max_depth: int = 3,
     seed: int = 42,
@@ -280,7 +304,8 @@ def compute_radio_map(
     progress: Progress | None = None,
     **solver_options,
 ):
-    """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface`.
+    """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface` of
+    ``cell_size_m`` cells ``rx_height_m`` above the ground (``cell_size`` and ``height``: deprecated names).
 
     Checks the frequency against every material first, sets ``scene.frequency``, and records
     the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``,
@@ -308,6 +333,7 @@ def compute_radio_map(
 
     from owrt import measurement, mesh_diffraction
 
+    values = _renamed(solver_options, {"cell_size_m": cell_size_m, "rx_height_m": rx_height_m})
     check_frequency(scene, frequency_hz)
     if not isinstance(diffraction, bool):
         raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
@@ -329,15 +355,16 @@ def compute_radio_map(
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
     rays = lattice_sizes(int(samples_per_tx), int(lattices))
-    cell_size, _ = measurement.validate(scene_frame(scene).radius_m, cell_size, height)  # side / cells, as stored
+    cell_size, height = measurement.validate(scene_frame(scene).radius_m, values["cell_size_m"], values["rx_height_m"])
     scene.frequency = float(frequency_hz)
-    surface = measurement_surface(scene, cell_size=cell_size, height=height)
+    surface = measurement_surface(scene, cell_size_m=cell_size, rx_height_m=height)  # cell size as stored: side / cells
     expected = _expected_direct_rays(scene, surface, int(samples_per_tx))
     if expected["median"] < 1:
         warnings.warn(
             f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {expected['median']:.2g} direct rays "
             f"(the farthest {expected['min']:.2g}); below one a cell is missed or over-counted by the inverse. "
-            f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(expected['median'], 1e-12)))} or a larger cell_size",
+            f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(expected['median'], 1e-12)))} or a larger "
+            "cell_size_m",
             OwrtWarning,
             stacklevel=2,
         )

@@ -79,9 +79,8 @@ class SceneSpec:
 
     @property
     def key(self) -> str:
-        """20 hex digits of the sha256 of the canonical JSON."""
-        text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()[:20]
+        """The :func:`content_key` of the canonical JSON."""
+        return content_key(self.canonical())
 
     @property
     def directory_name(self) -> str:
@@ -91,6 +90,15 @@ class SceneSpec:
             return ("p" if value >= 0 else "m") + f"{abs(value):.5f}"
 
         return f"scene_{coord(self.latitude)}_{coord(self.longitude)}_{self.key}"
+
+
+def content_key(data) -> str:
+    """owrt's one id scheme: 20 hex digits of the sha256 of ``data`` as sorted, compact JSON.
+
+    Scene keys, radio-map, site and plan ids are all this of what determines them.
+    """
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 def number_in(field: str, value, low: float, high: float) -> float:

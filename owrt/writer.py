@@ -118,39 +118,11 @@ def owner_tag() -> str:
     return f"{_host_and_namespace()}.{os.getpid()}.{_start_ticks('self')}"
 
 
-def owner_gone(tag: str) -> bool:
-    """True only when the owner is provably gone: same host and pid namespace as this process, and
-    its pid is free, a zombie or another process. Temporaries of other hosts or containers are kept."""
-    try:
-        host, namespace, pid, ticks = tag.split(".")
-    except ValueError:
-        return False
-    return f"{host}.{namespace}" == _host_and_namespace() and _start_ticks(int(pid)) != ticks
-
-
-def remove_stale_temporaries(root: Path) -> int:
-    """Delete the temporaries below ``root`` whose owner is provably gone; returns how many. Nothing
-    inside a temporary is looked at, and what vanishes during the walk is skipped."""
-    removed = 0
-    for folder, directories, files in os.walk(root):  # os.walk skips what it cannot read
-        temporaries = [n for n in directories + files if n.startswith(TEMPORARY)]
-        directories[:] = [n for n in directories if not n.startswith(TEMPORARY)]
-        for name in temporaries:
-            if owner_gone(name[len(TEMPORARY) :].split("-", 1)[0]):
-                path = Path(folder) / name
-                if path.is_dir():
-                    shutil.rmtree(path, ignore_errors=True)
-                else:
-                    path.unlink(missing_ok=True)
-                removed += 1
-    return removed
-
-
 @contextlib.contextmanager
 def staging_directory(root: Path):
-    """A private directory under ``root`` that is removed unless published."""
+    """A private directory under ``root`` that is removed unless published. What a killed process left
+    behind stays (named by :func:`owner_tag`): cleaning up after others is the service workers' chore."""
     root.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(root)
     staging = Path(tempfile.mkdtemp(dir=root, prefix=f"{TEMPORARY}{owner_tag()}-"))
     try:
         yield staging

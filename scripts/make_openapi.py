@@ -1,6 +1,7 @@
-"""Write openapi/openapi.json from the app (a test fails when it drifts)."""
+"""Write openapi/openapi.json from the app (a test fails when it drifts); ``--check`` only compares."""
 
 import json
+import sys
 from pathlib import Path
 
 from service.app import create_app
@@ -10,4 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 if __name__ == "__main__":
     spec = create_app(Settings(data_dir=ROOT / ".cache" / "openapi-check")).openapi()
-    (ROOT / "openapi" / "openapi.json").write_text(json.dumps(spec, indent=2, sort_keys=True) + "\n")
+    text, target = json.dumps(spec, indent=2, sort_keys=True) + "\n", ROOT / "openapi" / "openapi.json"
+    if "--check" not in sys.argv[1:]:
+        target.write_text(text)
+    elif target.read_text() != text:
+        sys.exit(f"{target} has drifted from the app: run scripts/make_openapi.py")

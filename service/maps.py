@@ -22,7 +22,7 @@ from pyproj import CRS, Transformer
 from owrt import measurement, plan
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
-from owrt.geometry import tin
+from owrt.geometry import tin, webmercator
 from owrt.geometry.mesh import Mesh
 from owrt.writer import read_ply
 
@@ -254,9 +254,8 @@ def _check_tile(z: int, x: int, y: int) -> None:
 
 def _tile_lonlat_at(z: int, x: int, y: int, across: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lon, lat) in degrees at fractions ``across`` (west to east) x ``down`` (north to south) of tile z/x/y."""
-    scale = 2.0**z
-    lon = (x + across) / scale * 360.0 - 180.0
-    lat = np.degrees(np.arctan(np.sinh(np.pi * (1 - 2 * (y + down) / scale))))
+    lon, _ = webmercator.to_lonlat(x + across, 0.0, 2.0**z)
+    _, lat = webmercator.to_lonlat(0.0, y + down, 2.0**z)
     return np.meshgrid(lon, lat)
 
 

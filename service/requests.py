@@ -46,6 +46,14 @@ def scene_spec(settings: Settings, request: dict):
     return make_spec(**options, max_radius_m=settings.max_radius_m)
 
 
+def radio_request(request: dict):
+    """The :class:`owrt.radio.RadioRequest` of a radio-map request (a RadioMapRequest's fields)."""
+    from owrt.radio import make_request
+
+    options = {k: v for k, v in request.items() if k not in ("scene_id", "scene_path", "transmitters")}
+    return make_request(request["transmitters"], **options)
+
+
 def make_plan(settings: Settings, request: dict):
     """The :class:`owrt.plan.Plan` of a plan request (without its scene options), in this service's limits."""
     from owrt.errors import InvalidSpecError
@@ -75,6 +83,6 @@ def site_jobs(settings: Settings, plan, scene_options: dict) -> list[dict]:
             **scene_options,
         }
         spec = scene_spec(settings, scene)
-        request = {"scene": scene, "site": dataclasses.asdict(site), "radio": dataclasses.asdict(plan.radio)}
+        request = {"scene": scene, "site": dataclasses.asdict(site), "radio": plan.radio.arguments()}
         jobs.append({"name": site.name, "id": site_key(spec.directory_name, site, plan.radio), "request": request})
     return jobs

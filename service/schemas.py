@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, StringConstraints
 
 from owrt.plan import MAX_SECTORS, SITE_NAME
 from owrt.spec import (
@@ -86,8 +86,14 @@ class RadioMapRequest(BaseModel):
     scene_id: str = Field(pattern=r"^[0-9a-f]{20}$")
     transmitters: list[Transmitter] = Field(min_length=1, max_length=256)
     frequency_hz: float = Field(gt=0, le=1e12)
-    cell_size: float = Field(default=5.0, gt=0, le=10_000)
-    rx_height: float = Field(default=1.5, gt=0, le=1000)
+    cell_size_m: float = Field(
+        default=5.0, gt=0, le=10_000, validation_alias=AliasChoices("cell_size_m", "cell_size"),
+        description="measurement cell size, metres (cell_size: the former name, still accepted)",
+    )
+    rx_height_m: float = Field(
+        default=1.5, gt=0, le=1000, validation_alias=AliasChoices("rx_height_m", "rx_height"),
+        description="receiver height above the modelled ground, metres (rx_height: the former name, still accepted)",
+    )
     samples_per_tx: int = Field(default=10**6, ge=1)
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)

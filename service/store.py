@@ -168,7 +168,8 @@ class Store:
 
 
 class SqliteStore(Store):
-    """One SQLite file (WAL) beside the data; one connection per thread."""
+    """One SQLite file (WAL) beside the data; one connection per thread, closed when the thread has
+    ended (at the next new connection) or by :meth:`close`."""
 
     SCHEMA = """
     CREATE TABLE IF NOT EXISTS jobs (
@@ -185,22 +186,52 @@ class SqliteStore(Store):
         super().__init__(ttl_s)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._local = threading.local()
+        self._lock = threading.Lock()
+        self._connections: dict[threading.Thread, sqlite3.Connection] = {}
         with self._cursor() as db:
             db.executescript(self.SCHEMA)
 
-    @contextlib.contextmanager
-    def _cursor(self):
-        db = getattr(self._local, "db", None)
-        try:
-            if db is None:
-                db = self._local.db = sqlite3.connect(self.path, timeout=10, isolation_level=None)
+    def close(self) -> None:
+        """Close every thread's connection; a later call opens new ones."""
+        with self._lock:
+            connections, self._connections = list(self._connections.values()), {}
+        for db in connections:
+            db.close()
+
+    def _connection(self) -> sqlite3.Connection:
+        """This thread's connection, opened on first use (closing those of threads that have ended)."""
+        thread = threading.current_thread()
+        with self._lock:
+            db = self._connections.get(thread)
+            ended = [t for t in self._connections if not t.is_alive()] if db is None else []
+            finished = [self._connections.pop(t) for t in ended]
+        for old in finished:
+            old.close()
+        if db is None:
+            # check_same_thread=False only so that another thread may close it once this one has ended
+            db = sqlite3.connect(self.path, timeout=10, isolation_level=None, check_same_thread=False)
+            try:
                 db.row_factory = sqlite3.Row
                 db.execute("PRAGMA journal_mode=WAL")
                 db.execute("PRAGMA synchronous=NORMAL")
+            except sqlite3.Error:
+                db.close()
+                raise
+            with self._lock:
+                self._connections[thread] = db
+        return db
+
+    @contextlib.contextmanager
+    def _cursor(self):
+        db = None
+        try:
+            db = self._connection()
             yield db
         except sqlite3.OperationalError as exc:
-            self._local.db = None
+            if db is not None:  # a broken connection is closed, and the next call opens a new one
+                with self._lock:
+                    self._connections.pop(threading.current_thread(), None)
+                db.close()
             raise StoreUnavailable(f"the SQLite job store {self.path} is unavailable: {exc}") from exc
 
     def _row(self, row) -> dict | None:

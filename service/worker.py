@@ -4,19 +4,21 @@ that owns the Mitsuba variant (chosen once) and runs them."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import math
 import multiprocessing
 import os
+import re
 import signal
 import socket
 import time
 import zipfile
 from pathlib import Path
 
-from owrt.writer import remove_stale_temporaries
-from service.requests import scene_spec
+from service.housekeeping import remove_stale_temporaries
+from service.requests import radio_request, scene_spec
 from service.settings import Settings
 from service.store import StoreUnavailable, abandoned, finished, open_store, requeued
 
@@ -67,39 +69,10 @@ def _scene(settings: Settings, job_id: str, request: dict, progress) -> dict:
 
 
 def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
-    from owrt import radiomap, rt
-    from owrt.writer import publish, staging_directory
+    from owrt import radio
 
-    final = settings.artifact_dir / "radiomaps" / job_id
-    if final.is_dir():  # an earlier attempt published it, then lost its worker
-        return {"path": str(final)}
-    scene = rt.load_scene(Path(request["scene_path"]))
-    for i, tx in enumerate(request["transmitters"]):
-        rt.add_transmitter(scene, f"tx{i}", **tx)
-    progress("solve", f"{len(request['transmitters'])} transmitter(s), {request['samples_per_tx']:,} rays each")
-    radio_map = rt.compute_radio_map(
-        scene,
-        frequency_hz=request["frequency_hz"],
-        cell_size=request["cell_size"],
-        height=request["rx_height"],
-        samples_per_tx=request["samples_per_tx"],
-        max_depth=request["max_depth"],
-        seed=request["seed"],
-        diffraction=request.get("diffraction", True),
-        lattices=request.get("lattices", rt.LATTICES),
-        progress=progress,
-    )
-    progress("export", "GeoTIFF, PNG and statistics")
-    with staging_directory(final.parent) as staging:
-        radiomap.export(
-            scene,
-            radio_map,
-            staging / "map.tif",
-            png=staging / "map.png",
-            stats=staging / "stats.json",
-            metric=request["metric"],
-        )
-        publish(staging, final)
+    final = settings.artifact_dir / "radiomaps" / job_id  # kept where an earlier attempt published it
+    radio.publish(radio_request(request), Path(request["scene_path"]), final, progress=progress)
     return {"path": str(final)}
 
 
@@ -107,6 +80,7 @@ def _site(settings: Settings, job_id: str, request: dict, progress) -> dict:
     """A plan's site: its scene (compiled once into the shared scene cache) and the map of its sectors."""
     from owrt import plan
     from owrt.compile import compile_scene
+    from owrt.radio import make_request
 
     final = settings.artifact_dir / "sites" / job_id
     if final.is_dir():  # an earlier attempt published it, then lost its worker
@@ -119,9 +93,8 @@ def _site(settings: Settings, job_id: str, request: dict, progress) -> dict:
         network=settings.network,
         source_root=settings.source_dir,
     )
-    plan.solve_site(
-        plan.make_site("site", request["site"]), plan.Radio(**request["radio"]), scene.path, final, progress
-    )
+    site, radio = plan.make_site("site", request["site"]), make_request(**request["radio"])
+    plan.solve_site(site, radio, scene.path, final, progress)
     return {"path": str(final), "scene_path": str(scene.path)}
 
 
@@ -142,6 +115,50 @@ def _plan(settings: Settings, job_id: str, request: dict, progress) -> dict:
     return {"path": str(final)}
 
 
+STORAGE_FULL = "the service's data directory is full (no space left on device)"
+INTERNAL_ERROR = "the job failed on an unexpected error; the worker's log has the details"
+
+
+def job_error(settings: Settings, exc: Exception) -> tuple[dict, bool]:
+    """What a client sees of a failed job: its error ``{code, detail}`` and whether it is retryable.
+
+    A full disk is ``storage_full`` (retryable); an OwrtError keeps its message with the service's
+    directories named relative to them; anything else is ``internal_error`` with no detail of its own.
+    """
+    from owrt.errors import OwrtError, SourceUnavailableError
+
+    if _disk_full(exc):
+        return {"code": "storage_full", "detail": STORAGE_FULL}, True
+    if isinstance(exc, OwrtError):
+        retryable = isinstance(exc, SourceUnavailableError) and exc.retryable
+        return {"code": type(exc).__name__, "detail": _without_server_paths(settings, str(exc))}, retryable
+    return {"code": "internal_error", "detail": INTERNAL_ERROR}, False
+
+
+def _disk_full(exc: BaseException | None) -> bool:
+    """Whether ``exc`` or an exception it was raised from is ENOSPC (GDAL's errors carry only its text)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if (isinstance(exc, OSError) and exc.errno == errno.ENOSPC) or os.strerror(errno.ENOSPC) in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _without_server_paths(settings: Settings, text: str) -> str:
+    """``text`` with paths inside the data and source directories made relative to them, and the
+    directories themselves named."""
+    names = {}
+    for directory, name in ((settings.data_dir, "the data directory"), (settings.source_dir, "the source directory")):
+        if directory is not None:
+            names.update({str(Path(directory).absolute()): name, str(Path(directory).resolve()): name})
+    for path in sorted(names, key=len, reverse=True):  # the longer first: one directory may lie in the other
+        text = re.sub(re.escape(path) + "/+", "", text)
+        text = re.sub(re.escape(path) + r"(?![\w.-])", names[path], text)
+    return text
+
+
 def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
     """The engine process: select the Mitsuba variant once, then run the jobs the supervisor sends,
     reporting progress, the result or a typed error over ``conn``. It dies with its supervisor."""
@@ -150,7 +167,6 @@ def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
         signal.signal(signum, signal.SIG_IGN)
     import threading
 
-    from owrt.errors import OwrtError, SourceUnavailableError
     from owrt.rt import select_device
 
     conn.send(("ready", select_device(device)))
@@ -170,15 +186,8 @@ def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
             result = run(kind, job_id, request, progress)
             conn.send(("succeeded", result))
         except Exception as exc:  # a failed job is data, not a crash of the engine
-            log.exception("job %s failed", job_id)
-            code = type(exc).__name__ if isinstance(exc, OwrtError) else "internal_error"
-            conn.send(
-                (
-                    "failed",
-                    {"code": code, "detail": str(exc)},
-                    isinstance(exc, SourceUnavailableError) and exc.retryable,
-                )
-            )
+            log.exception("job %s failed", job_id)  # the full traceback stays in the worker's log
+            conn.send(("failed", *job_error(settings, exc)))
 
 
 def _die_with(parent_pid: int) -> None:
@@ -263,7 +272,8 @@ class Supervisor:
             raise SystemExit(0)
 
     def chores(self) -> None:
-        """Say this worker lives; now and then requeue expired leases, purge old records, clean up."""
+        """Say this worker lives; now and then (and at its first call) requeue expired leases, purge old
+        records and remove the temporaries of dead processes (the library never does)."""
         now = time.time()
         self.store.mark_seen(now)
         if now - self.swept_at >= self.settings.stale_after_s / 2:

@@ -10,7 +10,7 @@ from shapely.geometry import Polygon
 
 from owrt.errors import GeometryError
 from owrt.geometry.mesh import Mesh
-from owrt.sources import BuildingRecord
+from owrt.records import BuildingRecord
 
 EMBED_M = 0.5  # walls reach this far below the lowest ground under the footprint
 # A roof stands at least this far (one storey; the building's height if it is lower) above the highest

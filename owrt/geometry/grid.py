@@ -128,15 +128,8 @@ class Grid:
         Only the vertices under the polygon's grown bounding box and below its ceiling are looked at.
         """
         polygons, ceiling = np.asarray(polygons, dtype=object), np.asarray(ceiling, float)
-        bounds = shapely.bounds(polygons).reshape(-1, 4)
         axis = self.axis_m()
-        c0, r0 = np.searchsorted(axis, bounds[:, :2] - distance_m, side="left").T
-        c1, r1 = np.searchsorted(axis, bounds[:, 2:] + distance_m, side="right").T
-        width = np.maximum(c1 - c0, 0)
-        sizes = width * np.maximum(r1 - r0, 0)
-        owner = np.repeat(np.arange(len(polygons)), sizes)  # each vertex of each box, row by row
-        k = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-        rows, cols = r0[owner] + k // width[owner], c0[owner] + k % width[owner]
+        owner, rows, cols = points_in_boxes(axis, shapely.bounds(polygons).reshape(-1, 4), distance_m)
         low = self.heights_m[rows, cols] < ceiling[owner]
         owner, rows, cols = owner[low], rows[low], cols[low]
         grown, need = np.empty(len(polygons), dtype=object), np.zeros(len(polygons), bool)
@@ -147,3 +140,18 @@ class Grid:
         lowest = ceiling.copy()
         np.minimum.at(lowest, owner[near], self.heights_m[rows[near], cols[near]])
         return lowest
+
+
+def points_in_boxes(axis: np.ndarray, bounds: np.ndarray, grow_m: float = 0.0) -> tuple[np.ndarray, ...]:
+    """Every point (axis[row], axis[column]) of a square lattice inside each box, row by row.
+
+    ``bounds`` holds a (west, south, east, north) box per row, grown by ``grow_m``; returns
+    (owner, rows, columns): the box index and the lattice indices of each such point.
+    """
+    c0, r0 = np.searchsorted(axis, bounds[:, :2] - grow_m, side="left").T
+    c1, r1 = np.searchsorted(axis, bounds[:, 2:] + grow_m, side="right").T
+    width = np.maximum(c1 - c0, 0)
+    sizes = width * np.maximum(r1 - r0, 0)
+    owner = np.repeat(np.arange(len(bounds)), sizes)
+    k = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    return owner, r0[owner] + k // width[owner], c0[owner] + k % width[owner]

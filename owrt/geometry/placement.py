@@ -15,7 +15,7 @@ from owrt.geometry.footprints import GRID_M, polygon_parts, repair_all, square, 
 from owrt.geometry.grid import Grid
 from owrt.geometry.mesh import Mesh
 from owrt.materials import building_material, material_for
-from owrt.sources import BuildingRecord
+from owrt.records import BuildingRecord
 
 BOUNDARY_TOLERANCE_M = 0.01
 

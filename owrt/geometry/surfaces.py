@@ -11,7 +11,7 @@ from shapely.geometry.base import BaseGeometry
 
 from owrt.geometry.footprints import polygon_parts
 from owrt.geometry.sea import HeightSampler, sea_area
-from owrt.sources import SurfaceRecord
+from owrt.records import SurfaceRecord
 
 GROUND_CLASSES = ("ground", "vegetation", "pavement", "water")  # codes 0..3; later classes win
 LANE_WIDTH_M = 3.25

@@ -3,59 +3,27 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
+from pathlib import Path
 
-from shapely.geometry.base import BaseGeometry
-
+from owrt.records import BuildingRecord, SurfaceRecord
 from owrt.spec import file_identity
 
 ODBL = "ODbL-1.0"
 OSM_ATTRIBUTION = "© OpenStreetMap contributors"
 OVERTURE_ATTRIBUTION = "© OpenStreetMap contributors, Overture Maps Foundation"
-
-
-@dataclasses.dataclass
-class BuildingRecord:
-    """One building or building part as the source states it; geometry in lon/lat."""
-
-    id: str
-    footprint: BaseGeometry
-    height_m: float | None = None
-    min_height_m: float | None = None
-    levels: float | None = None
-    min_level: float | None = None
-    building_class: str | None = None
-    is_part: bool = False
-    has_parts: bool = False
-    facade_material: str | None = None
-    roof_material: str | None = None
-    roof_shape: str | None = None
-
-
-@dataclasses.dataclass
-class SurfaceRecord:
-    """A ground-cover feature; geometry in lon/lat.
-
-    ``kind`` is ``water``, ``sea`` (water at 0 m), ``vegetation``, ``pavement`` (areas),
-    ``road`` (lines, buffered later by ``width_m`` or a class default) or ``coastline``
-    (land on the left).
-    """
-
-    id: str
-    kind: str
-    geometry: BaseGeometry
-    road_class: str | None = None
-    width_m: float | None = None
-    lanes: float | None = None
-    road_surface: str | None = None
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
 class SourceResult:
-    """What a reader returns: records and one provenance entry."""
+    """What a reader returns: records, one provenance entry and, where the reader saw the whole
+    input, the (west, south, east, north) of all its records, in the square or not."""
 
     buildings: list[BuildingRecord]
     surfaces: list[SurfaceRecord]
     provenance: dict
+    extent: tuple[float, float, float, float] | None = None
 
 
 def file_provenance(paths) -> list[dict]:
@@ -90,21 +58,49 @@ def parse_length_m(value) -> float | None:
 
 
 def read_layer(field: str, paths: tuple[str, ...], bounds: tuple[float, float, float, float]) -> SourceResult:
-    """Read building or surface files (OSM PBF/XML, Overpass JSON, Overture GeoParquet)."""
+    """Read building or surface files (OSM PBF/XML, Overpass JSON, Overture GeoParquet).
+
+    A file that gives the layer nothing and does not cover ``bounds`` is a warning (logged, and in
+    ``provenance["warnings"]``) naming the file and the extent of its data.
+    """
     results = []
     for path in paths:
         if path.lower().endswith(".parquet"):
-            from owrt.sources.overture import read_overture  # pyarrow loads only for GeoParquet
+            from owrt.sources.overture import data_extent, read_overture  # pyarrow loads only for GeoParquet
 
-            results.append(read_overture(field, path, bounds))
+            result = read_overture(field, path, bounds)
+            if not (result.buildings if field == "buildings" else result.surfaces):
+                result.extent = data_extent(field, path)
         else:
             from owrt.sources.osm import read_osm
 
-            results.append(read_osm(field, path, bounds))
+            result = read_osm(field, path, bounds)
+        note = _coverage_warning(field, path, result, bounds)
+        if note:
+            log.warning("%s", note)
+            result.provenance["warnings"] = [note]
+        results.append(result)
     return SourceResult(
         buildings=[b for r in results for b in r.buildings],
         surfaces=[s for r in results for s in r.surfaces],
         provenance=_merge_provenance(results),
+    )
+
+
+def _coverage_warning(field: str, path: str, result: SourceResult, bounds) -> str | None:
+    """The warning for a file whose layer is empty and whose data does not cover ``bounds``; else None."""
+    if result.buildings if field == "buildings" else result.surfaces:
+        return None
+    name = Path(path).name
+    if result.extent is None:
+        return f"{field}: {name} holds no data the reader uses"
+    west, south, east, north = result.extent
+    if west <= bounds[0] and south <= bounds[1] and east >= bounds[2] and north >= bounds[3]:
+        return None  # the file covers the square, which has none: "no buildings in the scene square" says it
+    return (
+        f"{field}: {name} has no {field} in the scene's bounds (lon {bounds[0]:.4f}..{bounds[2]:.4f}, "
+        f"lat {bounds[1]:.4f}..{bounds[3]:.4f}): its data lies in lon {west:.4f}..{east:.4f}, "
+        f"lat {south:.4f}..{north:.4f}"
     )
 
 
@@ -125,6 +121,9 @@ def _merge_provenance(results: list[SourceResult]) -> dict:
     skipped = _merge_skipped(results)
     if skipped:
         merged["skipped"] = skipped
+    warnings = [w for r in results for w in r.provenance.get("warnings", [])]
+    if warnings:
+        merged["warnings"] = warnings
     return merged
 
 

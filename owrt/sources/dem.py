@@ -1,5 +1,9 @@
-"""Elevation sources: GeoTIFF (rasterio), SRTM .hgt/.hgt.zip (numpy) and terrarium tiles.
+"""Elevation sources: GeoTIFF and SRTM .hgt/.hgt.zip (rasterio) and terrarium tiles.
 
+GDAL's SRTMHGT driver reads .hgt and .hgt.zip (it checks the name and the size); owrt adds only a
+check that GDAL's merge cannot make: .hgt tiles of one scene share one resolution (merge would
+resample the others). Against the numpy reader it replaced, heights are identical on the real
+tiles and a read takes 1 to 6 ms longer (plus rasterio's import, about 0.15 s, once).
 Terrarium tiles come as PNG files (``{z}_{x}_{y}.png``, optionally prefixed), a directory of them,
 or a PMTiles archive of PNG or WebP tiles.
 """
@@ -9,10 +13,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import os
 import re
 import zipfile
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,12 +22,12 @@ import numpy as np
 import shapely
 
 from owrt.errors import SourceDataError
+from owrt.geometry import webmercator
 from owrt.sources import file_provenance
 
 EARTH_RADIUS_M = 6378137.0
 VOID_BELOW_M = -1000.0  # SRTM voids are -32768; real land never sits this low
 TERRARIUM_NAME = re.compile(r"(?:^|_)(\d+)_(\d+)_(\d+)\.png$")  # z_x_y.png, optionally prefixed
-HGT_NAME = re.compile(r"([NS])(\d{1,2})([EW])(\d{1,3})", re.IGNORECASE)  # the SW corner, N43E007
 AWS_TERRAIN_TILES_URL = "https://s3.amazonaws.com/elevation-tiles-prod/"
 AWS_TERRAIN_TILES = {
     "provider": "AWS Terrain Tiles (Mapzen)",
@@ -88,90 +90,9 @@ def fill_voids(elevation_m: np.ndarray, void: np.ndarray) -> tuple[np.ndarray, i
     return z, count
 
 
-@contextlib.contextmanager
-def _open_hgt(path: str):
-    """A binary stream of the samples of a .hgt (or of the .hgt inside a .zip) and the samples per side."""
-    try:
-        with contextlib.ExitStack() as stack:
-            if path.lower().endswith(".zip"):
-                archive = stack.enter_context(zipfile.ZipFile(path))
-                member = next((m for m in archive.infolist() if m.filename.lower().endswith(".hgt")), None)
-                if member is None:
-                    raise SourceDataError("terrain_source", f"{path} holds no .hgt file")
-                handle, size = stack.enter_context(archive.open(member)), member.file_size
-            else:
-                handle = stack.enter_context(open(path, "rb"))
-                size = os.fstat(handle.fileno()).st_size
-            side = math.isqrt(size // 2)
-            if side < 2 or 2 * side * side != size:
-                raise SourceDataError("terrain_source", f"{path} is not a square grid of 16-bit samples (SRTM .hgt)")
-            yield handle, side
-    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise SourceDataError("terrain_source", f"cannot read elevation file {path}: {exc}") from exc
-
-
-def _hgt_corner(path: str) -> tuple[int, int]:
-    """(west, north) in degrees of a tile's first sample, from its SW corner in the name (N43E007)."""
-    match = HGT_NAME.search(Path(path).name)
-    if not match:
-        raise SourceDataError("terrain_source", f"{path}: an .hgt file is named by its SW corner, like N43E007.hgt")
-    ns, lat, ew, lon = match.groups()
-    return int(lon) * (1 if ew.upper() == "E" else -1), int(lat) * (1 if ns.upper() == "N" else -1) + 1
-
-
-def _read_hgt(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
-    """SRTM tiles (pixel-is-point samples 1/(n-1) degree apart), the window over ``bounds`` plus a margin."""
-    corners = [_hgt_corner(p) for p in paths]
-    with _open_hgt(paths[0]) as (_, side):
-        per_deg = side - 1
-    half = 0.5 / per_deg
-    covered = shapely.union_all([shapely.box(w - half, n - 1 - half, w + 1 + half, n + half) for w, n in corners])
-    if not covered.contains(shapely.box(*bounds)):
-        raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")
-    # rows and columns on the first tile's samples: those whose cells (half a step each side) meet bounds
-    west0, north0 = corners[0]
-    west, south, east, north = bounds
-    r0 = math.floor((north0 - north) * per_deg + 0.5) - margin_px
-    r1 = math.ceil((north0 - south) * per_deg + 0.5) + margin_px
-    c0 = math.floor((west - west0) * per_deg + 0.5) - margin_px
-    c1 = math.ceil((east - west0) * per_deg + 0.5) + margin_px
-    z = np.full((r1 - r0, c1 - c0), np.nan)
-    for path, (tile_west, tile_north) in zip(paths, corners):
-        dr, dc = (north0 - tile_north) * per_deg, (tile_west - west0) * per_deg
-        a0, a1 = max(r0 - dr, 0), min(r1 - dr, side)
-        b0, b1 = max(c0 - dc, 0), min(c1 - dc, side)
-        if a0 >= a1 or b0 >= b1:
-            continue
-        with _open_hgt(path) as (handle, tile_side):
-            if tile_side != side:
-                raise SourceDataError("terrain_source", f"{path}: .hgt tiles of one scene must be of one resolution")
-            handle.seek(2 * side * a0)
-            block = np.frombuffer(handle.read(2 * side * (a1 - a0)), ">i2").reshape(a1 - a0, side)[:, b0:b1]
-        block = np.where(block < VOID_BELOW_M, np.nan, block)
-        target = z[a0 + dr - r0 : a1 + dr - r0, b0 + dc - c0 : b1 + dc - c0]
-        np.copyto(target, block, where=np.isnan(target))  # the first tile wins where tiles share an edge
-    z, voids = fill_voids(z, np.isnan(z))
-
-    def to_pixel(lon, lat):
-        return (north0 - np.asarray(lat)) * per_deg - r0, (np.asarray(lon) - west0) * per_deg - c0
-
-    mid_lat = math.radians((bounds[1] + bounds[3]) / 2)
-    resolution = math.radians(1.0 / per_deg) * EARTH_RADIUS_M * math.cos(mid_lat)
-    provenance = {
-        "provider": "SRTM",
-        "format": "hgt",
-        "reader": f"owrt (numpy {np.__version__})",
-        "licence": "public domain",
-        "attribution": "SRTM: NASA / USGS",
-        "crs": "EPSG:4326",
-        "source_resolution_m": resolution,
-        "files": file_provenance(paths),
-    }
-    return Dem(z, to_pixel, voids, resolution, provenance)
-
-
 def _rasterio_path(path: str) -> str:
-    if path.lower().endswith(".zip"):
+    """What rasterio opens: the file, or the GeoTIFF inside a .zip (GDAL opens an .hgt.zip itself)."""
+    if path.lower().endswith(".zip") and _file_kind(path) != ".hgt":
         with zipfile.ZipFile(path) as archive:
             members = [n for n in archive.namelist() if n.lower().endswith((".tif", ".tiff"))]
         if not members:
@@ -181,44 +102,46 @@ def _rasterio_path(path: str) -> str:
 
 
 def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
-    """GeoTIFF files, merged over ``bounds`` plus a margin on their own pixel grid."""
+    """GeoTIFF or SRTM .hgt files, merged over ``bounds`` plus a margin on their own pixel grid."""
     import rasterio
     from rasterio.errors import RasterioIOError
     from rasterio.merge import merge
     from rasterio.warp import transform_bounds
 
-    try:
-        datasets = [rasterio.open(_rasterio_path(p)) for p in paths]
-    except (RasterioIOError, zipfile.BadZipFile, OSError) as exc:
-        raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}") from exc
-    try:
-        crs = datasets[0].crs
-        west, south, east, north = transform_bounds("EPSG:4326", crs, *bounds)
-        dx, dy = abs(datasets[0].res[0]), abs(datasets[0].res[1])
-        nodata = datasets[0].nodata
-        covered = shapely.union_all([shapely.box(*d.bounds) for d in datasets])
-        if not covered.contains(shapely.box(west, south, east, north)):
-            raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")
-        # bounds on the source's own pixel edges, so that merge copies pixels and never resamples
-        x0, y0 = datasets[0].transform.c, datasets[0].transform.f
-        west = x0 + (math.floor((west - x0) / dx) - margin_px) * dx
-        east = x0 + (math.ceil((east - x0) / dx) + margin_px) * dx
-        north = y0 - (math.floor((y0 - north) / dy) - margin_px) * dy
-        south = y0 - (math.ceil((y0 - south) / dy) + margin_px) * dy
-        array, transform = merge(
-            datasets,
-            bounds=(west, south, east, north),
-            res=(dx, dy),
-            nodata=nodata if nodata is not None else -32768,
-            dtype="float64",
-        )
-    except SourceDataError:
-        raise
-    except (rasterio.errors.RasterioError, ValueError) as exc:
-        raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}") from exc
-    finally:
-        for dataset in datasets:
-            dataset.close()
+    hgt = _file_kind(paths[0]) == ".hgt"
+    with contextlib.ExitStack() as stack:  # every dataset opened is closed, also when a later one fails
+        try:
+            datasets = [stack.enter_context(rasterio.open(_rasterio_path(p))) for p in paths]
+        except (RasterioIOError, zipfile.BadZipFile, OSError) as exc:
+            hint = " (an SRTM .hgt is a square grid of 16-bit samples named by its SW corner, like N43E007.hgt)"
+            raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}{hint if hgt else ''}") from exc
+        if hgt and len({d.res for d in datasets}) > 1:
+            raise SourceDataError("terrain_source", ".hgt tiles of one scene must be of one resolution")
+        try:
+            crs = datasets[0].crs
+            west, south, east, north = transform_bounds("EPSG:4326", crs, *bounds)
+            dx, dy = abs(datasets[0].res[0]), abs(datasets[0].res[1])
+            nodata = datasets[0].nodata
+            covered = shapely.union_all([shapely.box(*d.bounds) for d in datasets])
+            if not covered.contains(shapely.box(west, south, east, north)):
+                raise SourceDataError("terrain_source", "the elevation data does not cover the whole scene square")
+            # bounds on the source's own pixel edges, so that merge copies pixels and never resamples
+            x0, y0 = datasets[0].transform.c, datasets[0].transform.f
+            west = x0 + (math.floor((west - x0) / dx) - margin_px) * dx
+            east = x0 + (math.ceil((east - x0) / dx) + margin_px) * dx
+            north = y0 - (math.floor((y0 - north) / dy) - margin_px) * dy
+            south = y0 - (math.ceil((y0 - south) / dy) + margin_px) * dy
+            array, transform = merge(  # where tiles share an edge, the first one wins
+                datasets,
+                bounds=(west, south, east, north),
+                res=(dx, dy),
+                nodata=nodata if nodata is not None else -32768,
+                dtype="float64",
+            )
+        except SourceDataError:
+            raise
+        except (rasterio.errors.RasterioError, ValueError) as exc:
+            raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}") from exc
     z = array[0]
     void = ~np.isfinite(z) | (z < VOID_BELOW_M) | ((z == nodata) if nodata is not None else False)
     z, voids = fill_voids(z, void)
@@ -241,13 +164,15 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
         resolution = min(resolution, math.radians(dx) * EARTH_RADIUS_M * math.cos(mid_lat))
     else:
         resolution = min(dx, dy)
+    srtm = ("SRTM", "hgt", "public domain", "SRTM: NASA / USGS")
+    provider, kind, licence, attribution = srtm if hgt else ("GeoTIFF", "geotiff", None, None)
     provenance = {
-        "provider": "GeoTIFF",
-        "format": "geotiff",
+        "provider": provider,
+        "format": kind,
         "reader": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"
         + ("" if project is None else f", pyproj {pyproj.__version__}"),
-        "licence": None,
-        "attribution": None,
+        "licence": licence,
+        "attribution": attribution,
         "crs": crs.to_string(),
         "source_resolution_m": resolution,
         "files": file_provenance(paths),
@@ -255,19 +180,13 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     return Dem(z, to_pixel, voids, resolution, provenance)
 
 
-def _mercator_pixels(lon, lat, zoom: int, tile_px: int = 256):
-    """Global Web-Mercator pixel coordinates (x, y) of ``tile_px`` tiles at ``zoom``."""
-    scale = tile_px * 2**zoom
-    x = (np.asarray(lon) + 180.0) / 360.0 * scale
-    lat_rad = np.radians(np.asarray(lat))
-    y = (1.0 - np.log(np.tan(lat_rad) + 1.0 / np.cos(lat_rad)) / math.pi) / 2.0 * scale
-    return x, y
-
-
 def terrarium_tiles(bounds, zoom: int) -> list[tuple[int, int]]:
     """(x, y) of the tiles at ``zoom`` covering ``bounds`` (lon/lat) with a pixel to spare."""
     west, south, east, north = bounds
-    (x0, y0), (x1, y1) = _mercator_pixels(west, north, zoom), _mercator_pixels(east, south, zoom)
+    (x0, y0), (x1, y1) = (
+        webmercator.to_world(west, north, 256 * 2**zoom),
+        webmercator.to_world(east, south, 256 * 2**zoom),
+    )
     tx0, ty0, tx1, ty1 = int((x0 - 1) // 256), int((y0 - 1) // 256), int((x1 + 1) // 256), int((y1 + 1) // 256)
     return [(x, y) for x in range(tx0, tx1 + 1) for y in range(ty0, ty1 + 1)]
 
@@ -306,10 +225,10 @@ def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenanc
         mosaic[(y - ty0) * tile_px : (y - ty0 + 1) * tile_px, (x - tx0) * tile_px : (x - tx0 + 1) * tile_px] = elevation
 
     def to_pixel(lon, lat):
-        px, py = _mercator_pixels(lon, lat, zoom, tile_px)
+        px, py = webmercator.to_world(lon, lat, tile_px * 2**zoom)
         return py - ty0 * tile_px - 0.5, px - tx0 * tile_px - 0.5
 
-    lat_mid = _mercator_latitude((ty0 + (max(ys) + 1)) / 2, zoom)
+    lat_mid = float(webmercator.to_lonlat(0.0, (ty0 + (max(ys) + 1)) / 2, 2**zoom)[1])
     resolution = 2 * math.pi * EARTH_RADIUS_M / (tile_px * 2**zoom) * math.cos(math.radians(lat_mid))
     z, voids = fill_voids(mosaic, mosaic < VOID_BELOW_M)
     aws = provenance.get("url_template", "").startswith(AWS_TERRAIN_TILES_URL)
@@ -327,11 +246,6 @@ def terrarium_dem(zoom: int, tiles: dict[tuple[int, int], np.ndarray], provenanc
         **provenance,
     }
     return Dem(z, to_pixel, voids, resolution, provenance)
-
-
-def _mercator_latitude(tile_y: float, zoom: int) -> float:
-    """Latitude in degrees of a (fractional) tile row."""
-    return math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * tile_y / 2**zoom))))
 
 
 def _covering_tiles(zooms, get: Callable, bounds, label: str):
@@ -440,4 +354,4 @@ def read_dem(paths: tuple[str, ...], bounds: tuple[float, float, float, float]) 
         return _read_pmtiles(paths[0], bounds)
     if kind == "terrarium PNG":
         return _read_tile_files(_tile_files(paths), bounds, ", ".join(paths))
-    return _read_hgt(paths, bounds) if kind == ".hgt" else _read_rasters(paths, bounds)
+    return _read_rasters(paths, bounds)

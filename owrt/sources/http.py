@@ -29,9 +29,10 @@ RETRY_STATUS = {429, 500, 502, 503, 504}
 class Fetcher:
     """GET/POST with a raw-response cache, exponential backoff with jitter, and Retry-After.
 
-    ``client`` is the injected ``httpx.Client`` (a default one names owrt in its User-Agent);
-    ``cache_dir`` holds raw responses (diskcache); ``offline`` answers from the cache only.
-    ``progress(message)`` hears about each download.
+    ``client`` is the injected ``httpx.Client``, left as it is: requests name owrt in their
+    User-Agent unless its own does. ``cache_dir`` holds raw responses (diskcache); ``offline``
+    answers from the cache only. ``progress(message)`` hears about each download. A context
+    manager: closing closes the cache and the client only if the fetcher made it.
     """
 
     def __init__(
@@ -47,11 +48,10 @@ class Fetcher:
         progress: Callable[[str], None] | None = None,
         sleep: Callable[[float], None] = time.sleep,
     ):
+        self._owns_client = client is None
         self.client = client or httpx.Client(
             timeout=httpx.Timeout(30.0, connect=10.0), follow_redirects=True, headers={"User-Agent": USER_AGENT}
         )
-        if "owrt" not in self.client.headers.get("User-Agent", ""):
-            self.client.headers["User-Agent"] = USER_AGENT
         self.cache = None
         if cache_dir is not None:
             import diskcache
@@ -64,6 +64,19 @@ class Fetcher:
         self.max_concurrency = max_concurrency
         self.progress = progress
         self.sleep = sleep
+
+    def close(self) -> None:
+        """Close the cache, and the client if this fetcher made it."""
+        if self.cache is not None:
+            self.cache.close()
+        if self._owns_client:
+            self.client.close()
+
+    def __enter__(self) -> Fetcher:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
     @staticmethod
     def _key(method: str, url: str, data: bytes | None) -> str:
@@ -89,7 +102,7 @@ class Fetcher:
             try:
                 if self.progress:
                     self.progress(f"{source}: {method} {url}" + (f" (retry {attempt})" if attempt else ""))
-                response = self.client.request(method, url, content=data)
+                response = self.client.request(method, url, content=data, headers=self._headers())
             except httpx.TransportError as exc:  # timeouts, refused connections, truncated bodies
                 if _unresolvable(exc):  # no name service (no network): trying again will not help
                     raise SourceUnavailableError(
@@ -123,8 +136,20 @@ class Fetcher:
 
     def fetch_many(self, source: str, urls: list[str], *, validate: Callable[[bytes], None]) -> list[bytes]:
         """Several GETs with at most ``max_concurrency`` in flight; results in the order of ``urls``."""
+
+        def one(url: str) -> bytes:
+            try:
+                return self.fetch(source, url, validate=validate)
+            finally:
+                if self.cache is not None:
+                    self.cache.close()  # this thread's connection: diskcache keeps one per thread
+
         with ThreadPoolExecutor(max_workers=max(1, min(self.max_concurrency, len(urls)))) as pool:
-            return list(pool.map(lambda url: self.fetch(source, url, validate=validate), urls))
+            return list(pool.map(one, urls))
+
+    def _headers(self) -> dict[str, str] | None:
+        """A User-Agent naming owrt for this request, where the client's own does not."""
+        return None if "owrt" in self.client.headers.get("User-Agent", "") else {"User-Agent": USER_AGENT}
 
     def _delay(self, attempt: int, last: Exception | None) -> float:
         delay = min(self.max_backoff_s, self.backoff_s * 2 ** (attempt - 1)) * (0.5 + random.random())

@@ -5,6 +5,8 @@ from __future__ import annotations
 import gzip
 import json
 import logging
+import math
+import zlib
 from html import escape
 
 import numpy as np
@@ -13,16 +15,8 @@ import osmium.version
 import shapely
 
 from owrt.errors import SourceDataError, SourceUnavailableError
-from owrt.sources import (
-    ODBL,
-    OSM_ATTRIBUTION,
-    BuildingRecord,
-    SourceResult,
-    SurfaceRecord,
-    clean_text,
-    file_provenance,
-    parse_length_m,
-)
+from owrt.records import BuildingRecord, SurfaceRecord
+from owrt.sources import ODBL, OSM_ATTRIBUTION, SourceResult, clean_text, file_provenance, parse_length_m
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +199,7 @@ def parse_overpass(field: str, raw: bytes, label: str):
     try:
         timestamp = (payload.get("osm3s") or {}).get("timestamp_osm_base")
         return osmium.io.FileBuffer(_overpass_to_xml(payload), "osm"), timestamp
-    except Exception as exc:
+    except (KeyError, TypeError, AttributeError) as exc:  # what elements of the wrong shape raise here
         raise SourceDataError(field, f"{label} has malformed Overpass elements: {exc!r}") from exc
 
 
@@ -213,19 +207,19 @@ def _open(field: str, path: str):
     """A pyosmium input and the OSM base timestamp of the file."""
     if path.lower().endswith((".json", ".json.gz")):
         try:
-            raw = gzip.open(path).read() if path.lower().endswith(".gz") else open(path, "rb").read()
-        except Exception as exc:  # also EOFError and zlib.error from a truncated or corrupt gzip
+            with gzip.open(path) if path.lower().endswith(".gz") else open(path, "rb") as handle:
+                raw = handle.read()
+        except (OSError, EOFError, zlib.error) as exc:  # gzip.BadGzipFile is an OSError
             raise SourceDataError(field, f"{path} is not a readable Overpass JSON file: {exc}") from exc
         try:
             return parse_overpass(field, raw, path)
         except SourceUnavailableError as exc:  # a recorded answer with a remark stays bad
             raise SourceDataError(field, str(exc)) from exc
     try:
-        reader = osmium.io.Reader(path, osmium.osm.osm_entity_bits.NOTHING)
-        header = reader.header()
-        timestamp = header.get("osmosis_replication_timestamp") or header.get("timestamp") or None
-        reader.close()
-    except Exception as exc:
+        with osmium.io.Reader(path, osmium.osm.osm_entity_bits.NOTHING) as reader:
+            header = reader.header()
+            timestamp = header.get("osmosis_replication_timestamp") or header.get("timestamp") or None
+    except RuntimeError as exc:  # pyosmium's C++ I/O and parse errors
         raise SourceDataError(field, f"{path} is not a readable OSM file: {exc}") from exc
     return path, timestamp
 
@@ -243,11 +237,12 @@ def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], lab
     its known nodes overlap ``bounds``: ``ways_missing_nodes`` (ways read as buildings, roads,
     coastlines or surface areas that reference a node absent from the file) and
     ``relations_missing_members`` (building and surface multipolygons left unassembled because a
-    member way, or a node of one, is absent). Any failure is a ``SourceDataError`` naming ``label``.
+    member way, or a node of one, is absent). What pyosmium cannot read is a ``SourceDataError`` naming
+    ``label``; anything else (a bug) propagates as it is.
     """
     try:
-        buildings, surfaces, skipped = _read_records(source, bounds)
-    except Exception as exc:
+        buildings, surfaces, skipped, extent = _read_records(source, bounds)
+    except (RuntimeError, osmium.InvalidLocationError) as exc:  # pyosmium's I/O and parse errors, a bad coordinate
         raise SourceDataError(field, f"{label} could not be read: {exc}") from exc
     provenance = {
         "provider": "OpenStreetMap",
@@ -258,7 +253,7 @@ def read_osm_input(field: str, source, timestamp, bounds, files: list[dict], lab
         "files": files,
         "skipped": skipped,
     }
-    return SourceResult(buildings, surfaces, provenance)
+    return SourceResult(buildings, surfaces, provenance, extent)
 
 
 class _Multipolygons:
@@ -291,9 +286,10 @@ def _known_coords(nodes) -> list[tuple[float, float]]:
     return [(n.lon, n.lat) for n in nodes if n.location.valid()]
 
 
-def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord], dict[str, int]]:
-    """Buildings, surfaces and skipped counts; only objects with a key in ``KEYS`` reach Python,
-    and their geometries are built and tested against ``bounds`` together after the pass."""
+def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord], dict[str, int], tuple | None]:
+    """Buildings, surfaces, skipped counts and the lon/lat extent of every record (in ``bounds`` or not);
+    only objects with a key in ``KEYS`` reach Python, and their geometries are built and tested
+    against ``bounds`` together after the pass."""
     factory = osmium.geom.WKBFactory()
     multipolygons = _Multipolygons()
     processor = (
@@ -357,7 +353,8 @@ def _read_records(source, bounds) -> tuple[list[BuildingRecord], list[SurfaceRec
         "ways_missing_nodes": ways_missing_nodes,
         "relations_missing_members": _count_incomplete(source, unassembled, bounds) if unassembled else 0,
     }
-    return buildings, surfaces, skipped
+    extent = shapely.total_bounds(geometries) if len(geometries) else [math.nan] * 4
+    return buildings, surfaces, skipped, None if np.isnan(extent).any() else tuple(map(float, extent))
 
 
 def _wkb(create, obj, oid: str) -> str | None:

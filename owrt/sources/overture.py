@@ -5,20 +5,15 @@ from __future__ import annotations
 import re
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import shapely
+import shapely.errors
 from shapely.ops import substring
 
 from owrt.errors import SourceDataError
-from owrt.sources import (
-    ODBL,
-    OVERTURE_ATTRIBUTION,
-    BuildingRecord,
-    SourceResult,
-    SurfaceRecord,
-    clean_text,
-    file_provenance,
-)
+from owrt.records import BuildingRecord, SurfaceRecord
+from owrt.sources import ODBL, OVERTURE_ATTRIBUTION, SourceResult, clean_text, file_provenance
 
 SEA_SUBTYPES = {"ocean", "sea"}  # their surface sits at 0 m, whatever the DEM's bathymetry says
 WATER_SUBTYPES = {"ocean", "lake", "pond", "reservoir", "river", "stream", "canal", "water", "lagoon", "wastewater"}
@@ -66,6 +61,24 @@ def _read(field: str, path: str, bounds, filesystem=None) -> pa.Table:
         raise SourceDataError(field, f"{path} is not a readable GeoParquet file: {exc}") from exc
 
 
+def data_extent(field: str, path: str, filesystem=None) -> tuple[float, float, float, float] | None:
+    """(west, south, east, north) of every row of a GeoParquet file or directory (its ``bbox`` column, else
+    its geometries); None when it has no rows."""
+    try:
+        dataset = ds.dataset(path, format="parquet", filesystem=filesystem)
+        if "bbox" in dataset.schema.names:
+            table = dataset.to_table(columns={k: ds.field("bbox", k) for k in ("xmin", "ymin", "xmax", "ymax")})
+            low = [pc.min(table[k]).as_py() for k in ("xmin", "ymin")]
+            high = [pc.max(table[k]).as_py() for k in ("xmax", "ymax")]
+            extent = [*low, *high]
+        else:
+            geometry = dataset.to_table(columns=["geometry"]).column("geometry").to_numpy(zero_copy_only=False)
+            extent = shapely.total_bounds(shapely.from_wkb(geometry)).tolist() if len(geometry) else [None] * 4
+    except (OSError, pa.ArrowException, shapely.errors.ShapelyError, TypeError) as exc:
+        raise SourceDataError(field, f"{path} is not a readable GeoParquet file: {exc}") from exc
+    return None if any(v is None or v != v for v in extent) else tuple(float(v) for v in extent)
+
+
 def _flagged_intervals(rules, wanted: set[str]) -> list[tuple[float, float]]:
     intervals = []
     for rule in rules or []:
@@ -104,13 +117,17 @@ def _kind(row: dict, geometry, path: str) -> str | None:
 def read_overture(field: str, path: str, bounds, filesystem=None, files: list[dict] | None = None) -> SourceResult:
     """Records intersecting ``bounds`` (lon/lat) from an Overture GeoParquet file or directory.
 
-    Only row groups whose ``bbox`` column statistics overlap ``bounds`` are read. Any failure is a
-    ``SourceDataError`` naming ``path``.
+    Only row groups whose ``bbox`` column statistics overlap ``bounds`` are read. What pyarrow or
+    shapely cannot read is a ``SourceDataError`` naming ``path``; anything else (a bug) propagates.
     """
     table = _read(field, path, bounds, filesystem)
     try:
-        buildings, surfaces = _records(table, path, bounds)
-    except Exception as exc:
+        geometries = shapely.from_wkb(table.column("geometry").to_numpy(zero_copy_only=False))
+    except (shapely.errors.ShapelyError, TypeError, pa.ArrowException) as exc:  # TypeError: values not bytes
+        raise SourceDataError(field, f"{path} has a 'geometry' column that is not WKB: {exc}") from exc
+    try:
+        buildings, surfaces = _records(table, geometries, path, bounds)
+    except shapely.errors.ShapelyError as exc:  # e.g. a road segment that is no line
         raise SourceDataError(field, f"{path} has rows that are not Overture features: {exc}") from exc
     provenance = {
         "provider": "Overture Maps Foundation",
@@ -123,10 +140,9 @@ def read_overture(field: str, path: str, bounds, filesystem=None, files: list[di
     return SourceResult(buildings, surfaces, provenance)
 
 
-def _records(table: pa.Table, path: str, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord]]:
-    """The buildings and surfaces of ``table`` intersecting ``bounds``."""
+def _records(table: pa.Table, geometries, path: str, bounds) -> tuple[list[BuildingRecord], list[SurfaceRecord]]:
+    """The buildings and surfaces of ``table`` (with its ``geometries``) intersecting ``bounds``."""
     box = shapely.box(*bounds)
-    geometries = shapely.from_wkb(table.column("geometry").to_numpy(zero_copy_only=False))
     rows = table.drop_columns(["geometry"]).to_pylist()
     buildings: list[BuildingRecord] = []
     surfaces: list[SurfaceRecord] = []

@@ -366,7 +366,7 @@ async function submitRadiomap(event) {
       ...state.site, height_agl: number("height_agl"), power_dbm: number("power_dbm"), pattern: form.get("pattern"),
       azimuth_deg: number("azimuth_deg"), downtilt_deg: number("downtilt_deg"),
     }],
-    frequency_hz: number("frequency_ghz") * 1e9, cell_size: number("cell_size"),
+    frequency_hz: number("frequency_ghz") * 1e9, cell_size_m: number("cell_size"),
     samples_per_tx: Math.round(number("samples_per_tx")), max_depth: Math.round(number("max_depth")),
     diffraction: form.get("diffraction") === "on", metric: form.get("metric"),
   };

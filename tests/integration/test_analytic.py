@@ -91,8 +91,8 @@ def solve(
     radio_map = rt.compute_radio_map(
         scene,
         frequency_hz=frequency_hz,
-        cell_size=CELL_M,
-        height=RX_HEIGHT_M,
+        cell_size_m=CELL_M,
+        rx_height_m=RX_HEIGHT_M,
         samples_per_tx=samples,
         max_depth=3,
         seed=SEED,

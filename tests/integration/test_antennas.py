@@ -72,8 +72,8 @@ def test_a_tr38901_sector_follows_its_pattern(empty_scene, azimuth_deg, downtilt
     radio_map = rt.compute_radio_map(
         scene,
         frequency_hz=FREQUENCY_HZ,
-        cell_size=CELL_M,
-        height=RX_HEIGHT_M,
+        cell_size_m=CELL_M,
+        rx_height_m=RX_HEIGHT_M,
         samples_per_tx=SAMPLES,
         max_depth=0,
         seed=1,

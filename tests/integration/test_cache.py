@@ -9,6 +9,7 @@ import time
 
 from owrt.compile import cache_root, compile_scene
 from owrt.spec import make_spec
+from service.housekeeping import remove_stale_temporaries
 from tests.conftest import MONACO, data_file
 from tests.integration.helpers import info
 
@@ -73,7 +74,7 @@ compile_scene(small_monaco(), cache_dir=sys.argv[1], progress=progress)
 """
 
 
-def test_killed_compile_leaves_no_scene_and_is_cleaned_up(tmp_path):
+def test_killed_compile_leaves_no_scene_and_the_sweep_cleans_up(tmp_path):
     root, marker = tmp_path / "cache", tmp_path / "marker"
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(root), str(marker)], cwd=os.getcwd())
     deadline = time.monotonic() + 120
@@ -86,5 +87,7 @@ def test_killed_compile_leaves_no_scene_and_is_cleaned_up(tmp_path):
     assert len(list(root.glob(".tmp-*"))) == 1  # the dead compile's private staging directory
     result = compile_scene(small_monaco(), cache_dir=root)
     assert not result.cached
+    assert len(list(root.glob(".tmp-*"))) == 1  # the library leaves other processes' temporaries alone
+    assert remove_stale_temporaries(root) == 1  # the workers' sweep removes it
     assert [p.name for p in root.iterdir()] == [result.path.name]
     assert_complete(result.path)

@@ -114,8 +114,8 @@ def test_knife_edge_through_the_radio_map(screened):
     radio_map = rt.compute_radio_map(
         screened,
         frequency_hz=FREQUENCY_HZ,
-        cell_size=20.0,
-        height=15.0,
+        cell_size_m=20.0,
+        rx_height_m=15.0,
         samples_per_tx=3 * 10**7,
         lattices=1,
         max_depth=1,
@@ -158,7 +158,7 @@ def test_stock_sionna_still_loses_mesh_diffraction(screened):
     planar = sionna.rt.RadioMapSolver()(
         screened, center=[100, 0, 15], size=[160, 160], cell_size=[5, 5], orientation=[0, 0, 0], **options
     )
-    surface = rt.measurement_surface(screened, cell_size=5.0, height=15.0)
+    surface = rt.measurement_surface(screened, cell_size_m=5.0, rx_height_m=15.0)
     east = np.asarray(surface.vertex_positions_buffer()).reshape(-1, 3)[:, 0]
     shadow = east[np.asarray(surface.faces_buffer()).reshape(-1, 3)].mean(axis=1) > 20
     stock = sionna.rt.RadioMapSolver()(screened, measurement_surface=surface, **options)
@@ -174,9 +174,9 @@ def test_other_sionna_sources_are_refused(screened, monkeypatch):
     monkeypatch.setattr(mesh_diffraction, "_fixed", {})
     assert mesh_diffraction.solver() is None
     with pytest.raises(InvalidSpecError) as caught:
-        rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=10.0, samples_per_tx=1000, diffraction=True)
+        rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size_m=10.0, samples_per_tx=1000, diffraction=True)
     assert caught.value.field == "diffraction"
-    rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size=10.0, samples_per_tx=1000, diffraction=False)
+    rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size_m=10.0, samples_per_tx=1000, diffraction=False)
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +201,7 @@ def test_mesh_diffraction_matches_planar_on_flat_monaco(flat_monaco):
     options = dict(samples_per_tx=10**6, max_depth=1, seed=1, diffraction=True)
     data = radiomap.raster(
         flat_monaco,
-        rt.compute_radio_map(flat_monaco, frequency_hz=3.5e9, cell_size=5.0, height=1.5, lattices=1, **options),
+        rt.compute_radio_map(flat_monaco, frequency_hz=3.5e9, cell_size_m=5.0, rx_height_m=1.5, lattices=1, **options),
     )
     mesh, outdoor = data.values_db[0].ravel(), ~data.layout.in_building
     threads = dr.thread_count()

@@ -1,7 +1,9 @@
 """Network sources against real data served from 127.0.0.1: same scenes as the local files, faults, caching."""
 
+import contextlib
 import gzip
 import json
+import os
 import shutil
 import socket
 import time
@@ -263,6 +265,44 @@ def test_user_agent_names_owrt(server, tmp_path):
     )
     assert seen and seen[0].startswith("owrt/")
     assert np.all([s == seen[0] for s in seen])
+
+
+def open_files_under(directory) -> list[str]:
+    """The files below ``directory`` this process holds open (Linux: /proc/self/fd)."""
+    found = []
+    for fd in os.listdir("/proc/self/fd"):
+        with contextlib.suppress(OSError):  # a descriptor closed meanwhile
+            target = os.readlink(f"/proc/self/fd/{fd}")
+            found += [target] if target.startswith(str(directory)) else []
+    return found
+
+
+def test_a_fetcher_leaves_a_given_client_alone_and_closes_what_it_opened(tmp_path):
+    from owrt.sources.http import USER_AGENT, Fetcher
+
+    seen = []
+
+    def answer(request):
+        seen.append(request.headers["User-Agent"])
+        return httpx.Response(200, content=b"ok")
+
+    client = httpx.Client(transport=httpx.MockTransport(answer))
+    headers = dict(client.headers)
+    with Fetcher(client, tmp_path / "http") as fetcher:
+        assert fetcher.fetch("test", "http://mirror/a", validate=lambda b: None) == b"ok"
+        assert (
+            fetcher.fetch_many("test", ["http://mirror/b", "http://mirror/c"], validate=lambda b: None) == [b"ok"] * 2
+        )
+        assert open_files_under(tmp_path / "http")  # the cache is open while fetching
+    assert seen == [USER_AGENT] * 3  # each request names owrt ...
+    assert dict(client.headers) == headers and not client.is_closed  # ... and the caller's client is as it was
+    assert not open_files_under(tmp_path / "http")  # the cache's connections (one per thread) are closed
+    client.headers["User-Agent"] = "owrt-mirror-check/1"
+    Fetcher(client).fetch("test", "http://mirror/d", validate=lambda b: None)
+    assert seen[-1] == "owrt-mirror-check/1"  # a User-Agent that names owrt is kept
+    with Fetcher() as own:
+        assert own.client.headers["User-Agent"] == USER_AGENT
+    assert own.client.is_closed
 
 
 def test_auto_layers_without_network_name_the_option_and_what_to_pass(tmp_path):

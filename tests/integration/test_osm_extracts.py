@@ -176,3 +176,20 @@ def test_corrupt_files_are_source_errors_naming_the_file(tmp_path):
     for path in corrupt_copies(tmp_path):
         with pytest.raises(SourceDataError, match=re.escape(str(path))):
             read_layer("buildings", (str(path),), scene_bounds(MONACO["latitude"], MONACO["longitude"], 250.0))
+
+
+def test_overture_geometry_that_is_not_wkb_is_a_source_error(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for name, geometry in (("wkt", ["POLYGON ((0 0, 1 0, 1 1, 0 0))"]), ("struct", [{"x": 0.0, "y": 0.0}])):
+        path = tmp_path / f"{name}.parquet"
+        pq.write_table(pa.table({"id": ["a"], "geometry": geometry}), path)
+        with pytest.raises(SourceDataError, match=f"{re.escape(str(path))} has a 'geometry' column that is not WKB"):
+            read_layer("buildings", (str(path),), (-1.0, -1.0, 2.0, 2.0))
+
+
+def test_a_bug_is_no_source_error():
+    """Only what the parsing libraries raise becomes a SourceDataError (a 422); a caller's bug stays itself."""
+    with pytest.raises(TypeError):  # no bounds: shapely.box(*None) after pyosmium's pass
+        read_layer("buildings", (str(data_file("monaco/monaco-latest.osm.pbf")),), None)

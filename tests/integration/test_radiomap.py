@@ -24,15 +24,16 @@ def solved(monaco_bounded_dir):
     rt.add_transmitter(scene, "north", latitude=43.7370, longitude=7.4190, height_agl=25.0, power_dbm=30.0)
     rt.add_transmitter(scene, "south", latitude=43.7345, longitude=7.4180, height_agl=15.0, power_dbm=40.0)
     radio_map = rt.compute_radio_map(
-        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
+        scene, frequency_hz=3.5e9, cell_size_m=CELL_M, rx_height_m=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
     )
     return scene, radio_map
 
 
 def test_measurement_surface_follows_the_terrain(monaco_bounded_dir, solved):
     scene, _ = solved
-    data = json.loads((monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.json").read_text())
-    mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.ply")
+    surface = monaco_bounded_dir / "measurement" / "surface_c10p0m_h1p5m"  # the exact floats: 10.0 m, 1.5 m
+    data = json.loads((surface / "layout.json").read_text())
+    mesh = read_ply(surface / "surface.ply")
     assert data["rows"] == data["columns"] == 50 and len(mesh.faces) == 2 * 50 * 50 == data["triangles"]
     assert "rows run south to north" in data["layout"]
     ground = rt.terrain_elevation(
@@ -155,20 +156,28 @@ def test_same_seed_same_bytes_and_render_changes_nothing(monaco_bounded_dir, sol
     scene.render(camera=camera, radio_map=radio_map, rm_metric="rss", resolution=(64, 48), num_samples=4)
     assert radiomap.write_geotiff(scene, radio_map, tmp_path / "b.tif", metric="rss").read_bytes() == first
     again = rt.compute_radio_map(
-        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
+        scene, frequency_hz=3.5e9, cell_size_m=CELL_M, rx_height_m=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
     )
     assert radiomap.write_geotiff(scene, again, tmp_path / "c.tif", metric="rss").read_bytes() == first
     other_seed = rt.compute_radio_map(
-        scene, frequency_hz=3.5e9, cell_size=CELL_M, height=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=12
+        scene, frequency_hz=3.5e9, cell_size_m=CELL_M, rx_height_m=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=12
     )
     assert radiomap.write_geotiff(scene, other_seed, tmp_path / "d.tif", metric="rss").read_bytes() != first
 
 
 def test_png_and_statistics(solved, tmp_path):
+    import matplotlib
+
     scene, radio_map = solved
-    png = radiomap.write_png(scene, radio_map, tmp_path / "map.png")
+    previous = matplotlib.get_backend()
+    matplotlib.use("svg")  # a notebook's or a user's choice: writing the PNG leaves it alone
+    try:
+        png = radiomap.write_png(scene, radio_map, tmp_path / "map.png")
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(previous)
     with Image.open(png) as image:
-        assert image.format == "PNG" and image.size[0] > 400
+        assert image.format == "PNG" and image.size == (750, 650)
         pixels = np.asarray(image.convert("RGB"))
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50  # a colour map, not a blank canvas
     stats = radiomap.statistics(scene, radio_map)
@@ -189,7 +198,7 @@ def test_frequency_outside_a_material_range_is_refused(monaco_bounded_dir, frequ
     scene = rt.load_scene(monaco_bounded_dir)
     rt.add_transmitter(scene, "tx", latitude=43.736, longitude=7.419, height_agl=10)
     with pytest.raises(InvalidSpecError) as caught:
-        rt.compute_radio_map(scene, frequency_hz=frequency_hz, cell_size=CELL_M)
+        rt.compute_radio_map(scene, frequency_hz=frequency_hz, cell_size_m=CELL_M)
     assert caught.value.field == "frequency_hz"
     assert material in str(caught.value) and allowed in str(caught.value)
 
@@ -251,7 +260,7 @@ def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
         text=True,
     )
     assert done.returncode == 0, done.stderr
-    assert "solving: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
+    assert "solve: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
     with rasterio.open(tif) as dataset:
         assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
         antennas = [

@@ -43,8 +43,8 @@ def solve(scene, cell_size, height=1.5, samples=2 * 10**5, max_depth=2):
     return rt.compute_radio_map(
         scene,
         frequency_hz=3.5e9,
-        cell_size=cell_size,
-        height=height,
+        cell_size_m=cell_size,
+        rx_height_m=height,
         samples_per_tx=samples,
         max_depth=max_depth,
         seed=3,
@@ -53,7 +53,7 @@ def solve(scene, cell_size, height=1.5, samples=2 * 10**5, max_depth=2):
 
 
 def two_ray_db(east, north, tx_z, rx_z, frequency_hz=3.5e9):
-    """Incoherent two-ray over ITU-R P.2040 medium dry ground (eta' = 15 f^-0.1, sigma = 0.035 f^1.63), V polarization."""
+    """Incoherent two-ray over ITU-R P.2040 medium dry ground (eta' = 15 f^-0.1, sigma = 0.035 f^1.63), V pol."""
     f_ghz = frequency_hz / 1e9
     epsilon = 15.0 * f_ghz**-0.1 - 1j * 0.035 * f_ghz**1.63 / (2 * np.pi * frequency_hz * 8.854187817e-12)
     horizontal = np.hypot(east, north)
@@ -66,7 +66,8 @@ def two_ray_db(east, north, tx_z, rx_z, frequency_hz=3.5e9):
 
 def assert_every_cell_kept(path, data):
     """Each pixel holds the value of the cell its centre maps back into (pyproj, scene CRS), NaN
-    outside the square; every cell has at least one pixel. Returns the cells with a value."""
+    outside the square, or (GDAL's approximate transform) that of a cell within 1/8 cell of that
+    point; every cell has at least one pixel. Returns the cells with a value."""
     grid = data.layout.grid()
     n = grid.cells
     with rasterio.open(path) as dataset:
@@ -75,13 +76,31 @@ def assert_every_cell_kept(path, data):
         x, y = dataset.xy(rows.ravel(), cols.ravel())
         to_scene = Transformer.from_crs(dataset.crs.to_wkt(), radiomap.scene_crs(data.frame), always_xy=True)
     east, north = to_scene.transform(np.asarray(x), np.asarray(y))
-    col, row = (np.floor((a - grid.origin_m) / grid.spacing_m).astype(int) for a in (east, north))
-    inside = (0 <= row) & (row < n) & (0 <= col) & (col < n)
-    expected = np.full_like(read, np.nan)
-    expected[:, inside] = data.values_db[:, row[inside], col[inside]]
-    assert np.array_equal(read, expected, equal_nan=True)
+    u, v = ((a - grid.origin_m) / grid.spacing_m for a in (east, north))  # in cells
+
+    def values_of(shift_u: float, shift_v: float) -> np.ndarray:
+        col, row = np.floor(u + shift_u).astype(int), np.floor(v + shift_v).astype(int)
+        inside = (0 <= row) & (row < n) & (0 <= col) & (col < n)
+        expected = np.full_like(read, np.nan)
+        expected[:, inside] = data.values_db[:, row[inside], col[inside]]
+        return expected
+
+    def same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return ((a == b) | (np.isnan(a) & np.isnan(b))).all(axis=0)
+
+    near = 1 / 8
+    matched = np.zeros(read.shape[1], dtype=bool)
+    for shift_u in (0.0, -near, near):
+        for shift_v in (0.0, -near, near):
+            matched |= same(read, values_of(shift_u, shift_v))
+    assert matched.all(), f"{(~matched).sum()} pixels hold no cell within 1/8 cell of their centre"
+    # a cell is surely kept by a pixel whose centre maps into it at least 1/8 cell from its sides (such a
+    # pixel matched no other cell)
+    col, row = np.floor(u).astype(int), np.floor(v).astype(int)
+    sure = (0 <= row) & (row < n) & (0 <= col) & (col < n)
+    sure &= (np.abs(u - col - 0.5) <= 0.5 - near) & (np.abs(v - row - 0.5) <= 0.5 - near)
     kept = np.zeros((n, n), dtype=bool)
-    kept[row[inside], col[inside]] = True
+    kept[row[sure], col[sure]] = True
     valued = np.isfinite(data.values_db[-1]) & ~data.layout.in_building.reshape(n, n)
     assert kept[valued].all(), f"{(valued & ~kept).sum()} of {valued.sum()} cells with a value have no pixel"
     assert kept.all()
@@ -127,7 +146,7 @@ def test_antimeridian_export_is_refused_in_lonlat_and_works_in_the_scene_crs(tmp
 def test_cell_size_must_divide_the_side():
     with pytest.raises(InvalidSpecError) as caught:
         measurement.validate(250.0, 300.0, 1.5)  # was silently ceil(500 / 300) = 2 cells, 100 m past the scene
-    assert caught.value.field == "cell_size" and "500 m (1 cells) or 250 m (2 cells)" in str(caught.value)
+    assert caught.value.field == "cell_size_m" and "500 m (1 cells) or 250 m (2 cells)" in str(caught.value)
     with pytest.raises(InvalidSpecError) as caught:
         measurement.validate(250.0, 0.3, 1.5)
     assert "0.300120048 m (1666 cells) or 0.299940012 m (1667 cells)" in str(caught.value)
@@ -148,7 +167,7 @@ def test_a_cell_size_that_divides_the_side_gives_a_raster_on_the_square(tmp_path
     scene = bare_scene(tmp_path, 43.736, 7.419, 100.0)
     with pytest.raises(InvalidSpecError) as caught:
         solve(scene, 30.0)
-    assert caught.value.field == "cell_size"
+    assert caught.value.field == "cell_size_m"
     radio_map = solve(scene, 200 / 7)
     with rasterio.open(radiomap.write_geotiff(scene, radio_map, tmp_path / "map.tif")) as dataset:
         assert (dataset.width, dataset.height) == (7, 7)
@@ -159,11 +178,11 @@ def test_receiver_height_floor_matches_two_ray_on_flat_ground(tmp_path):
     scene = bare_scene(tmp_path, 43.736, 7.419, 250.0)
     with pytest.raises(InvalidSpecError) as caught:
         solve(scene, CELL_M, height=0.0)  # was accepted, and 5 dB below two-ray
-    assert caught.value.field == "height" and "(0, 1000]" in str(caught.value)
+    assert caught.value.field == "rx_height_m" and "(0, 1000]" in str(caught.value)
     # 2 x Mitsuba's ray offset at 250 m = 4.5 cm: 1 cm measured 0.74 dB below two-ray (median), 3 cm 0.005 dB
     with pytest.raises(InvalidSpecError) as caught:
         solve(scene, CELL_M, height=0.01)
-    assert caught.value.field == "height" and "[0.05, 1000]" in str(caught.value)
+    assert caught.value.field == "rx_height_m" and "[0.05, 1000]" in str(caught.value)
     data = radiomap.raster(scene, solve(scene, CELL_M, height=0.05, samples=10**7, max_depth=3))
     error = data.values_db[0].ravel() - two_ray_db(*data.layout.grid().cell_centres(), 20.0, 0.05)
     assert np.isfinite(error).all() and abs(np.median(error)) < 0.05, np.median(error)
@@ -171,13 +190,13 @@ def test_receiver_height_floor_matches_two_ray_on_flat_ground(tmp_path):
 
 def test_receiver_height_floor_follows_the_monaco_ground(monaco, monaco_bounded_dir):
     with pytest.raises(InvalidSpecError) as caught:
-        rt.measurement_surface(monaco, cell_size=CELL_M, height=0.05)
-    assert caught.value.field == "height"
+        rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=0.05)
+    assert caught.value.field == "rx_height_m"
     lowest = float(str(caught.value).split("[")[1].split(",")[0])
     assert 0.05 < lowest < 0.5  # measured 0.14 m: the ground rises above the vertices' plane between them
-    rt.measurement_surface(monaco, cell_size=CELL_M, height=lowest)
+    rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=lowest)
     with pytest.raises(InvalidSpecError):
-        rt.measurement_surface(monaco, cell_size=CELL_M, height=lowest - 0.01)
+        rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=lowest - 0.01)
     name = measurement.SurfaceLayout(250.0, CELL_M, lowest, np.zeros(0, bool)).name
     layout, mesh = measurement.load(monaco_bounded_dir, name)
     z = mesh.vertices[:, 2].reshape(layout.cells + 1, layout.cells + 1)
@@ -187,6 +206,26 @@ def test_receiver_height_floor_follows_the_monaco_ground(monaco, monaco_bounded_
     at_lowest = (ground > centre_surface)[outside].mean()
     at_5cm = (ground > centre_surface - lowest + 0.05)[outside].mean()
     assert at_lowest <= 0.01 < at_5cm, (at_lowest, at_5cm)  # receivers underground: measured 0.9% and 2.5%
+
+
+def test_surfaces_are_published_once_under_exact_names(monaco, monaco_bounded_dir):
+    """Heights 1.5 and 1.5000001 m are two surfaces (``:g`` had made them one); a surface is
+    published once, as a directory, and read back after that (never rewritten)."""
+    names = []
+    for height in (1.5, 1.5000001):
+        surface = rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=height)
+        names.append(surface.id().removeprefix(rt.MEASUREMENT_PREFIX))
+    assert names[0] != names[1]
+    published = measurement.surface_directory(monaco_bounded_dir, names[0])
+    before = {p.name: p.stat().st_ino for p in published.iterdir()}
+    assert sorted(before) == [measurement.LAYOUT_FILE, measurement.SURFACE_FILE]
+    again = rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=1.5)
+    assert {p.name: p.stat().st_ino for p in published.iterdir()} == before
+    assert np.array_equal(
+        np.asarray(again.vertex_positions_buffer()),
+        measurement.load(monaco_bounded_dir, names[0])[1].vertices.astype(np.float32).ravel(),
+    )
+    assert not [p for p in published.parent.iterdir() if p.name.startswith(".tmp-")]  # no temporary left
 
 
 def test_building_mask_follows_the_receiver_height(monaco, monaco_bounded_dir):
@@ -199,9 +238,9 @@ def test_building_mask_follows_the_receiver_height(monaco, monaco_bounded_dir):
     in_footprint = [shapely.contains_xy(f, east, north) for f in footprints]
 
     def mask(height):
-        rt.measurement_surface(monaco, cell_size=CELL_M, height=height)
+        rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=height)
         name = measurement.SurfaceLayout(250.0, CELL_M, height, np.zeros(0, bool)).name
-        data = json.loads((monaco_bounded_dir / "measurement" / f"{name}.json").read_text())
+        data = json.loads((measurement.surface_directory(monaco_bounded_dir, name) / "layout.json").read_text())
         assert set(data) == SIDECAR_KEYS
         return measurement.SurfaceLayout.from_sidecar(data).in_building
 
@@ -224,7 +263,7 @@ def test_building_mask_follows_the_receiver_height(monaco, monaco_bounded_dir):
 def test_a_frequency_outside_a_material_range_is_refused(monaco, frequency_hz):
     # concrete (walls, pavement) is modelled for 1-100 GHz in ITU-R P.2040, wet ground (water) for 1-10 GHz
     with pytest.raises(InvalidSpecError) as caught:
-        rt.compute_radio_map(monaco, frequency_hz=frequency_hz, cell_size=10.0)
+        rt.compute_radio_map(monaco, frequency_hz=frequency_hz, cell_size_m=10.0)
     assert caught.value.field == "frequency_hz" and "itu_" in str(caught.value)
     ranges = rt.frequency_ranges_ghz(["itu_concrete", "itu_wet_ground", "not_itu"])
     assert set(ranges) == {"itu_concrete", "itu_wet_ground"} and [1.0, 100.0] in ranges["itu_concrete"]

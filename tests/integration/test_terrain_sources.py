@@ -1,7 +1,8 @@
-"""Terrain files read directly: terrarium tiles, PMTiles, SRTM .hgt (numpy against rasterio), void filling."""
+"""Terrain files read directly: terrarium tiles, PMTiles, SRTM .hgt (GDAL against its raw samples), void filling."""
 
 import json
 import math
+import re
 import subprocess
 import sys
 import zipfile
@@ -79,6 +80,17 @@ def test_a_pmtiles_scene_compiles_with_the_archive_attribution(tmp_path):
     assert 100 < low < 130 and 200 < high < 730
 
 
+def raw_hgt(path) -> tuple[int, int, np.ndarray]:
+    """(west, north, samples) of a zipped SRTM tile, read by hand: the oracle GDAL's reading is checked against."""
+    with zipfile.ZipFile(path) as archive:
+        [name] = archive.namelist()
+        data = archive.read(name)
+    ns, lat, ew, lon = re.match(r"([NS])(\d+)([EW])(\d+)", name).groups()
+    side = math.isqrt(len(data) // 2)
+    west, north = int(lon) * (1 if ew == "E" else -1), int(lat) * (1 if ns == "N" else -1) + 1
+    return west, north, np.frombuffer(data, ">i2").reshape(side, side)
+
+
 @pytest.mark.parametrize(
     ("files", "latitude", "longitude"),
     [
@@ -88,27 +100,33 @@ def test_a_pmtiles_scene_compiles_with_the_archive_attribution(tmp_path):
     ],
 )
 @pytest.mark.parametrize("radius_m", [250.0, 1000.0, 5000.0])
-def test_hgt_reads_as_rasterio_reads_it(files, latitude, longitude, radius_m, monkeypatch):
+def test_hgt_reads_its_samples_at_their_points(files, latitude, longitude, radius_m):
+    """Each valid sample in the square is the height at its point (pixel-is-point, 1/(n-1) degree apart)."""
     paths = tuple(str(data_file(f)) for f in files)
     bounds = square(latitude, longitude, radius_m)
     dem = read_dem(paths, bounds)
-    with monkeypatch.context() as patch:
-        patch.setattr(dem_module, "file_provenance", lambda paths: [])  # GDAL paths are no files to hash
-        reference = dem_module._read_rasters(tuple(f"/vsizip/{p}/{p.split('/')[-1][:-4]}" for p in paths), bounds)
-    assert np.array_equal(dem.elevation_m, reference.elevation_m)
-    assert dem.void_count == reference.void_count
-    lon = np.random.default_rng(7).uniform(bounds[0], bounds[2], 2000)
-    lat = np.random.default_rng(8).uniform(bounds[1], bounds[3], 2000)
-    np.testing.assert_allclose(dem.sample(lon, lat), reference.sample(lon, lat), rtol=0, atol=1e-8)
+    for path in paths:
+        west, north, samples = raw_hgt(path)
+        step = 1.0 / (len(samples) - 1)
+        rows, cols = np.arange(len(samples)), np.arange(len(samples))
+        rows = rows[(north - rows * step >= bounds[1]) & (north - rows * step <= bounds[3])]
+        cols = cols[(west + cols * step >= bounds[0]) & (west + cols * step <= bounds[2])]
+        lon, lat = np.meshgrid(west + cols * step, north - rows * step)
+        want = samples[np.ix_(rows, cols)].astype(float)
+        valid = want > -1000
+        assert valid.sum() > 0.9 * want.size > 0
+        np.testing.assert_allclose(dem.sample(lon[valid], lat[valid]), want[valid], rtol=0, atol=1e-6)
     provenance = dem.provenance
-    assert {k: provenance[k] for k in ("provider", "format", "licence", "attribution")} == {
+    assert {k: provenance[k] for k in ("provider", "format", "licence", "attribution", "crs")} == {
         "provider": "SRTM",
         "format": "hgt",
         "licence": "public domain",
         "attribution": "SRTM: NASA / USGS",
+        "crs": "EPSG:4326",
     }
-    assert provenance["crs"] == reference.provenance["crs"] == "EPSG:4326"
-    assert provenance["source_resolution_m"] == reference.provenance["source_resolution_m"]
+    assert "GDAL" in provenance["reader"]
+    spacing_m = math.radians(step) * dem_module.EARTH_RADIUS_M * math.cos(math.radians((bounds[1] + bounds[3]) / 2))
+    assert provenance["source_resolution_m"] == pytest.approx(spacing_m, rel=1e-12)
     assert [f["path"] for f in provenance["files"]] == list(paths) and all(
         len(f["sha256"]) == 64 for f in provenance["files"]
     )

@@ -23,7 +23,7 @@ def test_the_band_covers_the_error_against_a_finer_reference(scene):
     """1e6 rays over 8 lattices against one 2e7-ray lattice (its own noise is about a fifth of the
     map's), 10 m cells, no diffraction. Measured: 92 % of the cells covered in both lie within
     2 sigma (with diffraction 84 %: docs/speed-vs-error.md)."""
-    common = dict(frequency_hz=3.5e9, cell_size=10.0, max_depth=3, diffraction=False, deterministic=False)
+    common = dict(frequency_hz=3.5e9, cell_size_m=10.0, max_depth=3, diffraction=False, deterministic=False)
     reference = radiomap.raster(
         scene, rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common)
     )
@@ -43,10 +43,10 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     """samples_per_tx=1 gives cells 20-28 dB above any physical value: it must say so. The expected
     direct rays per cell are checked against the solid angle of each cell from the stored surface."""
     with pytest.warns(OwrtWarning, match="expects") as caught:
-        rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=1000, max_depth=1, lattices=1)
+        rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=1000, max_depth=1, lattices=1)
     message = str(caught[0].message)
     stated = float(message.split("expects ")[1].split(" ")[0])
-    mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10m_h1p5m.ply")
+    mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10p0m_h1p5m" / "surface.ply")
     corners = mesh.vertices[mesh.faces]
     tx = np.array(rt.transmitters(scene)[0]["position_m"])
     offset = corners.mean(axis=1) - tx
@@ -56,7 +56,7 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     data = radiomap.raster(
         scene,
         rt.compute_radio_map(
-            scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**6, max_depth=0, lattices=1, diffraction=False
+            scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=10**6, max_depth=0, lattices=1, diffraction=False
         ),
     )
     expected = np.median(per_cell[~data.layout.in_building])
@@ -65,7 +65,7 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     with warnings.catch_warnings():
         warnings.simplefilter("error", OwrtWarning)  # enough rays: no warning
         rt.compute_radio_map(
-            scene, frequency_hz=3.5e9, cell_size=10.0, samples_per_tx=10**5, max_depth=0, lattices=1, diffraction=False
+            scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=10**5, max_depth=0, lattices=1, diffraction=False
         )
 
 

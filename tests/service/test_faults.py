@@ -19,7 +19,7 @@ SMALL_SCENE = {**MONACO_SCENE, "radius_m": 100.0}
 RADIO = {
     "transmitters": [{"latitude": 43.7362, "longitude": 7.4192, "height_agl": 20.0}],
     "frequency_hz": 3.5e9,
-    "cell_size": 10.0,
+    "cell_size_m": 10.0,
     "samples_per_tx": 30_000,
     "max_depth": 2,
 }

@@ -29,7 +29,7 @@ COLOUR_TOLERANCE = 6  # per channel of 255: blending and PNG rounding, well belo
 RADIO = {
     "transmitters": [{"latitude": 43.7362, "longitude": 7.4193, "height_agl": 30.0, "power_dbm": 30.0}],
     "frequency_hz": 3.5e9,
-    "cell_size": 5.0,
+    "cell_size_m": 5.0,
     "samples_per_tx": 200_000,
     "max_depth": 2,
     "diffraction": False,
@@ -231,7 +231,7 @@ def test_a_radio_map_submitted_from_the_page_runs_and_is_shown(live, browser):
     [tx] = request["transmitters"]
     assert (tx["longitude"], tx["latitude"]) == (site["longitude"], site["latitude"])
     assert abs(tx["longitude"] - lonlat[0, 0]) < 2e-5 and abs(tx["latitude"] - lonlat[0, 1]) < 2e-5
-    assert (tx["height_agl"], tx["power_dbm"], request["frequency_hz"], request["cell_size"]) == (12, 20, 2.4e9, 10)
+    assert (tx["height_agl"], tx["power_dbm"], request["frequency_hz"], request["cell_size_m"]) == (12, 20, 2.4e9, 10)
     assert (tx["pattern"], tx["azimuth_deg"], tx["downtilt_deg"]) == ("tr38901", 200, 6)
     assert request["metric"] == "path_gain" and request["diffraction"] is False and request["max_depth"] == 1
     # the page now shows the new map: its legend, its marker, its colours

@@ -23,7 +23,7 @@ from tests.service.conftest import MONACO_SCENE, Service
 RADIO = {
     "transmitters": [{"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 30.0}],
     "frequency_hz": 3.5e9,
-    "cell_size": 10.0,
+    "cell_size_m": 10.0,
     "samples_per_tx": 100_000,
     "max_depth": 2,
     "seed": 3,
@@ -87,9 +87,9 @@ def refused_at_the_edge(service: Service) -> None:
         ("/scenes", {**MONACO_SCENE, "buildings": "0" * 300}, "buildings"),  # a name too long for the file system
         ("/scenes", {**MONACO_SCENE, "terrain_source": "."}, "terrain_source"),  # the whole source directory
         ("/scenes", {**MONACO_SCENE, "surfaces": "monaco/missing.osm.pbf"}, "surfaces"),
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 1e-320}, "cell_size"),  # was a 500
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size": 300.0}, "cell_size"),  # does not divide 500 m
-        ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height": 0.0}, "rx_height"),
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size_m": 1e-320}, "cell_size_m"),  # was a 500
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "cell_size_m": 300.0}, "cell_size_m"),  # does not divide 500 m
+        ("/radiomaps", {"scene_id": scene_id, **RADIO, "rx_height_m": 0.0}, "rx_height_m"),
         (
             "/radiomaps",
             {"scene_id": scene_id, **RADIO, "frequency_hz": 300e9},
@@ -130,10 +130,10 @@ def refused_at_the_edge(service: Service) -> None:
         assert len(answer.content) < 4_000, (field, len(answer.content))
     infinite = http.post(
         "/radiomaps",
-        content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size": float("inf")}),
+        content=json.dumps({"scene_id": scene_id, **RADIO, "cell_size_m": float("inf")}),
         headers={"content-type": "application/json"},
     )
-    assert infinite.status_code == 422 and infinite.json()["detail"][0]["field"] == "cell_size"
+    assert infinite.status_code == 422 and infinite.json()["detail"][0]["field"] == "cell_size_m"
     garbage = http.post("/scenes", content=b"{not json", headers={"content-type": "application/json"})
     assert garbage.status_code == 400 and garbage.json()["code"] == "bad_request"
     assert http.get("/healthz").status_code == 200  # the connection and the server are fine after all that

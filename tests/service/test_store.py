@@ -2,6 +2,9 @@
 on the lease, requeue capped at max_attempts, expiry of finished records, explicit retry."""
 
 import concurrent.futures
+import contextlib
+import os
+import threading
 import time
 
 import pytest
@@ -152,3 +155,28 @@ def test_many_records_come_back_in_one_read_in_their_order(store):
     time.sleep(0.6)
     later = time.time()
     assert store.get(job["id"], later) is None and store.get_many([job["id"]], later) == [None]
+
+
+def open_files_under(directory) -> list[str]:
+    """The files below ``directory`` this process holds open (Linux: /proc/self/fd)."""
+    found = []
+    for fd in os.listdir("/proc/self/fd"):
+        with contextlib.suppress(OSError):  # a descriptor closed meanwhile
+            target = os.readlink(f"/proc/self/fd/{fd}")
+            found += [target] if target.startswith(str(directory)) else []
+    return found
+
+
+def test_sqlite_connections_are_closed(tmp_path):
+    store = SqliteStore(tmp_path / "db" / "jobs.sqlite3", ttl_s=60)
+    counts = []
+    for _ in range(4):  # one thread after another: each new connection closes that of the thread before, now ended
+        worker = threading.Thread(target=store.get, args=("x" * 20, time.time()))
+        worker.start()
+        worker.join()
+        counts.append(len(open_files_under(tmp_path / "db")))
+    assert counts[0] > 0 and counts == counts[:1] * 4
+    store.close()
+    assert not open_files_under(tmp_path / "db")
+    assert store.create("y" * 20, "scene", {}, time.time())[1]  # a closed store opens a new connection
+    store.close()

@@ -13,7 +13,8 @@ from owrt.geometry.grid import Grid
 from owrt.geometry.mesh import Mesh, open_edge_count, signed_volume
 from owrt.geometry.sea import sea_area
 from owrt.geometry.surfaces import GROUND_CLASSES, class_polygons, classify, road_width_m
-from owrt.sources import BuildingRecord, SurfaceRecord, parse_length_m
+from owrt.records import BuildingRecord, SurfaceRecord
+from owrt.sources import parse_length_m
 from owrt.sources.dem import fill_voids
 
 

@@ -49,7 +49,7 @@ def test_base_layers_classify_by_type_subtype_and_class(tmp_path):
 
 def test_ocean_is_sea_at_sea_level():
     from owrt.geometry.surfaces import class_polygons
-    from owrt.sources import SurfaceRecord
+    from owrt.records import SurfaceRecord
 
     region = shapely.box(-100, -100, 100, 100)
     ocean = SurfaceRecord("o", "sea", shapely.box(0, -200, 200, 200))

@@ -4,7 +4,8 @@ directory across processes, pid namespaces and hosts)."""
 import os
 import subprocess
 
-from owrt.writer import TEMPORARY, _host_and_namespace, owner_tag, remove_stale_temporaries
+from owrt.writer import TEMPORARY, _host_and_namespace, owner_tag, staging_directory
+from service.housekeeping import remove_stale_temporaries
 
 
 def test_only_temporaries_of_provably_gone_owners_are_removed(tmp_path):
@@ -27,6 +28,8 @@ def test_only_temporaries_of_provably_gone_owners_are_removed(tmp_path):
         path.write_text("x")
     not_ours = tmp_path / ".tmp-garbage"
     not_ours.write_text("x")
+    with staging_directory(tmp_path / "scene"):  # the library cleans up after no one: the workers' chores do
+        assert dead.exists()
     assert remove_stale_temporaries(tmp_path) == 2
     assert not dead.exists() and not reused.exists()
     assert all(p.exists() for p in (live, inside_live, other_namespace, other_host, not_ours))

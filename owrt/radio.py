@@ -1,0 +1,266 @@
+"""One radio request: scene -> transmitters -> solve -> export.
+
+The CLI (``owrt radiomap``), the service's radio-map job, a plan's site job and the tutorial all
+make a map through this module, so how a map is made changes in one place. A
+:class:`RadioRequest` is validated once by :func:`make_request` (every error names its field and
+the allowed range) before any scene is loaded; :func:`solve` runs it on a compiled scene,
+:func:`run` also writes the files, and :func:`publish` writes them into a directory at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+from owrt.errors import InvalidSpecError
+from owrt.frame import SceneFrame
+from owrt.rt import LATTICES
+from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, content_key, number_in, one_of
+
+METRICS = ("path_gain", "rss", "sinr")
+MAP_FILE, PNG_FILE, STATS_FILE, IN_BUILDING_FILE = "map.tif", "map.png", "stats.json", "in_building.tif"
+SOLVER_FIELDS = (  # the keyword arguments of owrt.rt.compute_radio_map a request sets
+    "frequency_hz", "cell_size_m", "rx_height_m", "samples_per_tx", "max_depth", "seed", "deterministic",
+    "diffraction", "lattices",
+)  # fmt: skip
+TRANSMITTER_FIELDS = ("name", "latitude", "longitude", "height_agl", "power_dbm", "azimuth_deg", "downtilt_deg")
+
+
+@dataclasses.dataclass(frozen=True)
+class Transmitter:
+    """A transmitter ``height_agl`` metres above the modelled ground, its boresight at ``azimuth_deg``
+    (from north, clockwise) and ``downtilt_deg`` below the horizon."""
+
+    name: str
+    latitude: float
+    longitude: float
+    height_agl: float
+    power_dbm: float = 30.0
+    azimuth_deg: float = 0.0
+    downtilt_deg: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RadioRequest:
+    """A validated radio request (:func:`make_request`): the transmitters, their antenna (one
+    ``pattern`` and ``polarization`` per scene: Sionna holds one transmit array), the solver settings
+    of :func:`owrt.rt.compute_radio_map` and the exported ``metric``."""
+
+    transmitters: tuple[Transmitter, ...]
+    frequency_hz: float
+    pattern: str = "iso"
+    polarization: str = "V"
+    cell_size_m: float = 5.0
+    rx_height_m: float = 1.5
+    samples_per_tx: int = 10**6
+    max_depth: int = 3
+    seed: int = 42
+    diffraction: bool = True
+    lattices: int = LATTICES
+    deterministic: bool = True
+    metric: str = "path_gain"
+
+    def arguments(self) -> dict:
+        """The keyword arguments of :func:`make_request` that give this request again (JSON types)."""
+        return dataclasses.asdict(self)
+
+    def key(self, scene_directory: str) -> str:
+        """The map's id: this request, its scene's directory name (whose key covers the scene's data
+        and compiler) and every software version that changes a map."""
+        from owrt.radiomap import software_versions
+
+        return content_key({"request": self.arguments(), "scene": scene_directory, "software": software_versions()})
+
+    def check_scene(self, frame: SceneFrame) -> float:
+        """Check the request against a scene's frame without loading it: the cell size divides its
+        square, every transmitter stands inside it. Returns the cell size as stored (side / cells)."""
+        from owrt import measurement
+
+        cell_size_m, _ = measurement.validate(frame.radius_m, self.cell_size_m, self.rx_height_m)
+        for i, tx in enumerate(self.transmitters):
+            east, north, _ = frame.to_local(tx.longitude, tx.latitude)
+            if not frame.covers(east, north):
+                raise InvalidSpecError(
+                    f"transmitters.{i}",
+                    f"lies outside the scene square (+-{frame.radius_m:g} m around its centre): "
+                    f"{float(east):.0f} m east, {float(north):.0f} m north",
+                )
+        return cell_size_m
+
+
+def _whole(field: str, value, low: int, high: int) -> int:
+    whole = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not whole or value != int(value) or not low <= value <= high:
+        raise InvalidSpecError(field, f"must be a whole number in [{low:,}, {high:,}], got {value!r}")
+    return int(value)
+
+
+def _transmitter(field: str, given, antenna: dict) -> Transmitter:
+    """A :class:`Transmitter` from a dict (or one); its ``pattern`` / ``polarization``, if given,
+    must be the request's (``antenna``)."""
+    given = dataclasses.asdict(given) if isinstance(given, Transmitter) else given
+    if not isinstance(given, dict):
+        raise InvalidSpecError(
+            field, f"must be a transmitter (latitude, longitude, height_agl, ...), got {given!r:.60}"
+        )
+    given = dict(given)
+    for name, value in antenna.items():
+        if name in given and given.pop(name) != value:
+            raise InvalidSpecError(
+                f"{field}.{name}",
+                "every transmitter of a radio map has the first one's pattern and polarization "
+                f"({antenna['pattern']} {antenna['polarization']}): Sionna holds one transmit array per scene",
+            )
+    unknown = set(given) - set(TRANSMITTER_FIELDS)
+    if unknown:
+        raise InvalidSpecError(
+            f"{field}.{sorted(unknown)[0]}", f"is not a transmitter field ({', '.join(TRANSMITTER_FIELDS)})"
+        )
+    name = given.get("name", field.replace("transmitters.", "tx"))
+    if not isinstance(name, str) or not 1 <= len(name) <= 64:
+        raise InvalidSpecError(f"{field}.name", f"must be a name of 1 to 64 characters, got {name!r:.60}")
+    azimuth = number_in(f"{field}.azimuth_deg", given.get("azimuth_deg", 0.0), 0.0, 360.0)
+    if azimuth == 360.0:
+        raise InvalidSpecError(f"{field}.azimuth_deg", "must be within [0, 360) degrees from north, got 360")
+    return Transmitter(
+        name,
+        number_in(f"{field}.latitude", given.get("latitude"), -90.0, 90.0),
+        number_in(f"{field}.longitude", given.get("longitude"), -180.0, 180.0),
+        number_in(f"{field}.height_agl", given.get("height_agl"), 0.0, 1000.0),
+        number_in(f"{field}.power_dbm", given.get("power_dbm", 30.0), -50.0, 90.0),
+        azimuth,
+        number_in(f"{field}.downtilt_deg", given.get("downtilt_deg", 0.0), -90.0, 90.0),
+    )
+
+
+def make_request(
+    transmitters=(),
+    *,
+    frequency_hz: float,
+    pattern: str | None = None,
+    polarization: str | None = None,
+    cell_size_m: float = 5.0,
+    rx_height_m: float = 1.5,
+    samples_per_tx: int = 10**6,
+    max_depth: int = 3,
+    seed: int = 42,
+    diffraction: bool = True,
+    lattices: int = LATTICES,
+    deterministic: bool = True,
+    metric: str = "path_gain",
+) -> RadioRequest:
+    """Validate a radio request; every error names its field (``transmitters.2.height_agl``) and the range.
+
+    ``transmitters`` are dicts (or :class:`Transmitter`) of latitude, longitude, height_agl and
+    optionally name (default ``tx<i>``), power_dbm, azimuth_deg, downtilt_deg, pattern and
+    polarization. ``pattern`` and ``polarization`` default to the first transmitter's, else iso and V.
+    An empty ``transmitters`` gives the settings a plan gives each of its sites.
+    """
+    if not isinstance(transmitters, (list, tuple)):
+        raise InvalidSpecError("transmitters", f"must be a list of transmitters, got {transmitters!r:.60}")
+    first = transmitters[0] if transmitters and isinstance(transmitters[0], dict) else {}
+    antenna = {
+        "pattern": one_of("pattern", pattern or first.get("pattern", "iso"), ANTENNA_PATTERNS),
+        "polarization": one_of("polarization", polarization or first.get("polarization", "V"), POLARIZATIONS),
+    }
+    made = tuple(_transmitter(f"transmitters.{i}", tx, antenna) for i, tx in enumerate(transmitters))
+    names = [tx.name for tx in made]
+    if len(set(names)) < len(names):
+        raise InvalidSpecError("transmitters", f"transmitter names must be unique, got {names[:8]}")
+    for field, value in (("diffraction", diffraction), ("deterministic", deterministic)):
+        if not isinstance(value, bool):
+            raise InvalidSpecError(field, f"must be true or false, got {value!r}")
+    cell_size_m = number_in("cell_size_m", cell_size_m, 1e-3, 1e5)
+    rx_height_m = number_in("rx_height_m", rx_height_m, 1e-3, 1000.0)
+    return RadioRequest(
+        made,
+        number_in("frequency_hz", frequency_hz, 1e6, 1e12),
+        antenna["pattern"],
+        antenna["polarization"],
+        cell_size_m,
+        rx_height_m,
+        _whole("samples_per_tx", samples_per_tx, 1, 10**10),
+        _whole("max_depth", max_depth, 0, 10),
+        _whole("seed", seed, 0, 2**31 - 1),
+        diffraction,
+        _whole("lattices", lattices, 1, 64),
+        deterministic,
+        one_of("metric", metric, METRICS),
+    )
+
+
+def solve(request: RadioRequest, scene, *, device: str = "auto", progress=None):
+    """Place the request's transmitters in ``scene`` (a compiled directory, or a scene of
+    :func:`owrt.rt.load_scene` without transmitters) and solve; returns (scene, radio map)."""
+    from owrt import rt
+
+    if not hasattr(scene, "transmitters"):
+        scene = rt.load_scene(scene, device=device)
+    antenna = {"pattern": request.pattern, "polarization": request.polarization}
+    for tx in request.transmitters:
+        rt.add_transmitter(scene, **dataclasses.asdict(tx), **antenna)
+    if progress:
+        progress(
+            "solve",
+            f"{len(request.transmitters)} transmitter(s), {request.samples_per_tx:,} rays each over "
+            f"{request.lattices} lattice(s), depth {request.max_depth}, "
+            f"diffraction {'on' if request.diffraction else 'off'}",
+        )
+    solver = {name: getattr(request, name) for name in SOLVER_FIELDS}
+    radio_map = rt.compute_radio_map(scene, **solver, progress=progress)
+    return scene, radio_map
+
+
+def run(
+    request: RadioRequest,
+    scene,
+    *,
+    geotiff,
+    png=None,
+    stats=None,
+    in_building=None,
+    crs: str | None = None,
+    device: str = "auto",
+    progress=None,
+) -> dict:
+    """:func:`solve`, then write the GeoTIFF of ``request.metric`` and, where given, the PNG, the
+    statistics JSON and the in-building mask (each file atomically); returns the statistics."""
+    from owrt import radiomap
+
+    if crs is not None:
+        radiomap.check_crs(crs)
+    scene, radio_map = solve(request, scene, device=device, progress=progress)
+    if progress:
+        progress("export", f"writing {Path(geotiff).name}" + (" and the PNG" if png else ""))
+    tags = {"radio_request": json.dumps(request.arguments(), sort_keys=True)}  # make_request(**it) gives it again
+    figures = radiomap.export(
+        scene, radio_map, geotiff, png=png, stats=stats, metric=request.metric, crs=crs, tags=tags
+    )
+    if in_building is not None:
+        radiomap.write_in_building(scene, radio_map, in_building)
+    return figures
+
+
+def publish(request: RadioRequest, scene, directory, *, png: bool = True, in_building: bool = False, progress=None):
+    """:func:`run` into ``directory`` (map.tif, stats.json, and map.png / in_building.tif where asked),
+    published at once; a directory already published (by this or another process) is kept."""
+    from owrt.writer import publish as rename
+    from owrt.writer import staging_directory
+
+    directory = Path(directory)
+    if directory.is_dir():
+        return directory
+    with staging_directory(directory.parent) as staging:
+        run(
+            request,
+            scene,
+            geotiff=staging / MAP_FILE,
+            png=staging / PNG_FILE if png else None,
+            stats=staging / STATS_FILE,
+            in_building=staging / IN_BUILDING_FILE if in_building else None,
+            progress=progress,
+        )
+        rename(staging, directory)
+    return directory

@@ -1,0 +1,128 @@
+"""One radio request: the CLI, the service's radio-map job and a plan's site job make a map through
+``owrt.radio`` alone, and the same request gives the same map through each."""
+
+import ast
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+
+from owrt import cli, plan, radio
+from owrt.errors import InvalidSpecError
+
+ROOT = Path(__file__).resolve().parents[2]
+TX = {"latitude": 43.7365, "longitude": 7.4200, "height_agl": 20.0, "power_dbm": 40.0, "azimuth_deg": 120.0}
+SOLVE = {"frequency_hz": 3.5e9, "cell_size_m": 10.0, "samples_per_tx": 40_000, "max_depth": 2, "seed": 3}
+PIPELINE = {"add_transmitter", "compute_radio_map", "export"}  # the steps only owrt/radio.py may call
+
+
+def calls_of(path: Path) -> set[str]:
+    """The attribute calls ``rt.X(...)`` / ``radiomap.X(...)`` of PIPELINE in a module."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in PIPELINE:
+            if isinstance(node.func.value, ast.Name) and node.func.value.id in ("rt", "radiomap"):
+                found.add(node.func.attr)
+    return found
+
+
+def test_only_the_radio_request_places_solves_and_exports():
+    modules = sorted((ROOT / "owrt").rglob("*.py")) + sorted((ROOT / "service").rglob("*.py"))
+    callers = {str(p.relative_to(ROOT)): calls_of(p) for p in modules}
+    assert callers["owrt/radio.py"] == PIPELINE
+    assert {p: c for p, c in callers.items() if c and p != "owrt/radio.py"} == {}
+
+
+def values(path: Path) -> tuple[np.ndarray, dict]:
+    with rasterio.open(path) as dataset:
+        return dataset.read(1), json.loads(dataset.tags()["radio_request"])
+
+
+def test_cli_worker_and_site_job_make_the_same_map(monaco_bounded_dir, tmp_path):
+    """RSS of one sector: the CLI, the worker's job (its real engine code, in this process) and the
+    plan's site job give bit-identical values (one thread), each tagged with the request it ran."""
+    from service.settings import Settings
+    from service.worker import execute
+
+    command = [sys.executable, "-m", "owrt.cli", "radiomap", "--scene", str(monaco_bounded_dir), "--metric", "rss"]
+    command += ["--tx-lat", str(TX["latitude"]), "--tx-lon", str(TX["longitude"]), "--tx-height-agl", "20"]
+    command += ["--power-dbm", "40", "--azimuth", "120", "--frequency", "3.5e9", "--cell-size", "10"]
+    command += ["--samples-per-tx", "4e4", "--max-depth", "2", "--seed", "3", "--output", str(tmp_path / "cli.tif")]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+    settings = Settings(data_dir=tmp_path / "service")
+    job = {"scene_id": "0" * 20, "scene_path": str(monaco_bounded_dir), "transmitters": [TX], "metric": "rss", **SOLVE}
+    result = execute(settings)("radiomap", "a" * 20, job, lambda stage, text: None)
+
+    site = plan.make_site("site", {"name": "s1", **{k: TX[k] for k in ("latitude", "longitude", "height_agl")},
+                                   "sectors": [{"azimuth_deg": 120.0, "power_dbm": 40.0}]})  # fmt: skip
+    settings_only = radio.make_request((), pattern="iso", metric="rss", **SOLVE)
+    site_dir = plan.solve_site(site, settings_only, monaco_bounded_dir, tmp_path / "site")
+
+    cli_map, cli_request = values(tmp_path / "cli.tif")
+    worker_map, worker_request = values(Path(result["path"]) / radio.MAP_FILE)
+    site_map, site_request = values(site_dir / radio.MAP_FILE)
+    assert np.isfinite(cli_map).mean() > 0.25  # a real map, not an empty one (40,000 rays: 40 %)
+    np.testing.assert_array_equal(cli_map, worker_map)
+    np.testing.assert_array_equal(cli_map, site_map)
+    names = [r["transmitters"][0].pop("name") for r in (cli_request, worker_request, site_request)]
+    assert names == ["tx0", "tx0", "s1-1"]
+    assert cli_request == worker_request == site_request
+    assert radio.make_request(**cli_request).metric == "rss"  # the tag gives the request again
+    assert (Path(result["path"]) / radio.PNG_FILE).is_file() and (site_dir / radio.IN_BUILDING_FILE).is_file()
+
+
+@pytest.mark.parametrize(
+    ("option", "field"),
+    [
+        (["--metric", "nonsense"], "metric"),
+        (["--output", "/missing/dir/map.tif"], "output"),
+        (["--crs", "EPSG:0"], "crs"),
+    ],
+)
+def test_cli_refuses_bad_arguments_before_any_solve(monaco_bounded_dir, tmp_path, option, field, capsys):
+    arguments = ["radiomap", "--scene", str(monaco_bounded_dir), "--tx-lat", "43.7365", "--tx-lon", "7.42"]
+    arguments += ["--tx-height-agl", "20", "--frequency", "3.5e9", "--output", str(tmp_path / "m.tif"), *option]
+    started = time.perf_counter()
+    code = cli.main(arguments)
+    elapsed_s = time.perf_counter() - started
+    assert code == 2 and f"invalid input: {field}:" in capsys.readouterr().err
+    assert elapsed_s < 0.5, f"took {elapsed_s:.2f} s: the check came after loading or solving"  # a solve is seconds
+    assert not (tmp_path / "m.tif").exists()
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"transmitters": [{**TX, "height_agl": -1}]}, "transmitters.0.height_agl"),
+        (
+            {"transmitters": [{**TX, "pattern": "iso"}, {**TX, "name": "b", "pattern": "tr38901"}]},
+            "transmitters.1.pattern",
+        ),  # fmt: skip
+        ({"transmitters": [{**TX, "name": "a"}, {**TX, "name": "a"}]}, "transmitters"),  # names are unique
+        ({"samples_per_tx": 1.5}, "samples_per_tx"),
+        ({"frequency_hz": float("nan")}, "frequency_hz"),
+        ({"lattices": 0}, "lattices"),
+        ({"diffraction": 1}, "diffraction"),
+    ],
+)
+def test_make_request_names_the_field(change, field):
+    arguments = {"transmitters": [TX], **SOLVE, **change}
+    with pytest.raises(InvalidSpecError) as caught:
+        radio.make_request(**arguments)
+    assert caught.value.field == field
+
+
+def test_check_scene_refuses_a_transmitter_outside_the_square(monaco_bounded_dir):
+    from owrt.frame import SceneFrame
+
+    request = radio.make_request([{**TX, "latitude": 43.75}], **SOLVE)
+    with pytest.raises(InvalidSpecError) as caught:
+        request.check_scene(SceneFrame.of_directory(monaco_bounded_dir))
+    assert caught.value.field == "transmitters.0" and "outside the scene square" in str(caught.value)
