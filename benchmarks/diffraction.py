@@ -109,7 +109,8 @@ from owrt import rt
 rt.select_device("cpu")
 scene = loaded("Monaco", 1000.0)
 data, seconds, covered = solved(scene, samples_per_tx=10**7, diffraction={diffraction})
-print(json.dumps({{"seconds": seconds, "covered": covered, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({{"seconds": seconds, "covered": covered, "peak_mib": peak_mib}}))
 """
 
 

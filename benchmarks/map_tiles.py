@@ -100,11 +100,14 @@ def main() -> None:
     lines = [
         "# Map tiles against one image",
         "",
-        f"`benchmarks/map_tiles.py` on {platform.machine()}, Python {platform.python_version()}, one thread: Monaco 1000 m, "
-        f"an RSS map of {cells[0]} x {cells[1]} cells ({RADIO["cell_size_m"]:g} m), {len(raster.values)} value bands and "
+        f"`benchmarks/map_tiles.py` on {platform.machine()}, Python {platform.python_version()}, one thread: Monaco "
+        "1000 m, "
+        f"an RSS map of {cells[0]} x {cells[1]} cells ({RADIO['cell_size_m']:g} m), {len(raster.values)} value "
+        "bands and "
         f"their sigma. Reading the GeoTIFF into memory (once per file version): {read_s * 1e3:.0f} ms.",
         "",
-        "| zoom | tiles over the map | ms per tile, median | p95 | max | KiB per tile, median | KiB for one 1200 x 800 view |",
+        "| zoom | tiles over the map | ms per tile, median | p95 | max | KiB per tile, median | KiB for one 1200 x "
+        "800 view |",
         "|---|---|---|---|---|---|---|",
         *[f"| {z} | {n} | {m:.1f} | {p:.1f} | {x:.1f} | {k:.1f} | {v:.0f} |" for z, n, m, p, x, k, v in rows],
         "",

@@ -154,13 +154,16 @@ def main() -> None:
     lines = [
         "# A 12-site plan through the service",
         "",
-        f"`benchmarks/plan.py` on {platform.machine()}, 2 cores, CPU only (Mitsuba LLVM), Python {platform.python_version()}: "
+        f"`benchmarks/plan.py` on {platform.machine()}, 2 cores, CPU only (Mitsuba LLVM), Python "
+        f"{platform.python_version()}: "
         "`owrt serve` on 127.0.0.1 with 1, then 2 workers, on a fresh data directory each time (every scene compiled, "
         "every map solved), one `POST /plans` polled to the end.",
         "",
-        f"Plan: 12 three-sector sites (tr38901, 6 degree downtilt, 43 dBm, {HEIGHT_AGL_M:g} m above ground) on a 4 x 3 grid "
+        f"Plan: 12 three-sector sites (tr38901, 6 degree downtilt, 43 dBm, {HEIGHT_AGL_M:g} m above ground) on a 4 "
+        "x 3 grid "
         '(500 m east, 667 m north apart) over 2 x 2 km of Piedmont, CA (OSM buildings, SRTM 1" terrain); '
-        f"{PLAN['cell_size_m']:g} m cells, {PLAN['samples_per_tx']:,} rays per sector at R = {SITE_RADIUS_M:g} m (4x that at "
+        f"{PLAN['cell_size_m']:g} m cells, {PLAN['samples_per_tx']:,} rays per sector at R = {SITE_RADIUS_M:g} m "
+        "(4x that at "
         f"{2 * SITE_RADIUS_M:g} m: the same rays per cell), depth {PLAN['max_depth']}, "
         f"diffraction {'on' if PLAN['diffraction'] else 'off'}, 3.5 GHz, 20 MHz, NF 7 dB.",
         "",
@@ -173,20 +176,25 @@ def main() -> None:
             for r in results
         ),
         "",
-        f"Two workers on these two cores: {one['wall_s'] / two['wall_s']:.2f}x the throughput of one (the API process and "
-        "the plan's polling share the cores). Per site: the median of the 12 sites' compile and solve, timed from their "
+        f"Two workers on these two cores: {one['wall_s'] / two['wall_s']:.2f}x the throughput of one (the API "
+        "process and "
+        "the plan's polling share the cores). Per site: the median of the 12 sites' compile and solve, timed from "
+        "their "
         f"jobs' progress. Combining 12 sites onto the 200 x 200 plan grid: {one['combine_s']:.2f} s in-process.",
         "",
         f"Result at R = {SITE_RADIUS_M:g} m: {summary['covered_fraction']:.1%} of the cells outside buildings covered "
         f"(RSS >= -100 dBm and SINR >= 0 dB); SINR p5 / p50 / p95 {summary['sinr_db']['p5']:.1f} / "
-        f"{summary['sinr_db']['p50']:.1f} / {summary['sinr_db']['p95']:.1f} dB, RSS p50 {summary['rss_dbm']['p50']:.1f} dBm.",
+        f"{summary['sinr_db']['p50']:.1f} / {summary['sinr_db']['p95']:.1f} dB, RSS p50 "
+        f"{summary['rss_dbm']['p50']:.1f} dBm.",
         "",
         "![best server](plan-best-server.png) ![SINR](plan-sinr.png)",
         "",
         "## What the site radius leaves out",
         "",
-        f"Each site contributes only inside its square of +-R. The plan at R = {SITE_RADIUS_M:g} m against the same plan at "
-        f"{2 * SITE_RADIUS_M:g} m, over the {int(both.sum()):,} cells valued in both: SINR differs by median / p95 / max "
+        f"Each site contributes only inside its square of +-R. The plan at R = {SITE_RADIUS_M:g} m against the same "
+        "plan at "
+        f"{2 * SITE_RADIUS_M:g} m, over the {int(both.sum()):,} cells valued in both: SINR differs by median / p95 "
+        "/ max "
         f"{figures(sinr_error)} dB, the best server's RSS by {figures(rss_error)} dB, and the best server is the same "
         f"in {same_server:.1%} of them. The smaller R leaves out interferers beyond it, so its SINR is optimistic "
         "near the squares' edges (the straight edges in the SINR picture); choose R so that each site's square holds "
@@ -195,17 +203,20 @@ def main() -> None:
         "",
         "## 500 sites on 20 GPU workers: an estimate, not a measurement",
         "",
-        f"From the figures above (R = {SITE_RADIUS_M:g} m): a site costs {compile_s:.1f} s to compile (CPU work, the same on "
+        f"From the figures above (R = {SITE_RADIUS_M:g} m): a site costs {compile_s:.1f} s to compile (CPU work, "
+        "the same on "
         f"a GPU machine's CPU) and {solve_s:.1f} s to solve on this CPU. No GPU was measured for this: the solve's "
         "speed-up on a GPU over this 2-core LLVM backend is an assumption in the table. Each site job runs on one "
         "worker, so 500 sites on 20 workers are 25 rounds; combining is one more job on one worker, "
-        f"{per_site_combine_s * 1e3:.0f} ms per site here (the same window per site), so {500 * per_site_combine_s:.0f} s "
+        f"{per_site_combine_s * 1e3:.0f} ms per site here (the same window per site), so "
+        f"{500 * per_site_combine_s:.0f} s "
         "for 500.",
         "",
         "| solve speed-up (assumed) | per site s | 500 sites on 20 workers |",
         "|---|---|---|",
         *(
-            f"| {k}x | {compile_s + solve_s / k:.1f} | {(25 * (compile_s + solve_s / k) + 500 * per_site_combine_s) / 60:.1f} min |"
+            f"| {k}x | {compile_s + solve_s / k:.1f} | "
+            f"{(25 * (compile_s + solve_s / k) + 500 * per_site_combine_s) / 60:.1f} min |"
             for k in (1, 10, 50)
         ),
         "",

@@ -6,7 +6,8 @@ seconds, ground triangles, solve seconds, covered fraction, and the median and 9
 absolute path-gain difference (dB, cells covered in both) against a reference at the highest
 fidelity (full 1 m grid, 1e8 rays, same cell size); for the terrain tolerance also against the
 full grid at the same rays and seed. The spread between two seeds and between two ray lattices
-(N and 1.05 N rays) at each ray count tells a difference from noise. Writes docs/speed-vs-error.md and docs/speed-vs-error.png.
+(N and 1.05 N rays) at each ray count tells a difference from noise. Writes docs/speed-vs-error.md and
+docs/speed-vs-error.png.
 Run: .venv/bin/python benchmarks/speed_vs_error.py
 """
 
@@ -189,7 +190,8 @@ def _write(results) -> None:
             f"{spec['tx']['longitude']}. The full grid compiles in {grid_compile_s:.2f} s with "
             f"{grid_triangles:,} ground triangles.",
             "",
-            "| sweep | setting | compile s | ground triangles | solve s | covered | median abs dB | p95 abs dB | vs grid dB |",
+            "| sweep | setting | compile s | ground triangles | solve s | covered | median abs dB | p95 abs dB | vs "
+            "grid dB |",
             "|---|---|---|---|---|---|---|---|---|",
             *[
                 f"| {s} | {v} | {c:.2f} | {t:,} | {sv:.2f} | {cov:.1%} | {m:.2f} | {p:.2f} | "

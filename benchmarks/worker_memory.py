@@ -59,7 +59,8 @@ def main() -> None:
         "# Worker memory over many radio maps",
         "",
         f"`benchmarks/worker_memory.py` on {platform.machine()}, Python {platform.python_version()}, LLVM variant: the "
-        f"engine's job code in one process, Monaco 250 m, {RADIO['samples_per_tx']:,} rays x {RADIO['lattices']} lattices, "
+        f"engine's job code in one process, Monaco 250 m, {RADIO['samples_per_tx']:,} rays x {RADIO['lattices']} "
+        "lattices, "
         "depth 2 with diffraction, 10 m cells, a new seed (and output directory) per map.",
         "",
         "| maps | RSS MiB | vs after 10 | seconds |",

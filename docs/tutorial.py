@@ -115,7 +115,7 @@ for warning in info["warnings"]:
 # In a notebook `scene.preview()` opens an interactive view; here we render a still.
 
 # %%
-import sionna.rt
+import sionna.rt  # noqa: E402 - a notebook cell imports what it first uses
 
 camera = sionna.rt.Camera(position=[-350, -450, 350], look_at=[0, 0, 0])
 scene.render_to_file(camera=camera, filename=str(OUT / "preview.png"), resolution=(480, 360), num_samples=16)

@@ -178,7 +178,8 @@ def _geodetic(x, y, z):
 
 
 def _bilinear(fields: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """``fields`` (k, r, c) at every (row, col) of the fractional index lattice ``rows`` x ``cols``: (k, len(rows), len(cols))."""
+    """``fields`` (k, r, c) at every (row, col) of the fractional index lattice ``rows`` x ``cols``: (k, len(rows),
+    len(cols))."""
     return _lerp(_lerp(fields, cols, axis=2), rows, axis=1)
 
 

@@ -45,7 +45,7 @@ class SurfaceLayout:
     @property
     def name(self) -> str:
         """``surface_c<cell>m_h<height>m`` with the exact floats (repr, dots as p): 1.5 and 1.5000001 differ."""
-        return f"surface_c{self.cell_size_m!r}m_h{self.height_agl_m!r}m".replace(".", "p")
+        return f"surface_c{float(self.cell_size_m)!r}m_h{float(self.height_agl_m)!r}m".replace(".", "p")
 
     def grid(self) -> Grid:
         return Grid.covering(self.radius_m, self.cell_size_m)

@@ -2,11 +2,12 @@
 
 A plan is an area (the square of ``radius_m`` around a centre), sites (a point, a height above the
 ground and its sectors), one carrier (frequency, bandwidth, receiver noise figure) and the settings
-every site's radio map is solved with (an :class:`owrt.radio.RadioRequest` without transmitters). Each site's scene is the square of
-``site_radius_m`` around it, and beyond that square the site contributes nothing. :func:`combine`
-puts the sites' RSS maps onto the plan grid (each plan cell takes the value of the site cell its
-centre falls in) and gives the best server, its RSS, the SINR against every other sector (one
-co-channel carrier) plus thermal noise, and coverage where both pass their thresholds.
+every site's radio map is solved with (an :class:`owrt.radio.RadioRequest` without transmitters).
+Each site's scene is the square of ``site_radius_m`` around it, and beyond that square the site
+contributes nothing. :func:`combine` puts the sites' RSS maps onto the plan grid (each plan cell
+takes the value of the site cell its centre falls in) and gives the best server, its RSS, the SINR
+against every other sector (one co-channel carrier) plus thermal noise, and coverage where both
+pass their thresholds.
 """
 
 from __future__ import annotations

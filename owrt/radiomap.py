@@ -127,7 +127,8 @@ def write_geotiff(
 ) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
     transmitter plus the strongest, then (for a map of several lattices) the same bands' sigma in
-    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``, e.g. "EPSG:4326", by
+    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``, e.g.
+    "EPSG:4326", by
     nearest neighbour with every cell keeping at least one pixel: see :func:`_reproject`).
     """
     import rasterio
@@ -238,7 +239,8 @@ def _reproject(array: np.ndarray, source_crs, transform, layout: measurement.Sur
 
 
 def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
-    """(west, south, east, north) in degrees enclosing the raster; across the antimeridian west > east (as a GeoJSON bbox)."""
+    """(west, south, east, north) in degrees enclosing the raster; across the antimeridian west > east (as a
+    GeoJSON bbox)."""
     data_layout = measurement.load_layout(rt.scene_path(scene), rt.surface_name(radio_map))
     grid = data_layout.grid()
     edge = grid.axis_m()

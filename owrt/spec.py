@@ -190,9 +190,9 @@ def make_spec(
 
     ``terrain_resolution_m=None`` picks 1 m, coarser where the square would exceed
     ``max_terrain_cells``. The ground keeps every grid vertex within ``terrain_tolerance_m`` of it,
-    with class borders and building outlines as its edges; ``None`` gives the full grid. ``surfaces="auto"`` reuses OpenStreetMap building files
-    (they carry roads, water and land cover too); with ``terrain="none"`` there is no ground,
-    so surfaces are not read and do not enter the key.
+    with class borders and building outlines as its edges; ``None`` gives the full grid.
+    ``surfaces="auto"`` reuses OpenStreetMap building files (they carry roads, water and land cover
+    too); with ``terrain="none"`` there is no ground, so surfaces are not read and do not enter the key.
     """
     latitude = number_in("latitude", latitude, -90.0, 90.0)
     longitude = number_in("longitude", longitude, -180.0, 180.0)

@@ -29,7 +29,8 @@ from owrt.writer import read_ply
 TILE_PX = 256
 MAX_ZOOM = 24
 NODE_PX = 16  # tile pixels are placed in the file's CRS through pyproj every this many pixels, bilinearly between,
-NODE_TOLERANCE_M = 1e-3  # ... where that is this close to pyproj: only a pixel within 1 mm of a cell border may take its neighbour's value
+# ... where that is this close to pyproj: only a pixel within 1 mm of a cell border may take its neighbour's value
+NODE_TOLERANCE_M = 1e-3
 PNG_COMPRESS_LEVEL = 3  # zlib: tiles of a few KiB either way, and a third of the time of the default 6
 EDGE_POINTS = 33  # per side of a scene square drawn in degrees (its sides are not straight there)
 GROUND_CLASSES = ("water", "vegetation", "pavement")  # drawn over the rest, bare ground

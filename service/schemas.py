@@ -87,11 +87,17 @@ class RadioMapRequest(BaseModel):
     transmitters: list[Transmitter] = Field(min_length=1, max_length=256)
     frequency_hz: float = Field(gt=0, le=1e12)
     cell_size_m: float = Field(
-        default=5.0, gt=0, le=10_000, validation_alias=AliasChoices("cell_size_m", "cell_size"),
+        default=5.0,
+        gt=0,
+        le=10_000,
+        validation_alias=AliasChoices("cell_size_m", "cell_size"),
         description="measurement cell size, metres (cell_size: the former name, still accepted)",
     )
     rx_height_m: float = Field(
-        default=1.5, gt=0, le=1000, validation_alias=AliasChoices("rx_height_m", "rx_height"),
+        default=1.5,
+        gt=0,
+        le=1000,
+        validation_alias=AliasChoices("rx_height_m", "rx_height"),
         description="receiver height above the modelled ground, metres (rx_height: the former name, still accepted)",
     )
     samples_per_tx: int = Field(default=10**6, ge=1)

@@ -276,8 +276,10 @@ class SqliteStore(Store):
         lease = uuid.uuid4().hex
         with self._cursor() as db:
             row = db.execute(
-                "UPDATE jobs SET status = 'running', lease = ?, lease_until = ?, worker = ?, runs = runs + 1, updated = ?, "
-                "stage = 'starting', progress = NULL WHERE id = (SELECT id FROM jobs WHERE status = 'queued' AND ready_at <= ? "
+                "UPDATE jobs SET status = 'running', lease = ?, lease_until = ?, worker = ?, runs = runs + 1, "
+                "updated = ?, "
+                "stage = 'starting', progress = NULL WHERE id = (SELECT id FROM jobs WHERE status = 'queued' AND "
+                "ready_at <= ? "
                 "ORDER BY ready_at LIMIT 1) AND status = 'queued' RETURNING *",
                 (lease, now + lease_s, worker, now, now),
             ).fetchone()
@@ -349,7 +351,8 @@ class SqliteStore(Store):
 # expiry). Each change is one Lua script, so it is atomic; reindex() keeps the two sets in step.
 _REINDEX = """
 local function reindex(key, id)
-    local status, ready_at, lease_until, expires_at = unpack(redis.call('HMGET', key, 'status', 'ready_at', 'lease_until', 'expires_at'))
+    local status, ready_at, lease_until, expires_at =
+        unpack(redis.call('HMGET', key, 'status', 'ready_at', 'lease_until', 'expires_at'))
     redis.call('ZREM', KEYS[2], id)
     redis.call('ZREM', KEYS[3], id)
     if status == 'queued' then redis.call('ZADD', KEYS[2], ready_at, id) end
@@ -362,7 +365,8 @@ local function reindex(key, id)
 end
 local function set(key, first)
     for i = first, #ARGV, 2 do
-        if ARGV[i + 1] == '' then redis.call('HDEL', key, ARGV[i]) else redis.call('HSET', key, ARGV[i], ARGV[i + 1]) end
+        if ARGV[i + 1] == '' then redis.call('HDEL', key, ARGV[i])
+        else redis.call('HSET', key, ARGV[i], ARGV[i + 1]) end
     end
 end
 """
@@ -472,7 +476,8 @@ class RedisStore(Store):
         return self._from_hash(raw) if raw else None
 
     def get_many(self, job_ids: list[str], now: float) -> list[dict | None]:
-        """The records of ``job_ids`` in their order (None where absent: Redis expires records itself), in one round trip."""
+        """The records of ``job_ids`` in their order (None where absent: Redis expires records itself), in one
+        round trip."""
         with self._guard():
             with self.redis.pipeline(transaction=False) as pipe:
                 for job_id in job_ids:

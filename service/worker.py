@@ -215,7 +215,8 @@ class Supervisor:
     def __init__(self, settings: Settings, device: str, parent_pid: int | None = None):
         self.settings, self.device, self.parent_pid = settings, device, parent_pid
         self.store = open_store(settings.data_dir, settings.redis_url, settings.record_ttl_s)
-        self.name = f"{socket.gethostname()}:{os.stat('/proc/self/ns/pid').st_ino}:{os.getpid()}"  # pids repeat across namespaces
+        namespace = os.stat("/proc/self/ns/pid").st_ino  # pids repeat across namespaces
+        self.name = f"{socket.gethostname()}:{namespace}:{os.getpid()}"
         self.engine: multiprocessing.Process | None = None
         self.conn = None
         self.swept_at = 0.0

@@ -25,7 +25,7 @@ def to_local(geometry: BaseGeometry, frame: SceneFrame) -> BaseGeometry:
 
 
 def repair(geometry: BaseGeometry) -> tuple[list[Polygon], bool]:
-    """Valid, counter-clockwise polygons (holes clockwise) and whether anything had to change: see :func:`repair_all`."""
+    """Valid, counter-clockwise polygons (holes clockwise) and whether anything changed: see :func:`repair_all`."""
     [polygons], changed = repair_all([geometry])
     return polygons, bool(changed[0])
 

@@ -123,7 +123,7 @@ class Grid:
         return np.where(fy <= fx, lower, upper)
 
     def lowest_near(self, polygons, distance_m: float, ceiling) -> np.ndarray:
-        """Per polygon, the lowest z of the vertices within ``distance_m`` of it, or its ``ceiling`` where that is lower.
+        """Per polygon, the lowest z of the vertices within ``distance_m`` of it, or its ``ceiling`` where lower.
 
         Only the vertices under the polygon's grown bounding box and below its ceiling are looked at.
         """

@@ -22,7 +22,8 @@ BOUNDARY_TOLERANCE_M = 0.01
 
 @dataclasses.dataclass
 class PlacedBuildings:
-    """Scene objects (name -> (radio material, mesh)), one GeoJSON feature per exported building, counts, grounded footprints."""
+    """Scene objects (name -> (radio material, mesh)), a GeoJSON feature per exported building, counts and
+    grounded footprints."""
 
     objects: dict[str, tuple[str, Mesh]]
     features: list[dict]

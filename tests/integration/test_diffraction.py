@@ -174,7 +174,9 @@ def test_other_sionna_sources_are_refused(screened, monkeypatch):
     monkeypatch.setattr(mesh_diffraction, "_fixed", {})
     assert mesh_diffraction.solver() is None
     with pytest.raises(InvalidSpecError) as caught:
-        rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size_m=10.0, samples_per_tx=1000, diffraction=True)
+        rt.compute_radio_map(
+            screened, frequency_hz=FREQUENCY_HZ, cell_size_m=10.0, samples_per_tx=1000, diffraction=True
+        )
     assert caught.value.field == "diffraction"
     rt.compute_radio_map(screened, frequency_hz=FREQUENCY_HZ, cell_size_m=10.0, samples_per_tx=1000, diffraction=False)
 

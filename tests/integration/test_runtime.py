@@ -16,7 +16,8 @@ def run(code: str) -> subprocess.CompletedProcess:
 
 def test_import_owrt_loads_no_mitsuba():
     done = run(
-        "import sys, owrt, owrt.compile, owrt.cli; print(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit', 'sionna')))"
+        "import sys, owrt, owrt.compile, owrt.cli; print(sorted(m for m in sys.modules if m.split('.')[0] in "
+        "('mitsuba', 'drjit', 'sionna')))"
     )
     assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr
 

@@ -2,6 +2,8 @@
 
 import gzip
 import json
+import logging
+import re
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from owrt.compile import compile_scene
 from owrt.errors import SourceDataError
 from owrt.frame import SceneFrame
 from owrt.geometry.mesh import open_edge_count, signed_volume
+from owrt.sources import read_layer
 from owrt.spec import make_spec
 from tests.conftest import LIVERPOOL, MONACO, SF, data_file, liverpool_options
 from tests.integration.helpers import building_meshes, buildings, ground_hits, info
@@ -199,3 +202,40 @@ def test_dem_voids_are_filled_and_counted(tmp_path):
     assert f"{voids} elevation voids filled from their neighbours" in info(path)["provenance"]["warnings"]
     low, high = terrain["dem_height_range_m"]
     assert 200 < low < high < 800  # filled from neighbours, nowhere near -32768
+
+
+def test_a_buildings_file_off_the_square_is_a_warning_naming_it_and_its_extent(tmp_path, caplog):
+    """Bayreuth's extract (nodes 11.399..11.675 E, 49.883..50.096 N) and a square about 4 km south of it."""
+    import osmium
+
+    path = data_file("bayreuth/north-bayreuth.osm.gz")
+    centre = (49.85, 11.58)
+    spec = make_spec(
+        *centre, 250.0, buildings=path, surfaces="none", terrain_source=data_file("bayreuth/N49E011.hgt.zip")
+    )
+    with caplog.at_level(logging.WARNING, logger="owrt"):
+        provenance = info(compile_scene(spec, cache_dir=tmp_path).path)["provenance"]
+    assert provenance["exported_building_count"] == 0 and "no buildings in the scene square" in provenance["warnings"]
+    [note] = [w for w in provenance["warnings"] if "north-bayreuth.osm.gz" in w]
+    assert note in caplog.messages
+    number = r"(-?\d+\.\d+)"
+    west, east, south, north = map(
+        float, re.search(f"data lies in lon {number}..{number}, lat {number}..{number}$", note).groups()
+    )
+    lons, lats = zip(*((n.lon, n.lat) for n in osmium.FileProcessor(str(path), osmium.osm.NODE) if n.location.valid()))
+    assert min(lons) - 1e-4 <= west < east <= max(lons) + 1e-4 and min(lats) - 1e-4 <= south < north <= max(lats) + 1e-4
+    assert south > SceneFrame(*centre, 0.0, 250.0).lonlat_bounds()[3]  # all of it north of the square
+
+
+def test_an_overture_file_off_the_square_is_a_warning_naming_it_and_its_extent(caplog):
+    path = data_file("liverpool/overture_buildings_liverpool.parquet")
+    bounds = SceneFrame(53.38, -2.99, 0.0, 250.0).lonlat_bounds(margin_m=50.0)  # about 2 km south of the sample
+    with caplog.at_level(logging.WARNING, logger="owrt"):
+        result = read_layer("buildings", (str(path),), bounds)
+    [note] = result.provenance["warnings"]
+    assert not result.buildings and note in caplog.messages and "overture_buildings_liverpool.parquet" in note
+    assert note.endswith("its data lies in lon -3.0006..-2.9737, lat 53.3968..53.4150")  # the sample's extent (README)
+    inside = read_layer(
+        "buildings", (str(path),), SceneFrame(LIVERPOOL["latitude"], LIVERPOOL["longitude"], 0.0, 100.0).lonlat_bounds()
+    )
+    assert inside.buildings and "warnings" not in inside.provenance

@@ -56,7 +56,13 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     data = radiomap.raster(
         scene,
         rt.compute_radio_map(
-            scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=10**6, max_depth=0, lattices=1, diffraction=False
+            scene,
+            frequency_hz=3.5e9,
+            cell_size_m=10.0,
+            samples_per_tx=10**6,
+            max_depth=0,
+            lattices=1,
+            diffraction=False,
         ),
     )
     expected = np.median(per_cell[~data.layout.in_building])
@@ -65,7 +71,13 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     with warnings.catch_warnings():
         warnings.simplefilter("error", OwrtWarning)  # enough rays: no warning
         rt.compute_radio_map(
-            scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=10**5, max_depth=0, lattices=1, diffraction=False
+            scene,
+            frequency_hz=3.5e9,
+            cell_size_m=10.0,
+            samples_per_tx=10**5,
+            max_depth=0,
+            lattices=1,
+            diffraction=False,
         )
 
 

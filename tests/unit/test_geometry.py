@@ -200,7 +200,8 @@ def test_a_spike_left_by_make_valid_is_no_ground_class():
 
 def test_a_sliver_that_collapses_on_the_1mm_grid_keeps_its_class_border():
     """A 0.3 mm strip becomes a line on the 1 mm grid: the region is then a collection, which has no
-    boundary; its polygon's border must still cut the ground (Monaco 1000 m had 6,300 m2 of bare ground as vegetation so)."""
+    boundary; its polygon's border must still cut the ground (Monaco 1000 m had 6,300 m2 of bare ground
+    as vegetation so)."""
     from owrt.geometry.ground import error_bounded
 
     region = square(16.0)
