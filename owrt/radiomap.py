@@ -186,29 +186,28 @@ def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: 
 
 def _reproject(array: np.ndarray, source_crs, transform, layout: measurement.SurfaceLayout, crs: str):
     """``array`` (bands x rows north to south, in ``source_crs`` at ``transform``) onto a north-up grid
-    in ``crs`` by :func:`rasterio.warp.reproject` with nearest resampling.
+    in ``crs`` by a GDAL warp (:class:`rasterio.vrt.WarpedVRT`) with nearest resampling.
 
-    Each pixel copies the value of the cell its centre falls in (NaN outside the square), as GDAL
-    finds it: through its linear approximation of the transform, within 1/8 of a cell (gdalwarp's
-    default error, fixed in rasterio 1.4), so a pixel whose centre lies that close to a cell edge may
-    take the neighbour's value. The grid is chosen here, not by ``calculate_default_transform``
-    (about one pixel a cell: it left whole rows of cells without a pixel). Pixels are half the
-    smallest extent of a cell along each axis of ``crs``: a square, however rotated, holds an
-    axis-aligned square of half its bounding box, so every cell keeps a pixel centre; shrunk by that
-    1/8 cell on each side, still for a cell turned by up to 15 degrees against the axes of ``crs``
-    (lon/lat, Web Mercator and UTM turn a scene's cells by the meridian convergence, 3 degrees at most
-    inside a UTM zone). A square that does not map onto one such grid (across the antimeridian, or too
+    Each pixel copies the value of the cell its centre falls in (NaN outside the square). GDAL finds
+    that cell through a piecewise-linear approximation of the transform; its error is held to 1e-4
+    of a cell here (``tolerance``; gdalwarp's and :func:`rasterio.warp.reproject`'s fixed default,
+    1/8 cell, gave the neighbouring cell's value to 6% of the pixels of a 5 km square in lon/lat), so
+    only a pixel whose centre lies within that of a cell edge (0.004% of them on that square) may take
+    the neighbour's value. ``tolerance=0`` (exact) crashes rasterio 1.4.4's WarpedVRT; 1e-6, as exact
+    as pyproj on every case measured, makes the warp itself 5 times slower. The grid is chosen here, not by
+    ``calculate_default_transform`` (about one pixel a cell: it left whole rows of cells without a
+    pixel). Pixels are half the smallest extent of a cell along each axis of ``crs``: a square,
+    however rotated, holds an axis-aligned square of half its bounding box, so every cell keeps a
+    pixel centre. A square that does not map onto one such grid (across the antimeridian, or too
     distorted) is refused.
     """
-    import rasterio
-    from rasterio.errors import CRSError
+    from rasterio.io import MemoryFile
     from rasterio.transform import from_origin
-    from rasterio.warp import Resampling, reproject
+    from rasterio.vrt import WarpedVRT
+    from rasterio.warp import Resampling
 
-    try:
-        target = rasterio.crs.CRS.from_user_input(crs)
-    except CRSError as error:
-        raise InvalidSpecError("crs", f"{crs!r} is not a CRS that PROJ knows: {error}") from None
+    tolerance = 1e-4  # GDAL's approximation error, in cells (source pixels)
+    target = check_crs(crs)
     axis, n = layout.grid().axis_m(), layout.cells
     to_target = Transformer.from_crs(CRS.from_wkt(source_crs.to_wkt()), CRS.from_wkt(target.to_wkt()), always_xy=True)
     x, y = to_target.transform(*np.meshgrid(axis, axis))  # the cells' corners
@@ -222,20 +221,36 @@ def _reproject(array: np.ndarray, source_crs, transform, layout: measurement.Sur
             f"the scene square does not map onto one north-up grid in {crs} (it crosses the antimeridian or "
             "an edge of that CRS, or is too distorted there); write the GeoTIFF in the scene CRS (crs=None)",
         )
-    out = np.full((len(array), int(height), int(width)), np.nan, dtype=np.float32)
     out_transform = from_origin(west, north, pixel_x, pixel_y)
-    reproject(
-        np.ascontiguousarray(array, dtype=np.float32),
-        out,
-        src_transform=transform,
-        src_crs=source_crs,
-        src_nodata=np.nan,
-        dst_transform=out_transform,
-        dst_crs=target,
-        dst_nodata=np.nan,
-        resampling=Resampling.nearest,
-    )
-    return out, out_transform, target
+    source_profile = {
+        "driver": "GTiff",
+        "count": array.shape[0],
+        "height": array.shape[1],
+        "width": array.shape[2],
+        "dtype": "float32",
+        "crs": source_crs,
+        "transform": transform,
+        "nodata": float("nan"),
+    }
+    with MemoryFile() as memory:
+        with memory.open(**source_profile) as source:
+            source.write(np.ascontiguousarray(array, dtype=np.float32))
+        with (
+            memory.open() as source,
+            WarpedVRT(
+                source,
+                crs=target,
+                transform=out_transform,
+                width=int(width),
+                height=int(height),
+                resampling=Resampling.nearest,
+                tolerance=tolerance,
+                src_nodata=float("nan"),
+                nodata=float("nan"),
+            ) as warped,
+        ):
+            out = warped.read()
+    return out.astype(np.float32, copy=False), out_transform, target
 
 
 def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 from pyproj import CRS, Transformer
 
-from owrt import measurement, plan
+from owrt import measurement, plan, webmercator
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
-from owrt.geometry import tin, webmercator
+from owrt.geometry import tin
 from owrt.geometry.mesh import Mesh
 from owrt.writer import read_ply
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from owrt import webmercator
 from owrt.errors import SourceDataError
-from owrt.geometry import webmercator
 from owrt.sources import file_provenance
 
 EARTH_RADIUS_M = 6378137.0

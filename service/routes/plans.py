@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
 from owrt.geometry.grid import Grid
+from owrt.spec import content_key
 from service.requests import make_plan, site_jobs
 from service.routes.common import (
     ID,
@@ -83,10 +82,7 @@ def submit_plan(body: PlanRequest, store: StoreDep, settings: SettingsDep):
         ("samples_per_tx", plan.radio.samples_per_tx, settings.max_samples_per_tx, "samples per sector"),
     )
     sites = site_jobs(settings, plan, request["scene"])
-    text = json.dumps(
-        {"sites": [s["id"] for s in sites], "plan": plan.arguments(), "scene": request["scene"]}, sort_keys=True
-    )
-    plan_id = hashlib.sha256(text.encode()).hexdigest()[:20]
+    plan_id = content_key({"sites": [s["id"] for s in sites], "plan": plan.arguments(), "scene": request["scene"]})
     state = store.get(plan_id, time.time())
     if state is None:
         now = time.time()

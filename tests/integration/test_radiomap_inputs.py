@@ -66,8 +66,9 @@ def two_ray_db(east, north, tx_z, rx_z, frequency_hz=3.5e9):
 
 def assert_every_cell_kept(path, data):
     """Each pixel holds the value of the cell its centre maps back into (pyproj, scene CRS), NaN
-    outside the square, or (GDAL's approximate transform) that of a cell within 1/8 cell of that
-    point; every cell has at least one pixel. Returns the cells with a value."""
+    outside the square, but for a centre within 1e-3 cell of a cell edge (GDAL's approximate transform,
+    its error held to 1e-4 cell by radiomap._reproject), which may hold the neighbour's across it;
+    every cell has at least one pixel. Returns the cells with a value."""
     grid = data.layout.grid()
     n = grid.cells
     with rasterio.open(path) as dataset:
@@ -88,17 +89,19 @@ def assert_every_cell_kept(path, data):
     def same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return ((a == b) | (np.isnan(a) & np.isnan(b))).all(axis=0)
 
-    near = 1 / 8
-    matched = np.zeros(read.shape[1], dtype=bool)
+    near = 1e-3
+    exact = same(read, values_of(0.0, 0.0))
+    near_edge = np.minimum(np.abs(u - np.round(u)), np.abs(v - np.round(v))) < near
+    assert (exact | near_edge).all(), f"{(~exact & ~near_edge).sum()} pixels hold another cell than their centre's"
+    matched = exact.copy()
     for shift_u in (0.0, -near, near):
         for shift_v in (0.0, -near, near):
             matched |= same(read, values_of(shift_u, shift_v))
-    assert matched.all(), f"{(~matched).sum()} pixels hold no cell within 1/8 cell of their centre"
-    # a cell is surely kept by a pixel whose centre maps into it at least 1/8 cell from its sides (such a
-    # pixel matched no other cell)
+    assert matched.all(), f"{(~matched).sum()} pixels hold no cell within 1e-3 cell of their centre"
+    # a cell is surely kept by a pixel whose centre maps into it at least 1e-3 cell from its sides (such a
+    # pixel holds that cell exactly)
     col, row = np.floor(u).astype(int), np.floor(v).astype(int)
-    sure = (0 <= row) & (row < n) & (0 <= col) & (col < n)
-    sure &= (np.abs(u - col - 0.5) <= 0.5 - near) & (np.abs(v - row - 0.5) <= 0.5 - near)
+    sure = (0 <= row) & (row < n) & (0 <= col) & (col < n) & ~near_edge
     kept = np.zeros((n, n), dtype=bool)
     kept[row[sure], col[sure]] = True
     valued = np.isfinite(data.values_db[-1]) & ~data.layout.in_building.reshape(n, n)

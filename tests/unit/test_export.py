@@ -17,7 +17,10 @@ from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.measurement import SurfaceLayout
 
-APPROXIMATION_CELLS = 1 / 8  # GDAL's linear approximation of the transform in rasterio.warp.reproject
+# GDAL finds the cell through a linear approximation of the transform, its error held to 1e-4 cell in
+# radiomap._reproject (checked at midpoints of the interpolated runs, hence the margin): a pixel centre this
+# close to a cell edge may take the neighbouring cell
+EDGE_CELLS = 1e-3
 
 
 def warp_cell_numbers(latitude, longitude, radius_m, cell_m, crs):
@@ -41,26 +44,33 @@ def warp_cell_numbers(latitude, longitude, radius_m, cell_m, crs):
     ("latitude", "longitude", "radius_m", "cell_m", "crs"),
     [
         (43.736, 7.419, 250.0, 5.0, "EPSG:4326"),  # Monaco as the integration tests export it
-        (60.17, 24.94, 5000.0, 10.0, "EPSG:4326"),  # 1000 cells a side: GDAL's approximation shows
+        (43.736, 7.419, 2500.0, 10.0, "EPSG:4326"),
+        (60.17, 24.94, 5000.0, 10.0, "EPSG:4326"),  # 1000 cells a side: gdalwarp's default approximation showed
+        (60.17, 24.94, 5000.0, 10.0, "EPSG:3857"),
         (60.17, 24.94, 5000.0, 10.0, "EPSG:32633"),  # UTM: cells turned 3.5 degrees (Helsinki is in zone 35)
         (78.2, 15.6, 3000.0, 10.0, "EPSG:3413"),  # polar stereographic at 45 W: cells turned 60 degrees
+        (78.2, 15.6, 3000.0, 10.0, "EPSG:4326"),
     ],
 )
-def test_every_pixel_holds_a_cell_within_an_eighth_of_a_cell_and_every_cell_keeps_a_pixel(
+def test_every_pixel_holds_the_cell_its_centre_falls_in_and_every_cell_keeps_a_pixel(
     latitude, longitude, radius_m, cell_m, crs
 ):
     values, (u, v), n = warp_cell_numbers(latitude, longitude, radius_m, cell_m, crs)
     assert 4.0 <= values.size / n**2 < 4.2  # pixels of half a cell's extent, whatever the rotation
     assert np.array_equal(np.unique(values[np.isfinite(values)]), np.arange(n * n))  # every cell kept
     held = np.isfinite(values)
+    # the cell a pixel centre falls in (pyproj), NaN outside the square ...
+    column, row = np.floor(u), np.floor(v)
+    inside = (0 <= column) & (column < n) & (0 <= row) & (row < n)
+    expected = np.where(inside, row * n + column, np.nan)
+    exact = (values == expected) | (np.isnan(values) & np.isnan(expected))
+    # ... exactly, but for a centre within EDGE_CELLS of a cell edge (there, a side of the square: either)
+    near_edge = np.minimum(np.abs(u - np.round(u)), np.abs(v - np.round(v))) < EDGE_CELLS
+    assert (exact | near_edge).all(), f"{(~exact & ~near_edge).sum()} pixels hold another cell than their centre's"
+    # and then the neighbour across that edge: a cell the centre lies within EDGE_CELLS of
     row, column = np.divmod(values[held].astype(int), n)
-    # the cell a pixel holds is the one its centre maps into, or one that close to it
-    assert (np.abs(u[held] - (column + 0.5)) <= 0.5 + APPROXIMATION_CELLS).all()
-    assert (np.abs(v[held] - (row + 0.5)) <= 0.5 + APPROXIMATION_CELLS).all()
-    # NaN outside the square, a value inside it (either, within an eighth of a cell of its sides)
-    low, high = np.minimum(u, v), np.maximum(u, v)
-    assert held[(low > APPROXIMATION_CELLS) & (high < n - APPROXIMATION_CELLS)].all()
-    assert not held[(low < -APPROXIMATION_CELLS) | (high > n + APPROXIMATION_CELLS)].any()
+    assert (np.abs(u[held] - (column + 0.5)) <= 0.5 + EDGE_CELLS).all()
+    assert (np.abs(v[held] - (row + 0.5)) <= 0.5 + EDGE_CELLS).all()
 
 
 def test_a_square_across_the_antimeridian_is_refused_before_any_warp():

@@ -43,3 +43,25 @@ def test_owrt_does_not_import_service(path):
 def test_the_check_sees_imports():
     placement = imported_modules(OWRT / "geometry" / "placement.py")
     assert "owrt.records.BuildingRecord" in placement and "owrt.geometry.grid" in placement
+
+
+@pytest.mark.parametrize("path", sorted((OWRT / "sources").glob("*.py")), ids=lambda p: p.name)
+def test_sources_do_not_import_geometry(path):
+    """Sources produce records, geometry consumes them: neither imports the other."""
+    assert not within(imported_modules(path), "owrt.geometry")
+
+
+def test_the_cli_imports_service_only_where_it_hands_over():
+    """``owrt serve`` and ``owrt worker`` are the service's: only ``_service`` imports it, inside itself."""
+    tree = ast.parse((OWRT / "cli.py").read_text())
+    holders = []
+    for function in ast.walk(tree):
+        if isinstance(function, ast.FunctionDef):
+            for node in ast.walk(function):
+                if isinstance(node, (ast.Import, ast.ImportFrom)):
+                    names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                    if any(n == "service" or n.startswith("service.") for n in names):
+                        holders.append(function.name)
+    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not any("service" in ast.dump(n) for n in top)
+    assert holders and set(holders) == {"_service"}
