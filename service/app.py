@@ -3,6 +3,8 @@ one table of error answers ``{code, detail}``. No Mitsuba here."""
 
 from __future__ import annotations
 
+import contextlib
+
 from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -66,6 +68,13 @@ GUARDED = (scenes.router, radiomaps.router, plans.router, views.router, jobs.rou
 OPEN = (page.router,)
 
 
+@contextlib.asynccontextmanager
+async def lifespan(app: FastAPI):
+    """The store's connections are closed when the app shuts down."""
+    yield
+    app.state.store.close()
+
+
 def create_app(settings: Settings) -> FastAPI:
     """The FastAPI app for ``settings``."""
     app = FastAPI(
@@ -73,6 +82,7 @@ def create_app(settings: Settings) -> FastAPI:
         version=owrt.__version__,
         description="Scene and radio-map jobs for owrt, keyed by the hash of their request.",
         exception_handlers=HANDLERS,
+        lifespan=lifespan,
     )
     app.state.settings = settings
     app.state.store = open_store(settings.data_dir, settings.redis_url, settings.record_ttl_s)

@@ -138,6 +138,9 @@ class Store:
     def __init__(self, ttl_s: float):
         self.ttl_s = ttl_s
 
+    def close(self) -> None:
+        """Close the backend's connections (the API at shutdown, a worker when it stops)."""
+
     def finish(self, job_id: str, lease: str, status: str, now: float, **fields) -> bool:
         """Compare-and-set the job to succeeded or failed (it then expires after ``ttl_s``)."""
         return self.update(job_id, lease, finished(status, now, self.ttl_s, **fields))
@@ -447,6 +450,9 @@ class RedisStore(Store):
         self._create, self._update, self._claim, self._retry, self._seen = (
             self.redis.register_script(s) for s in (_CREATE, _UPDATE, _CLAIM, _RETRY, _SEEN)
         )
+
+    def close(self) -> None:
+        self.redis.close()
 
     @contextlib.contextmanager
     def _guard(self):

@@ -434,3 +434,4 @@ def main(settings: Settings, device: str = "auto", parent_pid: int | None = None
         pass
     finally:
         supervisor.stop_engine()
+        supervisor.store.close()

@@ -270,3 +270,11 @@ def test_a_frequency_outside_a_material_range_is_refused(monaco, frequency_hz):
     assert caught.value.field == "frequency_hz" and "itu_" in str(caught.value)
     ranges = rt.frequency_ranges_ghz(["itu_concrete", "itu_wet_ground", "not_itu"])
     assert set(ranges) == {"itu_concrete", "itu_wet_ground"} and [1.0, 100.0] in ranges["itu_concrete"]
+
+
+def test_the_former_keyword_names_still_work_with_a_warning(monaco):
+    with pytest.warns(DeprecationWarning, match="cell_size= is deprecated: use cell_size_m="):
+        old = rt.measurement_surface(monaco, cell_size=CELL_M, height=1.5)
+    assert old.id() == rt.measurement_surface(monaco, cell_size_m=CELL_M, rx_height_m=1.5).id()
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        rt.measurement_surface(monaco, cell_size_m=CELL_M, cell_sizes=CELL_M)
