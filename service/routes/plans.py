@@ -39,7 +39,7 @@ def queue_sites(store: Store, sites: list[dict], now: float) -> None:
             store.retry(site["id"], now)  # only a failed job is retried
 
 
-def plan_view(store: Store, state: dict) -> dict:
+def plan_job_body(store: Store, state: dict) -> dict:
     """A plan's Job body with each site job's."""
     now, sites, site_jobs = time.time(), [], state["request"]["site_jobs"]
     for site, site_state in zip(site_jobs, store.get_many([s["id"] for s in site_jobs], now)):
@@ -98,7 +98,7 @@ def submit_plan(body: PlanRequest, store: StoreDep, settings: SettingsDep):
         }
         state, _ = store.create(plan_id, "plan", request, time.time())
     return JSONResponse(
-        plan_view(store, state),
+        plan_job_body(store, state),
         status_code=200 if state["status"] == "succeeded" else 202,
         headers={"Location": f"/plans/{plan_id}"},
     )
@@ -106,7 +106,7 @@ def submit_plan(body: PlanRequest, store: StoreDep, settings: SettingsDep):
 
 @router.get(f"/plans/{JOB}", response_model=PlanJob, operation_id="get_plan", responses=errors(404, 422))
 def plan_status(store: StoreDep, job_id: str = ID):
-    return JSONResponse(plan_view(store, find(store, job_id, "plan")))
+    return JSONResponse(plan_job_body(store, find(store, job_id, "plan")))
 
 
 @router.post(
@@ -126,7 +126,7 @@ def retry_plan(store: StoreDep, job_id: str = ID):
     if not store.retry(job_id, now):
         raise ApiError(409, "not_failed", "the plan changed meanwhile")
     return JSONResponse(
-        plan_view(store, find(store, job_id, "plan")), status_code=202, headers={"Location": f"/plans/{job_id}"}
+        plan_job_body(store, find(store, job_id, "plan")), status_code=202, headers={"Location": f"/plans/{job_id}"}
     )
 
 
