@@ -5,7 +5,7 @@ Free space against Friis and flat ITU medium dry ground against the incoherent t
 cell's mean, no cell excluded: the incoherent two-ray sum has no nulls). Squares of radius
 100, 250 and 500 m (sides 200, 500, 1000 m), 1e6, 1e7 and 1e8 rays, 5 m cells, transmitter 20 m
 and receivers 1.5 m above ground, 3.5 GHz, V polarization, depth 3, seed 7, diffraction off
-(nothing here diffracts), compute_radio_map's other defaults (one thread, deterministic). Also
+(nothing here diffracts), compute_radio_map's other defaults, on one solver thread (rt.set_threads(1)). Also
 one lattice against the default lattice count at 1e7 rays where compute_radio_map has
 ``lattices``, and the error per octave of expected direct rays per cell on the 500 m square.
 Writes docs/analytic-accuracy.md. Speed figures live here, never in timed tests.
@@ -41,6 +41,7 @@ def main() -> None:
     from tests.integration import test_analytic as oracles
 
     rt.select_device("cpu")
+    rt.set_threads(1)  # the figures in docs were measured on one thread
     cache = Path(tempfile.mkdtemp())
     began = time.perf_counter()
 
@@ -173,7 +174,7 @@ def render(rows, lattice_rows, octaves, single_octaves, total_s) -> str:
         "each the mean over its 5 m cell, as the solver estimates it. 3.5 GHz, V polarization, transmitter "
         "20 m and receivers 1.5 m above ground, depth 3, seed 7, diffraction off (only the flat square's rim "
         "could diffract; with it on the tests measured the same statistics), "
-        f"one solver thread (`deterministic=True`, the default), {', '.join(map(str, lattices))} ray "
+        f"one solver thread (`rt.set_threads(1)` at start), {', '.join(map(str, lattices))} ray "
         "lattice(s) per solve (`compute_radio_map`'s default). Radius r: the square's side is 2r.",
         "",
         "No cell is excluded: Sionna's RadioMapSolver adds powers, the incoherent two-ray sum has no "

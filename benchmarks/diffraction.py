@@ -32,7 +32,7 @@ from speed_vs_error import MARKER, SCENES  # noqa: E402
 
 REFERENCE_SAMPLES = int(float(os.environ.get("OWRT_BENCH_REFERENCE_SAMPLES", "1e8")))
 CACHE = Path(os.environ.get("OWRT_BENCH_CACHE", tempfile.mkdtemp()))
-SOLVE = dict(frequency_hz=3.5e9, cell_size_m=5.0, max_depth=3, deterministic=False)
+SOLVE = dict(frequency_hz=3.5e9, cell_size_m=5.0, max_depth=3)
 
 
 def loaded(scene_name: str, radius_m: float = 250.0):

@@ -82,7 +82,6 @@ def main() -> None:
             samples_per_tx=samples,
             max_depth=3,
             seed=seed,
-            deterministic=False,
             diffraction=False,
             lattices=1,
         )

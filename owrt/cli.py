@@ -82,10 +82,14 @@ def _parser() -> argparse.ArgumentParser:
         default=4,
         help="split the rays over this many ray lattices: the per-cell uncertainty band (1: none)",
     )
-    radio.add_argument(
-        "--fast", action="store_true", help="solve on all CPU threads: faster, but the last bits vary from run to run"
-    )
+    _thread_arguments(radio)
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
+    radio.add_argument(
+        "--coverage-threshold",
+        type=float,
+        default=None,
+        help="a cell is covered at or above this, in the metric's unit (default -150 dB path gain, -120 dBm, -6 dB)",
+    )
     radio.add_argument("--polarization", default="V", help="V | H | VH | cross: the antennas' polarization")
     radio.add_argument(
         "--pattern", default="iso", help="iso | dipole | hw_dipole | tr38901: every transmitter's antenna"
@@ -152,6 +156,7 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--seed", type=int, default=42)
     plan.add_argument("--no-diffraction", action="store_true", help="leave out first-order diffraction")
     plan.add_argument("--device", default="auto", help="auto | cuda | cpu")
+    _thread_arguments(plan)
     _scene_arguments(plan)
     _network_arguments(plan)
     return parser
@@ -281,6 +286,24 @@ def _compile(args) -> int:
     return 0
 
 
+def _thread_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--reproducible",
+        action="store_true",
+        help="solve on one thread: bit-identical maps for one seed (default: every core; the last bits and, with "
+        "diffraction, some cells vary from run to run)",
+    )
+    parser.add_argument("--fast", action="store_true", help=argparse.SUPPRESS)  # owrt 0.1's: every core is the default
+
+
+def _solver_threads(args) -> None:
+    """The process's solver threads, set once before any solve (``--reproducible``: one)."""
+    from owrt import rt
+
+    rt.select_device(args.device)
+    rt.set_threads(1 if args.reproducible else None)
+
+
 def _radio_options(args) -> dict:
     """The keyword arguments of :func:`owrt.radio.make_request` (and of a plan) that ``radiomap`` and ``plan`` share."""
     return {
@@ -332,7 +355,7 @@ def _radiomap(args) -> int:
         }
         for i in range(count)
     ]
-    request = radio.make_request(transmitters, **_radio_options(args), deterministic=not args.fast, metric=args.metric)
+    request = radio.make_request(transmitters, **_radio_options(args), metric=args.metric)
     for field, path in (("output", args.output), ("png", args.png), ("stats", args.stats)):
         _writable(field, path)
     if args.crs is not None:
@@ -342,6 +365,7 @@ def _radiomap(args) -> int:
     def step(stage: str, message: str) -> None:
         print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
 
+    _solver_threads(args)
     step("load", args.scene)
     stats = radio.run(
         request,
@@ -350,14 +374,16 @@ def _radiomap(args) -> int:
         png=args.png,
         stats=args.stats,
         crs=args.crs,
+        coverage_threshold=args.coverage_threshold,
         device=args.device,
         progress=step,
     )
-    strongest = stats["bands"]["strongest"]
+    strongest, units = stats["bands"]["strongest"], stats["units"]
     step(
         "done",
-        f"covered {strongest['covered_fraction']:.1%}"
-        + (f", median {strongest['median']:.1f} {stats['units']}" if "median" in strongest else ""),
+        f"covered {strongest['covered_fraction']:.1%} at >= {stats['coverage_threshold']:g} {units}, "
+        f"a value in {strongest['valued_fraction']:.1%}"
+        + (f", median {strongest['median']:.1f} {units}" if "median" in strongest else ""),
     )
     print(args.output)
     return 0
@@ -366,7 +392,7 @@ def _radiomap(args) -> int:
 def _plan(args) -> int:
     from pathlib import Path
 
-    from owrt import plan, rt
+    from owrt import plan
 
     area = None
     if any(v is not None for v in (args.area_lat, args.area_lon, args.area_radius)):
@@ -398,7 +424,7 @@ def _plan(args) -> int:
         f"{len(network_plan.sites)} sites, area +-{network_plan.radius_m:.0f} m around "
         f"{network_plan.latitude:.5f}, {network_plan.longitude:.5f}, noise {network_plan.noise_dbm:.1f} dBm",
     )
-    rt.select_device(args.device)
+    _solver_threads(args)
     output = Path(args.output)
     summary = plan.run(
         network_plan,

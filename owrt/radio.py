@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from pathlib import Path
 
 from owrt.errors import InvalidSpecError
@@ -22,8 +23,7 @@ from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, content_key, number_in, o
 METRICS = ("path_gain", "rss", "sinr")
 MAP_FILE, PNG_FILE, STATS_FILE, IN_BUILDING_FILE = "map.tif", "map.png", "stats.json", "in_building.tif"
 SOLVER_FIELDS = (  # the keyword arguments of owrt.rt.compute_radio_map a request sets
-    "frequency_hz", "cell_size_m", "rx_height_m", "samples_per_tx", "max_depth", "seed", "deterministic",
-    "diffraction", "lattices",
+    "frequency_hz", "cell_size_m", "rx_height_m", "samples_per_tx", "max_depth", "seed", "diffraction", "lattices",
 )  # fmt: skip
 TRANSMITTER_FIELDS = ("name", "latitude", "longitude", "height_agl", "power_dbm", "azimuth_deg", "downtilt_deg")
 
@@ -59,7 +59,6 @@ class RadioRequest:
     seed: int = 42
     diffraction: bool = True
     lattices: int = LATTICES
-    deterministic: bool = True
     metric: str = "path_gain"
 
     def arguments(self) -> dict:
@@ -148,16 +147,23 @@ def make_request(
     seed: int = 42,
     diffraction: bool = True,
     lattices: int = LATTICES,
-    deterministic: bool = True,
     metric: str = "path_gain",
+    **deprecated,
 ) -> RadioRequest:
     """Validate a radio request; every error names its field (``transmitters.2.height_agl``) and the range.
 
     ``transmitters`` are dicts (or :class:`Transmitter`) of latitude, longitude, height_agl and
     optionally name (default ``tx<i>``), power_dbm, azimuth_deg, downtilt_deg, pattern and
     polarization. ``pattern`` and ``polarization`` default to the first transmitter's, else iso and V.
-    An empty ``transmitters`` gives the settings a plan gives each of its sites.
+    An empty ``transmitters`` gives the settings a plan gives each of its sites. ``deterministic``
+    (in requests written before the solver threads became the process's choice) is ignored.
     """
+    if set(deprecated) - {"deterministic"}:
+        raise TypeError(
+            f"make_request() got unexpected keyword arguments {sorted(set(deprecated) - {'deterministic'})}"
+        )
+    if deprecated:
+        warnings.warn("deterministic= is ignored: call owrt.rt.set_threads(1) once at start", DeprecationWarning, 2)
     if not isinstance(transmitters, (list, tuple)):
         raise InvalidSpecError("transmitters", f"must be a list of transmitters, got {transmitters!r:.60}")
     first = transmitters[0] if transmitters and isinstance(transmitters[0], dict) else {}
@@ -169,9 +175,8 @@ def make_request(
     names = [tx.name for tx in made]
     if len(set(names)) < len(names):
         raise InvalidSpecError("transmitters", f"transmitter names must be unique, got {names[:8]}")
-    for field, value in (("diffraction", diffraction), ("deterministic", deterministic)):
-        if not isinstance(value, bool):
-            raise InvalidSpecError(field, f"must be true or false, got {value!r}")
+    if not isinstance(diffraction, bool):
+        raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
     cell_size_m = number_in("cell_size_m", cell_size_m, 1e-3, 1e5)
     rx_height_m = number_in("rx_height_m", rx_height_m, 1e-3, 1000.0)
     return RadioRequest(
@@ -186,7 +191,6 @@ def make_request(
         _whole("seed", seed, 0, 2**31 - 1),
         diffraction,
         _whole("lattices", lattices, 1, 64),
-        deterministic,
         one_of("metric", metric, METRICS),
     )
 
@@ -222,11 +226,13 @@ def run(
     stats=None,
     in_building=None,
     crs: str | None = None,
+    coverage_threshold: float | None = None,
     device: str = "auto",
     progress=None,
 ) -> dict:
     """:func:`solve`, then write the GeoTIFF of ``request.metric`` and, where given, the PNG, the
-    statistics JSON and the in-building mask (each file atomically); returns the statistics."""
+    statistics JSON (coverage at ``coverage_threshold``: :func:`owrt.radiomap.statistics`) and the
+    in-building mask (each file atomically); returns the statistics."""
     from owrt import radiomap
 
     if crs is not None:
@@ -236,7 +242,15 @@ def run(
         progress("export", f"writing {Path(geotiff).name}" + (" and the PNG" if png else ""))
     tags = {"radio_request": json.dumps(request.arguments(), sort_keys=True)}  # make_request(**it) gives it again
     figures = radiomap.export(
-        scene, radio_map, geotiff, png=png, stats=stats, metric=request.metric, crs=crs, tags=tags
+        scene,
+        radio_map,
+        geotiff,
+        png=png,
+        stats=stats,
+        metric=request.metric,
+        crs=crs,
+        tags=tags,
+        coverage_threshold=coverage_threshold,
     )
     if in_building is not None:
         radiomap.write_in_building(scene, radio_map, in_building)

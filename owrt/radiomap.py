@@ -24,6 +24,10 @@ from owrt.frame import SceneFrame
 from owrt.writer import replace_atomically
 
 UNITS = {"path_gain": "dB", "rss": "dBm", "sinr": "dB"}
+# Covered: RSS at or above -120 dBm (a narrowband receiver's sensitivity; NR's and LTE's RSRP floor lies
+# near -124 to -140 dBm per resource element), a path gain at or above -150 dB (-120 dBm from owrt's
+# default 30 dBm), an SINR at or above -6 dB (the lowest NR modulation and coding scheme).
+COVERAGE_THRESHOLDS = {"path_gain": -150.0, "rss": -120.0, "sinr": -6.0}
 MAX_PIXELS_PER_CELL = 16  # reprojected: about 4 pixels a cell at any rotation; more means a torn or distorted square
 PERCENTILES = (5, 25, 50, 75, 95)
 RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
@@ -127,9 +131,9 @@ def write_geotiff(
 ) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
     transmitter plus the strongest, then (for a map of several lattices) the same bands' sigma in
-    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``, e.g.
-    "EPSG:4326", by
-    nearest neighbour with every cell keeping at least one pixel: see :func:`_reproject`).
+    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``,
+    e.g. "EPSG:4326", by nearest neighbour with every cell keeping at least one pixel: see
+    :func:`_reproject`).
     """
     import rasterio
     from rasterio.transform import from_origin
@@ -268,22 +272,37 @@ def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
     return float(west), float(lat.min()), float(east), float(lat.max())
 
 
-def statistics(scene, radio_map, metric: str = "path_gain") -> dict:
-    """Per band: covered fraction of the cells outside buildings, and percentiles in dB."""
+def statistics(scene, radio_map, metric: str = "path_gain", coverage_threshold: float | None = None) -> dict:
+    """Per band: the fractions of the cells outside buildings that have a value and that are covered
+    (at or above ``coverage_threshold``, in the metric's unit; default :data:`COVERAGE_THRESHOLDS`),
+    and percentiles in dB over every valued cell (values below the threshold stay in the file)."""
+    if coverage_threshold is None:
+        coverage_threshold = COVERAGE_THRESHOLDS[metric]
+    elif not np.isfinite(coverage_threshold):
+        raise InvalidSpecError("coverage_threshold", f"must be a finite number, got {coverage_threshold!r}")
     data = raster(scene, radio_map, metric)
     outside = ~data.layout.in_building
-    result = {"metric": metric, "units": data.units, "cells_outside_buildings": int(outside.sum()), "bands": {}}
+    result = {
+        "metric": metric,
+        "units": data.units,
+        "coverage_threshold": float(coverage_threshold),
+        "cells_outside_buildings": int(outside.sum()),
+        "bands": {},
+    }
     for name, band in zip(data.band_names, data.values_db.reshape(len(data.band_names), -1)):
-        covered = band[outside & np.isfinite(band)]
-        entry = {"covered_fraction": float(covered.size / max(outside.sum(), 1))}
-        if covered.size:
-            entry.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, np.percentile(covered, PERCENTILES))})
+        valued = band[outside & np.isfinite(band)]
+        entry = {
+            "valued_fraction": float(valued.size / max(outside.sum(), 1)),
+            "covered_fraction": float((valued >= coverage_threshold).sum() / max(outside.sum(), 1)),
+        }
+        if valued.size:
+            entry.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, np.percentile(valued, PERCENTILES))})
             entry.update(
                 {
-                    "median": float(np.median(covered)),
-                    "mean": float(covered.mean()),
-                    "min": float(covered.min()),
-                    "max": float(covered.max()),
+                    "median": float(np.median(valued)),
+                    "mean": float(valued.mean()),
+                    "min": float(valued.min()),
+                    "max": float(valued.max()),
                 }
             )
         result["bands"][name] = entry
@@ -332,13 +351,15 @@ def export(
     metric: str = "path_gain",
     crs: str | None = None,
     tags: dict | None = None,
+    coverage_threshold: float | None = None,
 ) -> dict:
-    """Write the GeoTIFF (with ``tags``) and, where given, the PNG and the statistics JSON, each
-    atomically; returns the statistics. :func:`owrt.radio.run` writes every radio map with this."""
+    """Write the GeoTIFF (with ``tags``) and, where given, the PNG and the statistics JSON (coverage at
+    ``coverage_threshold``), each atomically; returns the statistics. :func:`owrt.radio.run` writes
+    every radio map with this."""
+    figures = statistics(scene, radio_map, metric=metric, coverage_threshold=coverage_threshold)
     write_geotiff(scene, radio_map, geotiff, metric=metric, crs=crs, tags=tags)
     if png is not None:
         write_png(scene, radio_map, png, metric=metric)
-    figures = statistics(scene, radio_map, metric=metric)
     if stats is not None:
         replace_atomically(Path(stats), lambda target: target.write_text(json.dumps(figures, indent=2) + "\n"))
     return figures

@@ -62,6 +62,32 @@ def select_device(device: str = "auto") -> str:
     return wanted
 
 
+def set_threads(threads: int | None) -> int:
+    """Dr.Jit's LLVM worker threads for this process (None: every core, Dr.Jit's default); returns the count.
+
+    A process-level choice, made once at start (the CLI's ``--reproducible``, the worker's
+    ``OWRT_SERVICE_SOLVER_THREADS``): one thread makes the LLVM variant's maps bit-identical for one
+    seed. Solves never change it, so solves in several threads of one process all see it.
+    """
+    import os
+
+    import drjit as dr
+
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise InvalidSpecError("threads", f"must be a whole number >= 1 or None (every core), got {threads!r}")
+    dr.set_thread_count(threads if threads is not None else len(os.sched_getaffinity(0)))
+    return dr.thread_count()
+
+
+def solver_threads() -> dict:
+    """The variant and thread count solves run with, as the GeoTIFF tags state them."""
+    import drjit as dr
+    import mitsuba as mi
+
+    variant = mi.variant() or ""
+    return {"mitsuba_variant": variant, "solver_threads": "gpu" if variant.startswith("cuda") else dr.thread_count()}
+
+
 def load_scene(
     path: str | os.PathLike | None = None,
     *,
@@ -199,19 +225,24 @@ _radio_map_runs: weakref.WeakKeyDictionary[object, dict] = weakref.WeakKeyDictio
 
 
 RENAMED = {"cell_size": "cell_size_m", "height": "rx_height_m"}  # owrt 0.1's keywords, deprecated
+RX_HEIGHT_M = 1.5  # the receivers' default height above the modelled ground
 
 
 def _renamed(options: dict, values: dict) -> dict:
     """``values`` with the deprecated keywords in ``options`` (popped) moved to their new names, warning once each."""
     for old, new in RENAMED.items():
         if old in options:
+            if values.get(new) is not None:
+                raise TypeError(f"give {new}= or the deprecated {old}=, not both")
             warnings.warn(f"{old}= is deprecated: use {new}=", DeprecationWarning, stacklevel=3)
             values[new] = options.pop(old)
+    if values["rx_height_m"] is None:
+        values["rx_height_m"] = RX_HEIGHT_M
     return values
 
 
-def measurement_surface(scene, *, cell_size_m: float | None = None, rx_height_m: float = 1.5, **renamed):
-    """A ``mi.Mesh`` draped ``rx_height_m`` metres above the modelled ground, for RadioMapSolver.
+def measurement_surface(scene, *, cell_size_m: float | None = None, rx_height_m: float | None = None, **renamed):
+    """A ``mi.Mesh`` draped ``rx_height_m`` metres (default 1.5) above the modelled ground, for RadioMapSolver.
 
     The layout is that of :mod:`owrt.measurement` (rows south to north, cell k owns triangles
     2k and 2k + 1); the mesh and a JSON sidecar stating the layout and the cells whose receiver
@@ -294,18 +325,17 @@ def compute_radio_map(
     *,
     frequency_hz: float,
     cell_size_m: float | None = None,
-    rx_height_m: float = 1.5,
+    rx_height_m: float | None = None,
     samples_per_tx: int = 10**6,
     max_depth: int = 3,
     seed: int = 42,
-    deterministic: bool = True,
     diffraction: bool = True,
     lattices: int = LATTICES,
     progress: Progress | None = None,
     **solver_options,
 ):
     """Sionna's ``RadioMapSolver`` on a terrain-following :func:`measurement_surface` of
-    ``cell_size_m`` cells ``rx_height_m`` above the ground (``cell_size`` and ``height``: deprecated names).
+    ``cell_size_m`` cells ``rx_height_m`` (default 1.5 m) above the ground (``cell_size``, ``height``: deprecated).
 
     Checks the frequency against every material first, sets ``scene.frequency``, and records
     the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``,
@@ -322,18 +352,21 @@ def compute_radio_map(
     corrected solver; where the installed sionna-rt is not the code it was checked against,
     diffraction is refused.
 
-    With ``deterministic`` (the default) the LLVM variant solves on one thread: the same seed
-    then gives bit-identical values. Several threads add ray contributions to a cell in a varying
-    order, which changes the last bits (about 1e-6 relative) and, with diffraction, which wedges
-    Sionna's first-bounce hash table keeps (whole dB in places); they take about half the solve
-    time on two cores. CUDA atomics are never ordered.
+    The solve uses every thread Dr.Jit has (all cores unless :func:`set_threads` said otherwise for
+    the process; nothing here changes it). Several threads add ray contributions to a cell in a
+    varying order, which changes the last bits and, with diffraction, which wedges Sionna's
+    first-bounce hash table keeps; ``set_threads(1)`` at start makes the LLVM variant's maps
+    bit-identical for one seed (docs/threads.md has the spread and the cost). CUDA atomics are never
+    ordered. The GeoTIFF tags record the variant and the thread count.
     """
-    import drjit as dr
     import sionna.rt
 
     from owrt import measurement, mesh_diffraction
 
     values = _renamed(solver_options, {"cell_size_m": cell_size_m, "rx_height_m": rx_height_m})
+    if "deterministic" in solver_options:  # owrt 0.1 set one thread per call; now a choice of the process
+        solver_options.pop("deterministic")
+        warnings.warn("deterministic= is ignored: call owrt.rt.set_threads(1) once at start", DeprecationWarning, 2)
     check_frequency(scene, frequency_hz)
     if not isinstance(diffraction, bool):
         raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
@@ -369,25 +402,19 @@ def compute_radio_map(
             stacklevel=2,
         )
     gains = []
-    threads = dr.thread_count()
-    try:
-        if deterministic:
-            dr.set_thread_count(1)
-        for k, n in enumerate(rays):
-            if progress:
-                progress("solve", f"lattice {k + 1} of {len(rays)}: {n:,} rays per transmitter")
-            radio_map = solver(
-                scene,
-                measurement_surface=surface,
-                samples_per_tx=n,
-                max_depth=int(max_depth),
-                seed=int(seed) + k,
-                diffraction=diffraction,
-                **solver_options,
-            )
-            gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
-    finally:
-        dr.set_thread_count(threads)
+    for k, n in enumerate(rays):
+        if progress:
+            progress("solve", f"lattice {k + 1} of {len(rays)}: {n:,} rays per transmitter")
+        radio_map = solver(
+            scene,
+            measurement_surface=surface,
+            samples_per_tx=n,
+            max_depth=int(max_depth),
+            seed=int(seed) + k,
+            diffraction=diffraction,
+            **solver_options,
+        )
+        gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
     gains, counts = np.array(gains), np.array(rays, float)[:, None, None]
     path_gain = np.sum(counts * gains, axis=0) / counts.sum()
     sigma = None
@@ -407,7 +434,7 @@ def compute_radio_map(
             "seed": int(seed),
             "cell_size_m": float(cell_size),
             "height_agl_m": float(height),
-            "deterministic": bool(deterministic),
+            **solver_threads(),
             "diffraction": diffraction,
             "lattices": len(rays),
             "lattice_rays": json.dumps(rays),

@@ -102,6 +102,8 @@ def content_key(data) -> str:
 
 
 def number_in(field: str, value, low: float, high: float) -> float:
+    if isinstance(value, (bool, str, bytes)):  # True is not a radius, "43.7" not a latitude
+        raise InvalidSpecError(field, f"must be a number, got {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):

@@ -93,7 +93,7 @@ def main() -> int:
                     scene_id=scene["id"],
                     transmitters=[SITE],
                     frequency_hz=3.5e9,
-                    cell_size=2.5,
+                    cell_size_m=2.5,
                     samples_per_tx=2 * 10**6,
                     metric="rss",
                     diffraction=True,

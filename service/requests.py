@@ -50,7 +50,8 @@ def radio_request(request: dict):
     """The :class:`owrt.radio.RadioRequest` of a radio-map request (a RadioMapRequest's fields)."""
     from owrt.radio import make_request
 
-    options = {k: v for k, v in request.items() if k not in ("scene_id", "scene_path", "transmitters")}
+    renamed = {"cell_size": "cell_size_m", "rx_height": "rx_height_m"}  # records queued before the rename
+    options = {renamed.get(k, k): v for k, v in request.items() if k not in ("scene_id", "scene_path", "transmitters")}
     return make_request(request["transmitters"], **options)
 
 

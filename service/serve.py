@@ -6,14 +6,12 @@
 
 from __future__ import annotations
 
-import argparse
-import logging
 import os
 import sys
 import time
 from pathlib import Path
 
-from owrt.errors import InvalidSpecError, OwrtError, outcome
+from owrt.errors import InvalidSpecError
 from service.settings import Settings, is_loopback, read_keys
 
 RESTART_AFTER_S = 5.0  # a dead worker is started again, at most once this often per slot
@@ -91,31 +89,10 @@ def serve(settings: Settings, workers: int = 1, device: str = "auto") -> None:
 def worker_command(settings: Settings, device: str) -> list[str]:
     """A worker process for ``settings`` (it reads the same environment) that watches this process:
     uvicorn re-raises SIGTERM after shutting down, which skips the clean-up above."""
-    command = [sys.executable, "-m", "service.serve", "--data-dir", str(settings.data_dir), "--device", device]
+    command = [sys.executable, "-m", "owrt.cli", "worker", "--data-dir", str(settings.data_dir), "--device", device]
     command += ["--parent-pid", str(os.getpid())]
     if settings.source_dir:
         command += ["--source-dir", str(settings.source_dir)]
     if settings.redis_url:
         command += ["--redis-url", settings.redis_url]
     return command
-
-
-def _worker(argv: list[str] | None = None) -> int:
-    """``python -m service.serve``: one worker, as ``owrt worker`` with the same options."""
-    parser = argparse.ArgumentParser(prog="python -m service.serve", description="run one worker")
-    for option in ("--data-dir", "--source-dir", "--redis-url"):
-        parser.add_argument(option, default=None)
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--parent-pid", type=int, default=None)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return main("worker", **vars(args))
-    except OwrtError as exc:
-        code, _, label = outcome(exc)
-        print(f"owrt worker: {label}: {exc}", file=sys.stderr)
-        return code
-
-
-if __name__ == "__main__":
-    sys.exit(_worker())

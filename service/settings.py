@@ -65,6 +65,8 @@ class Settings(BaseModel):
     basemap_attribution: str | None = None  # shown on the map with that basemap (its provider's terms usually ask)
     # ... and those with an "auto" layer after this: a new submit takes the newest release
     auto_ttl_s: float = Field(86400.0, gt=0)
+    # the engine's solver threads, set once at its start; none: every core. 1: bit-identical maps for one seed
+    solver_threads: int | None = Field(None, gt=0)
 
     @field_validator("api_keys", mode="before")
     @classmethod

@@ -230,7 +230,7 @@ class SqliteStore(Store):
         try:
             db = self._connection()
             yield db
-        except sqlite3.OperationalError as exc:
+        except (sqlite3.OperationalError, sqlite3.ProgrammingError) as exc:  # ProgrammingError: closed by close()
             if db is not None:  # a broken connection is closed, and the next call opens a new one
                 with self._lock:
                     self._connections.pop(threading.current_thread(), None)

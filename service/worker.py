@@ -152,7 +152,10 @@ def _without_server_paths(settings: Settings, text: str) -> str:
     names = {}
     for directory, name in ((settings.data_dir, "the data directory"), (settings.source_dir, "the source directory")):
         if directory is not None:
-            names.update({str(Path(directory).absolute()): name, str(Path(directory).resolve()): name})
+            given = Path(directory)  # as configured (maybe relative), made absolute, and resolved
+            names.update({str(given.absolute()): name, str(given.resolve()): name})
+            if not given.is_absolute() and len(given.parts) > 1:  # .cache/service, as compile_scene names it
+                names[str(given)] = name
     for path in sorted(names, key=len, reverse=True):  # the longer first: one directory may lie in the other
         text = re.sub(re.escape(path) + "/+", "", text)
         text = re.sub(re.escape(path) + r"(?![\w.-])", names[path], text)
@@ -167,9 +170,11 @@ def _engine(settings: Settings, device: str, conn, supervisor_pid: int) -> None:
         signal.signal(signum, signal.SIG_IGN)
     import threading
 
-    from owrt.rt import select_device
+    from owrt.rt import select_device, set_threads
 
-    conn.send(("ready", select_device(device)))
+    variant = select_device(device)
+    set_threads(settings.solver_threads)  # once, for the engine's life: solves never change it
+    conn.send(("ready", variant))
     run = execute(settings)
     sending = threading.Lock()  # downloads report progress from a thread pool
 

@@ -90,15 +90,41 @@ def fill_voids(elevation_m: np.ndarray, void: np.ndarray) -> tuple[np.ndarray, i
     return z, count
 
 
-def _rasterio_path(path: str) -> str:
-    """What rasterio opens: the file, or the GeoTIFF inside a .zip (GDAL opens an .hgt.zip itself)."""
-    if path.lower().endswith(".zip") and _file_kind(path) != ".hgt":
+HGT_NAME = re.compile(r"([NS])(\d{2})([EW])(\d{3})", re.IGNORECASE)  # the SW corner, as in N43E007
+
+
+def _open(stack: contextlib.ExitStack, path: str):
+    """The rasterio dataset of a file (closed with ``stack``): a GeoTIFF, the GeoTIFF inside a .zip, or
+    an SRTM .hgt (or the .hgt inside a .zip). GDAL's SRTMHGT driver knows a tile only by its exact name
+    (N43E007.hgt, at a zip's root): a tile named otherwise (srtm-N43E007.hgt, sub/N43E007.hgt in a zip)
+    is read under its corner's name from memory."""
+    import rasterio
+    from rasterio.io import MemoryFile
+
+    member = None
+    if path.lower().endswith(".zip"):
+        wanted = (".hgt",) if _file_kind(path) == ".hgt" else (".tif", ".tiff")
         with zipfile.ZipFile(path) as archive:
-            members = [n for n in archive.namelist() if n.lower().endswith((".tif", ".tiff"))]
-        if not members:
-            raise SourceDataError("terrain_source", f"{path} holds no .tif file")
-        return f"/vsizip/{path}/{members[0]}"
-    return path
+            member = next((n for n in archive.namelist() if n.lower().endswith(wanted)), None)
+        if member is None:
+            raise SourceDataError("terrain_source", f"{path} holds no {wanted[0]} file")
+    if _file_kind(path) != ".hgt":
+        return stack.enter_context(rasterio.open(f"/vsizip/{path}/{member}" if member else path))
+    corner = HGT_NAME.search(Path(member or path).name) or HGT_NAME.search(Path(path).name)
+    if corner is None:
+        raise SourceDataError("terrain_source", f"{path}: an .hgt file is named by its SW corner, like N43E007.hgt")
+    canonical = f"{corner.group(0).upper()}.hgt"
+    if member is None and Path(path).name.upper() == canonical.upper():
+        return stack.enter_context(rasterio.open(path))
+    if member is not None and member.upper() == canonical.upper():
+        return stack.enter_context(rasterio.open(f"/vsizip/{path}/{member}"))
+    if member is None:
+        data = Path(path).read_bytes()
+    else:
+        with zipfile.ZipFile(path) as archive:
+            data = archive.read(member)
+    memory = stack.enter_context(MemoryFile(data, filename=canonical))
+    return stack.enter_context(memory.open())
 
 
 def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
@@ -111,7 +137,7 @@ def _read_rasters(paths: tuple[str, ...], bounds, margin_px: int = 2) -> Dem:
     hgt = _file_kind(paths[0]) == ".hgt"
     with contextlib.ExitStack() as stack:  # every dataset opened is closed, also when a later one fails
         try:
-            datasets = [stack.enter_context(rasterio.open(_rasterio_path(p))) for p in paths]
+            datasets = [_open(stack, p) for p in paths]
         except (RasterioIOError, zipfile.BadZipFile, OSError) as exc:
             hint = " (an SRTM .hgt is a square grid of 16-bit samples named by its SW corner, like N43E007.hgt)"
             raise SourceDataError("terrain_source", f"cannot read elevation file: {exc}{hint if hgt else ''}") from exc

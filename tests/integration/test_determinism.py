@@ -13,6 +13,7 @@ from owrt.spec import make_spec
 out = sys.argv[1]
 spec = make_spec(43.7360, 7.4190, 150.0, buildings=sys.argv[2], terrain_source=sys.argv[3], terrain_resolution_m=2.0)
 scene = rt.load_scene(compile_scene(spec, cache_dir=out + "/scenes").path, device="cpu")
+rt.set_threads(1)  # bit-identical maps: one solver thread for the process
 rt.add_transmitter(scene, "tx", latitude=43.7365, longitude=7.4200, height_agl=20.0)
 radio_map = rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size_m=5.0, samples_per_tx=300_000, seed=5)
 radiomap.write_geotiff(scene, radio_map, out + "/map.tif", metric="rss")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import rasterio
 
-from owrt import cli, plan, radio
+from owrt import cli, plan, radio, rt
 from owrt.errors import InvalidSpecError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,7 +43,7 @@ def values(path: Path) -> tuple[np.ndarray, dict]:
         return dataset.read(1), json.loads(dataset.tags()["radio_request"])
 
 
-def test_cli_worker_and_site_job_make_the_same_map(monaco_bounded_dir, tmp_path):
+def test_cli_worker_and_site_job_make_the_same_map(monaco_bounded_dir, tmp_path, request):
     """RSS of one sector: the CLI, the worker's job (its real engine code, in this process) and the
     plan's site job give bit-identical values (one thread), each tagged with the request it ran."""
     from service.settings import Settings
@@ -53,9 +53,12 @@ def test_cli_worker_and_site_job_make_the_same_map(monaco_bounded_dir, tmp_path)
     command += ["--tx-lat", str(TX["latitude"]), "--tx-lon", str(TX["longitude"]), "--tx-height-agl", "20"]
     command += ["--power-dbm", "40", "--azimuth", "120", "--frequency", "3.5e9", "--cell-size", "10"]
     command += ["--samples-per-tx", "4e4", "--max-depth", "2", "--seed", "3", "--output", str(tmp_path / "cli.tif")]
+    command += ["--reproducible"]  # one solver thread: bit-identical maps
     done = subprocess.run(command, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
 
+    rt.set_threads(1)  # as the CLI's --reproducible, and a worker's OWRT_SERVICE_SOLVER_THREADS=1
+    request.addfinalizer(lambda: rt.set_threads(None))
     settings = Settings(data_dir=tmp_path / "service")
     job = {"scene_id": "0" * 20, "scene_path": str(monaco_bounded_dir), "transmitters": [TX], "metric": "rss", **SOLVE}
     result = execute(settings)("radiomap", "a" * 20, job, lambda stage, text: None)

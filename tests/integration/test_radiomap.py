@@ -155,14 +155,17 @@ def test_same_seed_same_bytes_and_render_changes_nothing(monaco_bounded_dir, sol
     camera = sionna.rt.Camera(position=[0, 0, 600], look_at=[0, 0, 0])
     scene.render(camera=camera, radio_map=radio_map, rm_metric="rss", resolution=(64, 48), num_samples=4)
     assert radiomap.write_geotiff(scene, radio_map, tmp_path / "b.tif", metric="rss").read_bytes() == first
-    again = rt.compute_radio_map(
-        scene, frequency_hz=3.5e9, cell_size_m=CELL_M, rx_height_m=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=11
-    )
-    assert radiomap.write_geotiff(scene, again, tmp_path / "c.tif", metric="rss").read_bytes() == first
-    other_seed = rt.compute_radio_map(
-        scene, frequency_hz=3.5e9, cell_size_m=CELL_M, rx_height_m=1.5, samples_per_tx=2 * 10**6, max_depth=3, seed=12
-    )
-    assert radiomap.write_geotiff(scene, other_seed, tmp_path / "d.tif", metric="rss").read_bytes() != first
+    options = dict(frequency_hz=3.5e9, cell_size_m=CELL_M, samples_per_tx=2 * 10**6, max_depth=3)
+    rt.set_threads(1)  # bit-identical maps are the process's choice: one solver thread
+    try:
+        once, again, other_seed = (rt.compute_radio_map(scene, seed=seed, **options) for seed in (11, 11, 12))
+        once, again, other_seed = (
+            radiomap.write_geotiff(scene, m, tmp_path / f"{k}.tif", metric="rss").read_bytes()
+            for k, m in zip("cde", (once, again, other_seed))
+        )
+    finally:
+        rt.set_threads(None)
+    assert once == again and other_seed != once
 
 
 def test_png_and_statistics(solved, tmp_path):
@@ -185,6 +188,17 @@ def test_png_and_statistics(solved, tmp_path):
     assert 0.5 < strongest["covered_fraction"] <= 1.0
     assert strongest["p5"] < strongest["p25"] < strongest["median"] < strongest["p75"] < strongest["p95"]
     assert strongest["covered_fraction"] >= stats["bands"]["north"]["covered_fraction"]
+    # covered: at or above the threshold (-150 dB), not "any value": the numerical dust stays out
+    data = radiomap.raster(scene, radio_map)
+    outdoor = data.values_db[-1].ravel()[~data.layout.in_building]
+    assert stats["coverage_threshold"] == -150.0
+    assert strongest["covered_fraction"] == pytest.approx(np.mean(outdoor >= -150.0))
+    assert strongest["valued_fraction"] == pytest.approx(np.mean(np.isfinite(outdoor)))
+    strict = radiomap.statistics(scene, radio_map, coverage_threshold=strongest["median"])["bands"]["strongest"]
+    assert strict["covered_fraction"] == pytest.approx(strict["valued_fraction"] / 2, abs=0.01)
+    assert strict["median"] == strongest["median"]  # values below the threshold still count in the percentiles
+    with pytest.raises(InvalidSpecError):
+        radiomap.statistics(scene, radio_map, coverage_threshold=float("nan"))
 
 
 @pytest.mark.parametrize(

@@ -216,3 +216,19 @@ def test_a_file_that_is_no_pmtiles_archive_is_a_typed_error(tmp_path):
     fake.write_bytes(b"PMTiles-like but not" * 10)
     with pytest.raises(SourceDataError, match="terrain.pmtiles is not a readable PMTiles"):
         read_dem((str(fake),), SAXON_SWITZERLAND)
+
+
+def test_an_hgt_tile_reads_the_same_under_any_name_or_zip_layout(tmp_path):
+    """GDAL's SRTMHGT driver knows a tile only as N43E007.hgt at a zip's root; owrt reads it as named."""
+    with zipfile.ZipFile(data_file("monaco/N43E007.hgt.zip")) as archive:
+        samples = archive.read(next(n for n in archive.namelist() if n.lower().endswith(".hgt")))
+    (tmp_path / "srtm1-N43E007.hgt").write_bytes(samples)
+    with zipfile.ZipFile(tmp_path / "monaco_N43E007.hgt.zip", "w") as archive:
+        archive.writestr("sub/N43E007.hgt", samples)
+    bounds = (7.41, 43.73, 7.43, 43.74)
+    reference = read_dem((str(data_file("monaco/N43E007.hgt.zip")),), bounds)
+    for name in ("srtm1-N43E007.hgt", "monaco_N43E007.hgt.zip"):
+        other = read_dem((str(tmp_path / name),), bounds)
+        assert np.array_equal(other.elevation_m, reference.elevation_m)
+        points = (np.array([7.415, 7.425]), np.array([43.733, 43.738]))
+        assert np.array_equal(other.sample(*points), reference.sample(*points))

@@ -23,7 +23,7 @@ def test_the_band_covers_the_error_against_a_finer_reference(scene):
     """1e6 rays over 8 lattices against one 2e7-ray lattice (its own noise is about a fifth of the
     map's), 10 m cells, no diffraction. Measured: 92 % of the cells covered in both lie within
     2 sigma (with diffraction 84 %: docs/speed-vs-error.md)."""
-    common = dict(frequency_hz=3.5e9, cell_size_m=10.0, max_depth=3, diffraction=False, deterministic=False)
+    common = dict(frequency_hz=3.5e9, cell_size_m=10.0, max_depth=3, diffraction=False)
     reference = radiomap.raster(
         scene, rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common)
     )

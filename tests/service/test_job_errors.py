@@ -3,6 +3,7 @@
 import errno
 import os
 import time
+from pathlib import Path
 
 from owrt.errors import SourceDataError, SourceUnavailableError
 from service.settings import Settings
@@ -86,3 +87,11 @@ def test_a_real_worker_names_no_server_path(tmp_path):
         assert str(tmp_path) not in error["detail"], error
     finally:
         service.stop()
+
+
+def test_a_relative_data_directory_is_named_too(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    settings = Settings(data_dir=Path(".cache/service"))
+    exc = SourceDataError("buildings", ".cache/service/scenes/scene_a/scene.xml and /srv/other/.cache/x")
+    error, _ = job_error(settings, exc)
+    assert error["detail"] == "buildings: scenes/scene_a/scene.xml and /srv/other/.cache/x"
