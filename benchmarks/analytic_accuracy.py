@@ -72,6 +72,7 @@ def main() -> None:
                 seed=oracles.SEED,
                 diffraction=False,
                 **options,
+                line_of_sight="sampled",
             )
             seconds = time.perf_counter() - started
         data = radiomap.raster(scene, radio_map)

@@ -50,7 +50,7 @@ def solved(scene, **options):
     from owrt import radiomap, rt
 
     started = time.perf_counter()
-    radio_map = rt.compute_radio_map(scene, **SOLVE, **options)
+    radio_map = rt.compute_radio_map(scene, **SOLVE, **options, line_of_sight="sampled")
     seconds = time.perf_counter() - started
     data = radiomap.raster(scene, radio_map)
     outdoor = ~data.layout.in_building.reshape(data.values_db.shape[1:])

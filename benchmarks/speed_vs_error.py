@@ -84,6 +84,7 @@ def main() -> None:
             seed=seed,
             diffraction=False,
             lattices=1,
+            line_of_sight="sampled",
         )
         seconds = time.perf_counter() - started
         return radiomap.raster(loaded, radio_map).values_db[0], seconds

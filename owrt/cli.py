@@ -85,6 +85,11 @@ def _parser() -> argparse.ArgumentParser:
     _thread_arguments(radio)
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
     radio.add_argument(
+        "--line-of-sight",
+        default="exact",
+        help="exact (the direct path computed for every cell, the default) | sampled (left to the rays)",
+    )
+    radio.add_argument(
         "--coverage-threshold",
         type=float,
         default=None,
@@ -355,7 +360,9 @@ def _radiomap(args) -> int:
         }
         for i in range(count)
     ]
-    request = radio.make_request(transmitters, **_radio_options(args), metric=args.metric)
+    request = radio.make_request(
+        transmitters, **_radio_options(args), line_of_sight=args.line_of_sight, metric=args.metric
+    )
     for field, path in (("output", args.output), ("png", args.png), ("stats", args.stats)):
         _writable(field, path)
     if args.crs is not None:

@@ -17,13 +17,14 @@ from pathlib import Path
 
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
-from owrt.rt import LATTICES
+from owrt.rt import LATTICES, LINE_OF_SIGHT
 from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, content_key, number_in, one_of
 
 METRICS = ("path_gain", "rss", "sinr")
 MAP_FILE, PNG_FILE, STATS_FILE, IN_BUILDING_FILE = "map.tif", "map.png", "stats.json", "in_building.tif"
 SOLVER_FIELDS = (  # the keyword arguments of owrt.rt.compute_radio_map a request sets
     "frequency_hz", "cell_size_m", "rx_height_m", "samples_per_tx", "max_depth", "seed", "diffraction", "lattices",
+    "line_of_sight",
 )  # fmt: skip
 TRANSMITTER_FIELDS = ("name", "latitude", "longitude", "height_agl", "power_dbm", "azimuth_deg", "downtilt_deg")
 
@@ -59,6 +60,7 @@ class RadioRequest:
     seed: int = 42
     diffraction: bool = True
     lattices: int = LATTICES
+    line_of_sight: str = "exact"
     metric: str = "path_gain"
 
     def arguments(self) -> dict:
@@ -147,6 +149,7 @@ def make_request(
     seed: int = 42,
     diffraction: bool = True,
     lattices: int = LATTICES,
+    line_of_sight: str = "exact",
     metric: str = "path_gain",
     **deprecated,
 ) -> RadioRequest:
@@ -191,6 +194,7 @@ def make_request(
         _whole("seed", seed, 0, 2**31 - 1),
         diffraction,
         _whole("lattices", lattices, 1, 64),
+        one_of("line_of_sight", line_of_sight, LINE_OF_SIGHT),
         one_of("metric", metric, METRICS),
     )
 

@@ -286,6 +286,7 @@ def statistics(scene, radio_map, metric: str = "path_gain", coverage_threshold: 
         "metric": metric,
         "units": data.units,
         "coverage_threshold": float(coverage_threshold),
+        "line_of_sight": data.tags.get("line_of_sight", "sampled"),  # exact: computed per cell, not sampled
         "cells_outside_buildings": int(outside.sum()),
         "bands": {},
     }

@@ -109,6 +109,9 @@ class RadioMapRequest(BaseModel):
     lattices: int = Field(
         default=4, ge=1, le=64, description="ray lattices the rays are split over (per-cell uncertainty)"
     )
+    line_of_sight: Literal["exact", "sampled"] = Field(
+        default="exact", description="exact: the direct path computed for every cell; sampled: left to the rays"
+    )
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 

@@ -98,6 +98,7 @@ def solve(
         seed=SEED,
         diffraction=False,
         **({} if lattices is None else {"lattices": lattices}),
+        line_of_sight="sampled",
     )
     data = radiomap.raster(scene, radio_map)
     east, north = data.layout.grid().cell_centres()

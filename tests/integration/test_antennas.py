@@ -79,6 +79,7 @@ def test_a_tr38901_sector_follows_its_pattern(empty_scene, azimuth_deg, downtilt
         seed=1,
         diffraction=False,
         lattices=1,
+        line_of_sight="sampled",
     )
     data = radiomap.raster(scene, radio_map)
     values = data.values_db[0].ravel().astype(float)

@@ -201,14 +201,14 @@ def test_mesh_diffraction_matches_planar_on_flat_monaco(flat_monaco):
     from owrt import radiomap
 
     options = dict(samples_per_tx=10**6, max_depth=1, seed=1, diffraction=True)
-    data = radiomap.raster(
-        flat_monaco,
-        rt.compute_radio_map(flat_monaco, frequency_hz=3.5e9, cell_size_m=5.0, rx_height_m=1.5, lattices=1, **options),
-    )
-    mesh, outdoor = data.values_db[0].ravel(), ~data.layout.in_building
     threads = dr.thread_count()
-    dr.set_thread_count(1)  # as compute_radio_map(deterministic=True): Sionna's diffraction depends on it
+    dr.set_thread_count(1)  # both maps on one thread: which wedge Sionna's diffraction keeps depends on it
     try:
+        radio_map = rt.compute_radio_map(
+            flat_monaco, frequency_hz=3.5e9, cell_size_m=5.0, lattices=1, line_of_sight="sampled", **options
+        )
+        data = radiomap.raster(flat_monaco, radio_map)
+        mesh, outdoor = data.values_db[0].ravel(), ~data.layout.in_building
         planar = sionna.rt.RadioMapSolver()(
             flat_monaco, center=[0, 0, 1.5], size=[500, 500], cell_size=[5, 5], orientation=[0, 0, 0], **options
         )

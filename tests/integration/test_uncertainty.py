@@ -25,10 +25,13 @@ def test_the_band_covers_the_error_against_a_finer_reference(scene):
     2 sigma (with diffraction 84 %: docs/speed-vs-error.md)."""
     common = dict(frequency_hz=3.5e9, cell_size_m=10.0, max_depth=3, diffraction=False)
     reference = radiomap.raster(
-        scene, rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common)
+        scene,
+        rt.compute_radio_map(scene, samples_per_tx=2 * 10**7, lattices=1, seed=7, **common, line_of_sight="sampled"),
     )
     assert reference.sigma_db is None, "one lattice has no spread to tell"
-    data = radiomap.raster(scene, rt.compute_radio_map(scene, samples_per_tx=10**6, lattices=8, seed=1, **common))
+    data = radiomap.raster(
+        scene, rt.compute_radio_map(scene, samples_per_tx=10**6, lattices=8, seed=1, **common, line_of_sight="sampled")
+    )
     value, sigma, truth = data.values_db[0], data.sigma_db[0], reference.values_db[0]
     assert np.array_equal(np.isfinite(sigma), np.isfinite(value))
     both = np.isfinite(value) & np.isfinite(truth)
@@ -43,7 +46,15 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
     """samples_per_tx=1 gives cells 20-28 dB above any physical value: it must say so. The expected
     direct rays per cell are checked against the solid angle of each cell from the stored surface."""
     with pytest.warns(OwrtWarning, match="expects") as caught:
-        rt.compute_radio_map(scene, frequency_hz=3.5e9, cell_size_m=10.0, samples_per_tx=1000, max_depth=1, lattices=1)
+        rt.compute_radio_map(
+            scene,
+            frequency_hz=3.5e9,
+            cell_size_m=10.0,
+            samples_per_tx=1000,
+            max_depth=1,
+            lattices=1,
+            line_of_sight="sampled",
+        )
     message = str(caught[0].message)
     stated = float(message.split("expects ")[1].split(" ")[0])
     mesh = read_ply(monaco_bounded_dir / "measurement" / "surface_c10p0m_h1p5m" / "surface.ply")
@@ -63,6 +74,7 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
             max_depth=0,
             lattices=1,
             diffraction=False,
+            line_of_sight="sampled",
         ),
     )
     expected = np.median(per_cell[~data.layout.in_building])
@@ -78,6 +90,7 @@ def test_too_few_rays_warn_with_the_expected_rays_per_cell(scene, monaco_bounded
             max_depth=0,
             lattices=1,
             diffraction=False,
+            line_of_sight="sampled",
         )
 
 

@@ -20,9 +20,11 @@ from owrt.compile import Progress, compile_scene
 from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
 from owrt.materials import check_frequency_ranges
+from owrt.rt import los
 from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, make_spec, one_of
 
 LATTICES = 4
+LINE_OF_SIGHT = ("exact", "sampled")  # the direct path computed per cell (owrt.rt.los), or sampled by Sionna's rays
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
@@ -331,6 +333,7 @@ def compute_radio_map(
     seed: int = 42,
     diffraction: bool = True,
     lattices: int = LATTICES,
+    line_of_sight: str = "exact",
     progress: Progress | None = None,
     **solver_options,
 ):
@@ -340,6 +343,13 @@ def compute_radio_map(
     Checks the frequency against every material first, sets ``scene.frequency``, and records
     the solver settings so that exports can state them. Returns Sionna's ``MeshRadioMap``,
     holding the mean path gain.
+
+    With ``line_of_sight="exact"`` (the default) the direct path is computed, not sampled:
+    :mod:`owrt.rt.los` gives each triangle the mean over its area of the visible direct path's gain
+    (Friis times the transmitter's pattern in its own frame), and Sionna's solver runs with
+    ``los=False`` for the rest (reflections, refraction, diffraction); the two add, and the
+    uncertainty band covers the sampled part only. ``"sampled"`` leaves the direct path to the rays,
+    as does a transmit array of several elements.
 
     The ``samples_per_tx`` rays are split over ``lattices`` ray lattices of different sizes
     (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
@@ -368,6 +378,7 @@ def compute_radio_map(
         solver_options.pop("deterministic")
         warnings.warn("deterministic= is ignored: call owrt.rt.set_threads(1) once at start", DeprecationWarning, 2)
     check_frequency(scene, frequency_hz)
+    one_of("line_of_sight", line_of_sight, LINE_OF_SIGHT)
     if not isinstance(diffraction, bool):
         raise InvalidSpecError("diffraction", f"must be true or false, got {diffraction!r}")
     solver = mesh_diffraction.solver() if diffraction else sionna.rt.RadioMapSolver()
@@ -391,8 +402,9 @@ def compute_radio_map(
     cell_size, height = measurement.validate(scene_frame(scene).radius_m, values["cell_size_m"], values["rx_height_m"])
     scene.frequency = float(frequency_hz)
     surface = measurement_surface(scene, cell_size_m=cell_size, rx_height_m=height)  # cell size as stored: side / cells
+    exact = line_of_sight == "exact" and los.supported(scene)
     expected = _expected_direct_rays(scene, surface, int(samples_per_tx))
-    if expected["median"] < 1:
+    if expected["median"] < 1 and not exact:
         warnings.warn(
             f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {expected['median']:.2g} direct rays "
             f"(the farthest {expected['min']:.2g}); below one a cell is missed or over-counted by the inverse. "
@@ -412,6 +424,7 @@ def compute_radio_map(
             max_depth=int(max_depth),
             seed=int(seed) + k,
             diffraction=diffraction,
+            los=not exact,
             **solver_options,
         )
         gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
@@ -419,13 +432,23 @@ def compute_radio_map(
     path_gain = np.sum(counts * gains, axis=0) / counts.sum()
     sigma = None
     if len(rays) > 1:  # each lattice's variance ~ c / n_k: c from the spread, the mean's variance c / N
-        import mitsuba as mi
         from scipy.stats import t
 
         spread = np.sum(counts * (gains - path_gain) ** 2, axis=0)
         widening = t.ppf(0.975, len(rays) - 1) / t.ppf(0.975, np.inf)  # +-2 sigma: 95 % with K lattices
         sigma = np.sqrt(spread / (len(rays) - 1) / counts.sum()) * widening
-        radio_map._pathgain_map = mi.TensorXf(path_gain.astype(np.float32))  # Sionna's own view holds the mean too
+    refined = 0
+    if exact:  # the direct path, computed rather than sampled: the band covers only the sampled rest
+        if progress:
+            progress("solve", "the direct path to every cell: visibility and the antenna pattern")
+        vertices = np.asarray(surface.vertex_positions_buffer(), dtype=float).reshape(-1, 3)
+        faces = np.asarray(surface.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+        direct, refined = los.triangle_gain(scene, vertices, faces, round(np.sqrt(len(faces) // 2)))
+        path_gain = path_gain + direct
+    if len(rays) > 1 or exact:
+        import mitsuba as mi
+
+        radio_map._pathgain_map = mi.TensorXf(path_gain.astype(np.float32))  # Sionna's own view holds the total
     _radio_map_runs[radio_map] = {
         "settings": {
             "frequency_hz": float(frequency_hz),
@@ -438,6 +461,8 @@ def compute_radio_map(
             "diffraction": diffraction,
             "lattices": len(rays),
             "lattice_rays": json.dumps(rays),
+            "line_of_sight": "exact" if exact else "sampled",
+            "line_of_sight_fine_triangles": refined,
             "expected_direct_rays_median_cell": round(expected["median"], 3),
             "mesh_diffraction_fix": mesh_diffraction.source_sha256()[:16] if diffraction else "none",
             **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},

@@ -1,0 +1,125 @@
+"""Exact line of sight: the direct path from each transmitter to every triangle of a measurement surface.
+
+Sionna defines a radio-map cell's value as the mean over its area of |h|^2 for an ideal isotropic
+receiver. For the direct path that is the mean of (lambda / 4 pi d)^2 |f|^2 over the visible part
+of the triangle, with f the transmitter's field in the world frame: Sionna's own antenna patterns,
+turned by the transmitter's orientation (``antenna_pattern_to_world_implicit``, as its path solver
+does) and summed over the array's antennas with Sionna's default precoding 1 / sqrt(N). Visibility
+is one Mitsuba ``ray_test`` through the scene's meshes per point.
+
+The mean over a triangle is taken at the centroids of its subdivision into m x m equal triangles
+(exact for an affine triangle's area): m = COARSE everywhere, then m = FINE for the triangles whose
+coarse samples disagree on visibility (a shadow edge crosses them) or whose gain varies by more
+than REFINE_DB (near the transmitter, in a pattern's null). A single-element array is supported
+(the arrays owrt makes); a planar array of several elements would need its phase shifts, and
+:func:`supported` says so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+COARSE, FINE = 4, 48  # samples per triangle: 16, and 2,304 where a shadow edge or a steep gain is near
+REFINE_DB = 0.5  # coarse samples spanning more than this (near the transmitter, a pattern null) go FINE
+CHUNK_POINTS = 1 << 21  # points per batch of rays (memory: about 200 B a point)
+
+
+def supported(scene) -> bool:
+    """Whether the transmit array is one element (one position, any number of polarized patterns)."""
+    array = scene.tx_array
+    return array is not None and array.array_size == 1
+
+
+def centroids(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric (a, b) of the centroids of the m x m equal triangles a triangle divides into:
+    the point is v0 + a (v1 - v0) + b (v2 - v0)."""
+    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    up, down = i + j <= m - 1, i + j <= m - 2
+    a = np.concatenate([3 * i[up] + 1, 3 * i[down] + 2]) / (3 * m)
+    b = np.concatenate([3 * j[up] + 1, 3 * j[down] + 2]) / (3 * m)
+    return a, b
+
+
+def point_gain(scene, transmitter, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(path gain of the direct path, visible) at ``points`` [n, 3] from ``transmitter``; 0 where blocked."""
+    import drjit as dr
+    import mitsuba as mi
+    from sionna.rt.antenna_pattern import antenna_pattern_to_world_implicit
+    from sionna.rt.utils import rotation_matrix
+
+    origin = np.array([float(np.asarray(c).ravel()[0]) for c in (transmitter.position.x, transmitter.position.y,
+                                                                transmitter.position.z)])  # fmt: skip
+    offset = np.asarray(points, dtype=float) - origin
+    distance = np.linalg.norm(offset, axis=1)
+    direction = offset / distance[:, None]
+    n = len(points)
+    ray = mi.Ray3f(
+        mi.Point3f(*(np.full(n, c, np.float32) for c in origin)),
+        mi.Vector3f(*(direction[:, k].astype(np.float32) for k in range(3))),
+    )
+    ray.maxt = mi.Float((distance * (1 - 1e-5)).astype(np.float32))  # the receiver point itself is no mesh
+    visible = ~np.asarray(scene.mi_scene.ray_test(ray), dtype=bool)
+    to_world = rotation_matrix(transmitter.orientation)
+    patterns = scene.tx_array.antenna_pattern.patterns
+    field = [mi.Float(0.0)] * 4
+    for pattern in patterns:  # the fields of the array's antennas add, each weighted 1 / sqrt(N)
+        f = antenna_pattern_to_world_implicit(pattern, to_world, ray.d, direction="out")
+        field = [total + component / np.sqrt(len(patterns)) for total, component in zip(field, (f.x, f.y, f.z, f.w))]
+    power = np.asarray(dr.square(field[0]) + dr.square(field[1]) + dr.square(field[2]) + dr.square(field[3]),
+                       dtype=float)  # fmt: skip
+    wavelength = float(np.asarray(scene.wavelength).ravel()[0])
+    return np.where(visible, (wavelength / (4 * np.pi * distance)) ** 2 * power, 0.0), visible
+
+
+def sampled(scene, transmitter, corners: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """[triangles, m^2] gains and visibility at the centroids of each triangle's m x m subdivision
+    (``corners``: [triangles, 3, 3]); a row's mean is the triangle's mean gain."""
+    a, b = centroids(m)
+    gains, visible = np.empty((len(corners), m * m)), np.empty((len(corners), m * m), bool)
+    step = max(1, CHUNK_POINTS // (m * m))
+    for start in range(0, len(corners), step):
+        c = corners[start : start + step]
+        points = (
+            c[:, None, 0] + a[:, None] * (c[:, None, 1] - c[:, None, 0]) + b[:, None] * (c[:, None, 2] - c[:, None, 0])
+        )
+        g, v = point_gain(scene, transmitter, points.reshape(-1, 3))
+        gains[start : start + step], visible[start : start + step] = g.reshape(-1, m * m), v.reshape(-1, m * m)
+    return gains, visible
+
+
+def triangle_gain(scene, vertices: np.ndarray, faces: np.ndarray, cells: int | None = None) -> tuple[np.ndarray, int]:
+    """The direct path's mean gain over each triangle, per transmitter [tx, triangle], and how many
+    triangles were sampled at FINE (over all transmitters). With ``cells`` (per side: the
+    measurement layout, cell k owning triangles 2k and 2k + 1) a shadow edge is also looked for
+    across cells: a cell whose visibility differs from a neighbour's is sampled at FINE too, so an
+    edge that slips between the coarse samples of one cell is caught from the next."""
+    corners = np.asarray(vertices, dtype=float)[np.asarray(faces)]
+    result, refined = np.zeros((len(scene.transmitters), len(corners))), 0
+    for k, transmitter in enumerate(scene.transmitters.values()):
+        gains, visible = sampled(scene, transmitter, corners, COARSE)
+        result[k] = gains.mean(axis=1)
+        seen = np.where(visible, gains, np.nan)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            spread_db = 10 * np.log10(np.nanmax(seen, axis=1, initial=0.0) / np.nanmin(seen, axis=1, initial=np.inf))
+        edge = visible.any(axis=1) & ~visible.all(axis=1)
+        if cells is not None:
+            edge = _near_an_edge(visible.reshape(cells, cells, -1)).repeat(2)
+        again = np.nonzero(edge | (np.nan_to_num(spread_db, nan=0.0, posinf=0.0) > REFINE_DB))[0]
+        if len(again):
+            result[k, again] = sampled(scene, transmitter, corners[again], FINE)[0].mean(axis=1)
+            refined += len(again)
+    return result, refined
+
+
+def _near_an_edge(visible: np.ndarray) -> np.ndarray:
+    """Cells [row, column] (``visible``: their two triangles' coarse samples) that a shadow edge crosses,
+    or whose visibility differs from one of their 8 neighbours'."""
+    some, every = visible.any(axis=2), visible.all(axis=2)
+    state = np.where(every, 1, np.where(some, 2, 0))  # seen, partly, not
+    padded = np.pad(state, 1, mode="edge")
+    rows, columns = state.shape
+    differs = np.zeros(state.shape, bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            differs |= padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + columns] != state
+    return ((state == 2) | differs).ravel()
