@@ -354,8 +354,8 @@ def compute_radio_map(
     The ``samples_per_tx`` rays are split over ``lattices`` ray lattices of different sizes
     (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
     their ray-weighted mean and :func:`radio_map_sigma` gives its uncertainty per cell.
-    A warning states the expected direct rays per cell when the median outdoor cell gets fewer
-    than one (such cells are missed or over-counted). ``progress(stage, message)`` hears of each
+    With the line of sight sampled, a warning states the expected direct rays per cell when the
+    median outdoor cell gets fewer than one (such cells are missed or over-counted). ``progress(stage, message)`` hears of each
     lattice as it starts.
 
     ``diffraction`` (first order, on by default) uses :mod:`owrt.mesh_diffraction`'s
