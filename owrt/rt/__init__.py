@@ -355,8 +355,8 @@ def compute_radio_map(
     (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
     their ray-weighted mean and :func:`radio_map_sigma` gives its uncertainty per cell.
     With the line of sight sampled, a warning states the expected direct rays per cell when the
-    median outdoor cell gets fewer than one (such cells are missed or over-counted). ``progress(stage, message)`` hears of each
-    lattice as it starts.
+    median outdoor cell gets fewer than one (such cells are missed or over-counted).
+    ``progress(stage, message)`` hears of each lattice as it starts.
 
     ``diffraction`` (first order, on by default) uses :mod:`owrt.mesh_diffraction`'s
     corrected solver; where the installed sionna-rt is not the code it was checked against,

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-COARSE, FINE = 4, 48  # samples per triangle: 16, and 2,304 where a shadow edge or a steep gain is near
+COARSE, FINE = 4, 32  # samples per triangle: 16, and 1,024 where a shadow edge or a steep gain is near
 REFINE_DB = 0.5  # coarse samples spanning more than this (near the transmitter, a pattern null) go FINE
 CHUNK_POINTS = 1 << 21  # points per batch of rays (memory: about 200 B a point)
 

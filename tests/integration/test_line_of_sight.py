@@ -130,10 +130,10 @@ def test_the_evaluator_equals_sionnas_path_solver_at_points(monaco_1km, pattern)
 def test_a_cells_value_is_the_mean_over_its_area_shadow_edges_included(monaco_1km):
     """A cell's line of sight against the mean of the same evaluator over 96 x 96 = 9,216 points per
     triangle, area-weighted over the cell's two triangles as the raster is: on 60 cells a shadow edge
-    crosses (measured with FINE = 48: median 0.0025, p95 0.061, max 0.083 dB; bounds 1.5 x that; at
-    FINE = 32 the max was 0.20, at 24 0.33) and on 30 open cells. A 32 x 32 grid in plan is no oracle
-    here: on Monaco's slopes plan and surface area weigh a cell's parts differently, and at an edge it
-    is itself 0.1 dB off."""
+    crosses (measured with FINE = 32: median 0.0039, p95 0.088, max 0.20 dB; bounds 1.5 x that; FINE
+    = 48 gives 0.0025, 0.061, 0.083 for twice the time, 24 a max of 0.33) and on 30 open cells. A
+    32 x 32 grid in plan is no oracle here: on Monaco's slopes plan and surface area weigh a cell's
+    parts differently, and at an edge it is itself 0.1 dB off."""
     from owrt import measurement
 
     request = radio.make_request(
@@ -160,5 +160,5 @@ def test_a_cells_value_is_the_mean_over_its_area_shadow_edges_included(monaco_1k
             break
     edge, open_ = np.array(errors["edge"]), np.array(errors["open"])
     assert len(edge) == 60 and len(open_) == 30
-    assert np.median(edge) <= 0.005 and np.percentile(edge, 95) <= 0.09 and edge.max() <= 0.13, edge.max()
+    assert np.median(edge) <= 0.006 and np.percentile(edge, 95) <= 0.13 and edge.max() <= 0.3, edge.max()
     assert open_.max() <= 0.01, open_.max()
