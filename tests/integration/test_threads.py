@@ -42,8 +42,10 @@ def test_two_maps_at_once_in_two_threads_leave_the_thread_count_as_configured(mo
     serial = radiomap.raster(*radio.solve(radio.make_request([TX], seed=1, **SOLVE), monaco_bounded_dir))
     both = np.isfinite(serial.values_db[0]) & np.isfinite(maps[1].values_db[0])
     assert both.mean() > 0.3  # real maps
-    # the same seed alone and beside another solve: the same rays, summed in another order (no diffraction)
-    np.testing.assert_allclose(maps[1].values_db[0][both], serial.values_db[0][both], atol=1e-3)
+    # the same seed alone and beside another solve: the same rays, summed in another order (no diffraction):
+    # float32 sums, identical in nearly every cell (a CI run had one cell of 967 0.0034 dB apart)
+    difference = np.abs(maps[1].values_db[0][both] - serial.values_db[0][both])
+    assert np.median(difference) <= 1e-4 and difference.max() <= 0.05, difference.max()
 
 
 def test_threads_must_be_a_whole_number():

@@ -146,7 +146,7 @@ def test_a_long_solve_is_never_requeued_and_the_service_stays_ready(tmp_path):
         scene = service.client.scene(timeout_s=300, **MONACO_SCENE)
         service.wait_ready()
         job = service.client.submit_radiomap(
-            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 15_000_000, "lattices": 1, "diffraction": False}
+            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 30_000_000, "lattices": 1, "diffraction": False}
         )
         ready, states, started = [], [], time.monotonic()
         while (state := service.client.job("radiomap", job["id"]))["status"] not in ("succeeded", "failed"):
