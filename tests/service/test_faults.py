@@ -255,10 +255,10 @@ def test_a_job_past_its_deadline_fails_and_the_worker_goes_on(tmp_path):
     try:
         service.start_worker()
         scene = service.client.scene(timeout_s=120, **SMALL_SCENE)  # about 2 s
-        # 4e7 rays: 1.5e7 took 3-9 s of solving here and once finished inside the 4 s (an idle machine, warm
-        # kernel cache), so 2.7 times that; past the deadline it costs nothing more
+        # 1e8 rays (the service's limit): 1.5e7 took 3-9 s of solving on one thread and once finished inside
+        # the 4 s (an idle machine, warm kernel cache); every core halves that; past the deadline it costs nothing
         slow = service.client.submit_radiomap(
-            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 40_000_000, "lattices": 1, "diffraction": False}
+            scene_id=scene["id"], **{**RADIO, "samples_per_tx": 100_000_000, "lattices": 1, "diffraction": False}
         )
         [failed] = wait_all(service, [slow], timeout_s=120)
         assert failed["status"] == "failed" and failed["error"]["code"] == "deadline_exceeded", failed
