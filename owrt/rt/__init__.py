@@ -71,8 +71,6 @@ def set_threads(threads: int | None) -> int:
     ``OWRT_SERVICE_SOLVER_THREADS``): one thread makes the LLVM variant's maps bit-identical for one
     seed. Solves never change it, so solves in several threads of one process all see it.
     """
-    import os
-
     import drjit as dr
 
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
@@ -441,9 +439,8 @@ def compute_radio_map(
     if exact:  # the direct path, computed rather than sampled: the band covers only the sampled rest
         if progress:
             progress("solve", "the direct path to every cell: visibility and the antenna pattern")
-        vertices = np.asarray(surface.vertex_positions_buffer(), dtype=float).reshape(-1, 3)
-        faces = np.asarray(surface.faces_buffer(), dtype=np.int64).reshape(-1, 3)
-        direct, refined = los.triangle_gain(scene, vertices, faces, round(np.sqrt(len(faces) // 2)))
+        cells = measurement.SurfaceLayout(scene_frame(scene).radius_m, cell_size, height, np.zeros(0, bool)).cells
+        direct, refined = los.triangle_gain(scene, *_surface_arrays(surface), cells)
         path_gain = path_gain + direct
     if len(rays) > 1 or exact:
         import mitsuba as mi
@@ -496,8 +493,7 @@ def _expected_direct_rays(scene, surface, samples_per_tx: int) -> dict:
     nearest transmitter: median and minimum over the cells."""
     from owrt import measurement
 
-    vertices = np.asarray(surface.vertex_positions_buffer(), dtype=float).reshape(-1, 3)
-    faces = np.asarray(surface.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+    vertices, faces = _surface_arrays(surface)
     corners = vertices[faces]
     centre = corners.mean(axis=1)
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2  # area x unit normal
@@ -510,6 +506,12 @@ def _expected_direct_rays(scene, surface, samples_per_tx: int) -> dict:
     layout = measurement.load_layout(scene_path(scene), _stored_name(surface))
     outdoor = best[~layout.in_building] if (~layout.in_building).any() else best
     return {"median": float(np.median(outdoor)), "min": float(outdoor.min())}
+
+
+def _surface_arrays(surface) -> tuple[np.ndarray, np.ndarray]:
+    """A measurement surface's vertices [n, 3] and faces [m, 3] as numpy arrays."""
+    vertices = np.asarray(surface.vertex_positions_buffer(), dtype=float).reshape(-1, 3)
+    return vertices, np.asarray(surface.faces_buffer(), dtype=np.int64).reshape(-1, 3)
 
 
 def _sionna_version() -> str:
