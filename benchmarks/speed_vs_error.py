@@ -174,6 +174,11 @@ def _write(results) -> None:
         "tolerance rows use 1e7 rays; `vs grid` is their median difference to the full grid at 1e7 rays and the "
         "same seed. Differences are over cells covered in both maps.",
         "",
+        "These rows measure the ray solver alone (the line of sight sampled, one lattice). With owrt's "
+        "defaults (the exact line of sight, every cell answered by the rays or the profile model) the error at "
+        "radii of 250 m, 1 km and 2 km, per source and over every outdoor cell, is in `docs/every-cell.md` "
+        "(`benchmarks/every_cell.py`).",
+        "",
         "Sionna's RadioMapSolver shoots a fixed Fibonacci lattice of directions; the seed only drives its "
         "random choices at interactions, so two seeds give nearly the same map and their spread understates "
         "the sampling noise. A lattice of a few per cent more rays is an independent draw of the same "

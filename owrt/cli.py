@@ -64,10 +64,28 @@ def _parser() -> argparse.ArgumentParser:
         help="transmit power, dBm (one, or one per transmitter)",
     )
     radio.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz (e.g. 3.5e9)")
+    radio.add_argument(
+        "--tx-pattern",
+        action="append",
+        default=None,
+        help="a transmitter's own antenna pattern (one per transmitter; default --pattern): several are solved apart",
+    )
+    radio.add_argument(
+        "--tx-frequency",
+        type=float,
+        action="append",
+        default=None,
+        help="a transmitter's own carrier, Hz (one per transmitter; default --frequency)",
+    )
     radio.add_argument("--cell-size", type=float, default=5.0, help="measurement cell size, m")
     radio.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
     radio.add_argument(
-        "--samples-per-tx", "--samples", type=float, default=1e6, help="rays per transmitter (--samples: former name)"
+        "--samples-per-tx",
+        "--samples",
+        type=_rays,
+        default=1e6,
+        help="rays per transmitter, or 'auto' (the farthest cell expects 4 direct rays; at most 1e7) "
+        "(--samples: former name)",
     )
     radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     radio.add_argument("--seed", type=int, default=42)
@@ -154,7 +172,11 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--pattern", default="tr38901", help="iso | dipole | hw_dipole | tr38901: every sector's antenna")
     plan.add_argument("--polarization", default="V", help="V | H | VH | cross")
     plan.add_argument(
-        "--samples-per-tx", "--samples", type=float, default=1e6, help="rays per sector (--samples: former name)"
+        "--samples-per-tx",
+        "--samples",
+        type=_rays,
+        default=1e6,
+        help="rays per sector, or 'auto' (--samples: former name)",
     )
     plan.add_argument("--max-depth", type=int, default=3, help="interactions per path")
     plan.add_argument("--lattices", type=int, default=4, help="ray lattices the rays are split over")
@@ -233,6 +255,11 @@ def _network_arguments(parser: argparse.ArgumentParser) -> None:
     )
     network.add_argument("--http-cache", default=None, help="raw-response cache directory (default <output>/.http)")
     network.add_argument("--offline", action="store_true", help="use only cached responses; name what is missing")
+
+
+def _rays(value: str) -> float | str:
+    """--samples-per-tx: a number of rays (1e6 and 1000000 alike), or 'auto'."""
+    return value if value == "auto" else float(value)
 
 
 def _tolerance(value: str) -> float | None:
@@ -344,6 +371,8 @@ def _radiomap(args) -> int:
         ("power-dbm", args.power_dbm, 30.0),
         ("azimuth", args.azimuth, 0.0),
         ("downtilt", args.downtilt, 0.0),
+        ("tx-pattern", args.tx_pattern, None),
+        ("tx-frequency", args.tx_frequency, None),
     ):
         values = given or [default]
         if len(values) not in (1, count):
@@ -357,6 +386,8 @@ def _radiomap(args) -> int:
             "power_dbm": per_tx["power-dbm"][i],
             "azimuth_deg": per_tx["azimuth"][i],
             "downtilt_deg": per_tx["downtilt"][i],
+            "pattern": per_tx["tx-pattern"][i],
+            "frequency_hz": per_tx["tx-frequency"][i],
         }
         for i in range(count)
     ]

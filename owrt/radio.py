@@ -26,13 +26,15 @@ SOLVER_FIELDS = (  # the keyword arguments of owrt.rt.compute_radio_map a reques
     "frequency_hz", "cell_size_m", "rx_height_m", "samples_per_tx", "max_depth", "seed", "diffraction", "lattices",
     "line_of_sight",
 )  # fmt: skip
-TRANSMITTER_FIELDS = ("name", "latitude", "longitude", "height_agl", "power_dbm", "azimuth_deg", "downtilt_deg")
+PLACEMENT_FIELDS = ("name", "latitude", "longitude", "height_agl", "power_dbm", "azimuth_deg", "downtilt_deg")
+TRANSMITTER_FIELDS = (*PLACEMENT_FIELDS, "pattern", "polarization", "frequency_hz")
 
 
 @dataclasses.dataclass(frozen=True)
 class Transmitter:
     """A transmitter ``height_agl`` metres above the modelled ground, its boresight at ``azimuth_deg``
-    (from north, clockwise) and ``downtilt_deg`` below the horizon."""
+    (from north, clockwise) and ``downtilt_deg`` below the horizon; its own ``pattern``,
+    ``polarization`` and ``frequency_hz`` where they differ from the request's (None: the request's)."""
 
     name: str
     latitude: float
@@ -41,13 +43,16 @@ class Transmitter:
     power_dbm: float = 30.0
     azimuth_deg: float = 0.0
     downtilt_deg: float = 0.0
+    pattern: str | None = None
+    polarization: str | None = None
+    frequency_hz: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class RadioRequest:
-    """A validated radio request (:func:`make_request`): the transmitters, their antenna (one
-    ``pattern`` and ``polarization`` per scene: Sionna holds one transmit array), the solver settings
-    of :func:`owrt.rt.compute_radio_map` and the exported ``metric``."""
+    """A validated radio request (:func:`make_request`): the transmitters, their default antenna
+    (``pattern``, ``polarization``) and carrier (``frequency_hz``), the solver settings of
+    :func:`owrt.rt.compute_radio_map` and the exported ``metric``."""
 
     transmitters: tuple[Transmitter, ...]
     frequency_hz: float
@@ -55,7 +60,7 @@ class RadioRequest:
     polarization: str = "V"
     cell_size_m: float = 5.0
     rx_height_m: float = 1.5
-    samples_per_tx: int = 10**6
+    samples_per_tx: int | str = 10**6
     max_depth: int = 3
     seed: int = 42
     diffraction: bool = True
@@ -64,8 +69,22 @@ class RadioRequest:
     metric: str = "path_gain"
 
     def arguments(self) -> dict:
-        """The keyword arguments of :func:`make_request` that give this request again (JSON types)."""
-        return dataclasses.asdict(self)
+        """The keyword arguments of :func:`make_request` that give this request again (JSON types); a
+        transmitter's fields left to the request are left out (so a request's id is what it was before
+        transmitters had their own antenna and carrier)."""
+        arguments = dataclasses.asdict(self)
+        arguments["transmitters"] = [{k: v for k, v in t.items() if v is not None} for t in arguments["transmitters"]]
+        return arguments
+
+    def groups(self) -> list[tuple[str, str, float, list[Transmitter]]]:
+        """(pattern, polarization, frequency_hz, transmitters) per antenna and carrier, in the order they
+        first appear: Sionna holds one transmit array and one frequency per scene, so each is one solve."""
+        found: dict[tuple, list[Transmitter]] = {}
+        for tx in self.transmitters:
+            key = (tx.pattern or self.pattern, tx.polarization or self.polarization)
+            key += (tx.frequency_hz or self.frequency_hz,)
+            found.setdefault(key, []).append(tx)
+        return [(*key, members) for key, members in found.items()]
 
     def key(self, scene_directory: str) -> str:
         """The map's id: this request, its scene's directory name (whose key covers the scene's data
@@ -91,29 +110,35 @@ class RadioRequest:
         return cell_size_m
 
 
-def _whole(field: str, value, low: int, high: int) -> int:
+def _whole(field: str, value, low: int, high: int, other: str = "") -> int:
     whole = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if not whole or value != int(value) or not low <= value <= high:
-        raise InvalidSpecError(field, f"must be a whole number in [{low:,}, {high:,}], got {value!r}")
+        also = f" or {other}" if other else ""
+        raise InvalidSpecError(field, f"must be a whole number in [{low:,}, {high:,}]{also}, got {value!r}")
     return int(value)
 
 
-def _transmitter(field: str, given, antenna: dict) -> Transmitter:
-    """A :class:`Transmitter` from a dict (or one); its ``pattern`` / ``polarization``, if given,
-    must be the request's (``antenna``)."""
+def _rays(samples_per_tx: int | str) -> str:
+    return "auto" if samples_per_tx == "auto" else f"{samples_per_tx:,}"
+
+
+def _transmitter(field: str, given, defaults: dict) -> Transmitter:
+    """A :class:`Transmitter` from a dict (or one); its ``pattern``, ``polarization`` and
+    ``frequency_hz`` are kept where they differ from the request's (``defaults``)."""
     given = dataclasses.asdict(given) if isinstance(given, Transmitter) else given
     if not isinstance(given, dict):
         raise InvalidSpecError(
             field, f"must be a transmitter (latitude, longitude, height_agl, ...), got {given!r:.60}"
         )
     given = dict(given)
-    for name, value in antenna.items():
-        if name in given and given.pop(name) != value:
-            raise InvalidSpecError(
-                f"{field}.{name}",
-                "every transmitter of a radio map has the first one's pattern and polarization "
-                f"({antenna['pattern']} {antenna['polarization']}): Sionna holds one transmit array per scene",
-            )
+    own = {}
+    for name, check in (
+        ("pattern", lambda f, v: one_of(f, v, ANTENNA_PATTERNS)),
+        ("polarization", lambda f, v: one_of(f, v, POLARIZATIONS)),
+        ("frequency_hz", lambda f, v: number_in(f, v, 1e6, 1e12)),
+    ):
+        value = given.pop(name, None)
+        own[name] = None if value is None or value == defaults[name] else check(f"{field}.{name}", value)
     unknown = set(given) - set(TRANSMITTER_FIELDS)
     if unknown:
         raise InvalidSpecError(
@@ -133,6 +158,7 @@ def _transmitter(field: str, given, antenna: dict) -> Transmitter:
         number_in(f"{field}.power_dbm", given.get("power_dbm", 30.0), -50.0, 90.0),
         azimuth,
         number_in(f"{field}.downtilt_deg", given.get("downtilt_deg", 0.0), -90.0, 90.0),
+        **own,
     )
 
 
@@ -144,7 +170,7 @@ def make_request(
     polarization: str | None = None,
     cell_size_m: float = 5.0,
     rx_height_m: float = 1.5,
-    samples_per_tx: int = 10**6,
+    samples_per_tx: int | str = 10**6,
     max_depth: int = 3,
     seed: int = 42,
     diffraction: bool = True,
@@ -156,8 +182,9 @@ def make_request(
     """Validate a radio request; every error names its field (``transmitters.2.height_agl``) and the range.
 
     ``transmitters`` are dicts (or :class:`Transmitter`) of latitude, longitude, height_agl and
-    optionally name (default ``tx<i>``), power_dbm, azimuth_deg, downtilt_deg, pattern and
-    polarization. ``pattern`` and ``polarization`` default to the first transmitter's, else iso and V.
+    optionally name (default ``tx<i>``), power_dbm, azimuth_deg, downtilt_deg, pattern, polarization
+    and frequency_hz (each transmitter's own: an omni and tr38901 sectors, or two carriers, can share
+    a request). ``pattern`` and ``polarization`` default to the first transmitter's, else iso and V.
     An empty ``transmitters`` gives the settings a plan gives each of its sites. ``deterministic``
     (in requests written before the solver threads became the process's choice) is ignored.
     """
@@ -170,11 +197,12 @@ def make_request(
     if not isinstance(transmitters, (list, tuple)):
         raise InvalidSpecError("transmitters", f"must be a list of transmitters, got {transmitters!r:.60}")
     first = transmitters[0] if transmitters and isinstance(transmitters[0], dict) else {}
-    antenna = {
-        "pattern": one_of("pattern", pattern or first.get("pattern", "iso"), ANTENNA_PATTERNS),
-        "polarization": one_of("polarization", polarization or first.get("polarization", "V"), POLARIZATIONS),
+    defaults = {
+        "pattern": one_of("pattern", pattern or first.get("pattern") or "iso", ANTENNA_PATTERNS),
+        "polarization": one_of("polarization", polarization or first.get("polarization") or "V", POLARIZATIONS),
+        "frequency_hz": number_in("frequency_hz", frequency_hz, 1e6, 1e12),
     }
-    made = tuple(_transmitter(f"transmitters.{i}", tx, antenna) for i, tx in enumerate(transmitters))
+    made = tuple(_transmitter(f"transmitters.{i}", tx, defaults) for i, tx in enumerate(transmitters))
     names = [tx.name for tx in made]
     if len(set(names)) < len(names):
         raise InvalidSpecError("transmitters", f"transmitter names must be unique, got {names[:8]}")
@@ -184,12 +212,12 @@ def make_request(
     rx_height_m = number_in("rx_height_m", rx_height_m, 1e-3, 1000.0)
     return RadioRequest(
         made,
-        number_in("frequency_hz", frequency_hz, 1e6, 1e12),
-        antenna["pattern"],
-        antenna["polarization"],
+        defaults["frequency_hz"],
+        defaults["pattern"],
+        defaults["polarization"],
         cell_size_m,
         rx_height_m,
-        _whole("samples_per_tx", samples_per_tx, 1, 10**10),
+        "auto" if samples_per_tx == "auto" else _whole("samples_per_tx", samples_per_tx, 1, 10**10, "'auto'"),
         _whole("max_depth", max_depth, 0, 10),
         _whole("seed", seed, 0, 2**31 - 1),
         diffraction,
@@ -201,24 +229,36 @@ def make_request(
 
 def solve(request: RadioRequest, scene, *, device: str = "auto", progress=None):
     """Place the request's transmitters in ``scene`` (a compiled directory, or a scene of
-    :func:`owrt.rt.load_scene` without transmitters) and solve; returns (scene, radio map)."""
+    :func:`owrt.rt.load_scene` without transmitters) and solve; returns (scene, radio map).
+
+    Sionna holds one transmit array and one frequency per scene, so each (pattern, polarization,
+    frequency) group of :meth:`RadioRequest.groups` is solved in a scene of its own (the first in
+    ``scene``, the others loaded again from its directory) and the maps are joined by
+    :class:`owrt.rt.JoinedRadioMap`, transmitters in the request's order.
+    """
     from owrt import rt
 
     if not hasattr(scene, "transmitters"):
         scene = rt.load_scene(scene, device=device)
-    antenna = {"pattern": request.pattern, "polarization": request.polarization}
-    for tx in request.transmitters:
-        rt.add_transmitter(scene, **dataclasses.asdict(tx), **antenna)
-    if progress:
-        progress(
-            "solve",
-            f"{len(request.transmitters)} transmitter(s), {request.samples_per_tx:,} rays each over "
-            f"{request.lattices} lattice(s), depth {request.max_depth}, "
-            f"diffraction {'on' if request.diffraction else 'off'}",
-        )
     solver = {name: getattr(request, name) for name in SOLVER_FIELDS}
-    radio_map = rt.compute_radio_map(scene, **solver, progress=progress)
-    return scene, radio_map
+    groups, maps = request.groups(), []
+    for k, (pattern, polarization, frequency_hz, members) in enumerate(groups):
+        group_scene = scene if k == 0 else rt.load_scene(rt.scene_path(scene), device=device)
+        for tx in members:
+            placement = {name: getattr(tx, name) for name in PLACEMENT_FIELDS}
+            rt.add_transmitter(group_scene, **placement, pattern=pattern, polarization=polarization)
+        if progress:
+            progress(
+                "solve",
+                f"{len(members)} transmitter(s)" + (f" (group {k + 1} of {len(groups)}: {pattern} {polarization}, "
+                f"{frequency_hz / 1e9:g} GHz)" if len(groups) > 1 else "") + f", {_rays(request.samples_per_tx)} "
+                f"rays each over {request.lattices} lattice(s), depth {request.max_depth}, "
+                f"diffraction {'on' if request.diffraction else 'off'}",
+            )  # fmt: skip
+        maps.append(rt.compute_radio_map(group_scene, **{**solver, "frequency_hz": frequency_hz}, progress=progress))
+    if len(maps) == 1:
+        return scene, maps[0]
+    return scene, rt.JoinedRadioMap(maps, [tx.name for tx in request.transmitters])
 
 
 def run(

@@ -1,9 +1,10 @@
 """Radio maps out: the raster in the scene's own CRS, GeoTIFF (COG), PNG and statistics.
 
-Values are taken from Sionna's radio map as copies (never modified in place), averaged over
-the two triangles of each measurement cell (area-weighted), and set to NaN where no path
-arrived or the cell's receiver point lies inside a building; with several ray lattices each
-value has its sigma (dB).
+Values are taken from the solve's snapshot (never Sionna's buffers in place), averaged over
+the two triangles of each measurement cell (area-weighted), and set to NaN where the cell's
+receiver point lies inside a building (and, with the line of sight sampled, where no path
+arrived); with several ray lattices each value has its sigma (dB), and with the line of sight
+exact its source (:data:`owrt.rt.SOURCES`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ COVERAGE_THRESHOLDS = {"path_gain": -150.0, "rss": -120.0, "sinr": -6.0}
 MAX_PIXELS_PER_CELL = 16  # reprojected: about 4 pixels a cell at any rotation; more means a torn or distorted square
 PERCENTILES = (5, 25, 50, 75, 95)
 RADIO_SOFTWARE = ("sionna-rt", "mitsuba", "drjit")
+SOURCE_BAND, SOURCE_UNIT = "source", "source class"  # the band stating where each cell's value comes from
+# its colours, code by code (owrt.rt.SOURCES; 0 unused): LOS + rays, LOS only, rays only, profile model, building
+SOURCE_COLOURS = ("#000000", "#1b9e77", "#66a61e", "#7570b3", "#d95f02", "#666666")
 
 
 @dataclasses.dataclass
@@ -39,6 +43,8 @@ class Raster:
 
     ``sigma_db`` holds, band for band, the uncertainty of each value in dB (ray-lattice noise:
     :func:`owrt.rt.radio_map_sigma` by the delta method), or None for a map of one lattice.
+    ``sources`` holds, band for band, where each cell's value comes from (the codes of
+    :data:`owrt.rt.SOURCES`; the strongest band: its transmitter's), or None where the line of sight was sampled.
     """
 
     values_db: np.ndarray
@@ -48,6 +54,7 @@ class Raster:
     frame: SceneFrame
     tags: dict
     sigma_db: np.ndarray | None = None
+    sources: np.ndarray | None = None
 
     @property
     def units(self) -> str:
@@ -105,7 +112,11 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         sigma = 10 / np.log(10) * np.concatenate([relative, strongest])
         sigma[np.isnan(db)] = np.nan
         sigma = sigma.reshape(len(bands), cells, cells).astype(np.float32)
-    txs = rt.transmitters(scene)
+    sources = rt.radio_map_sources(radio_map)
+    if sources is not None:
+        strongest_source = np.take_along_axis(sources, np.argmax(per_cell, axis=0)[None], 0)
+        sources = np.concatenate([sources, strongest_source]).reshape(len(bands), cells, cells)
+    txs = rt.map_transmitters(scene, radio_map)
     info = rt.scene_info(scene)
     tags = {
         "metric": metric,
@@ -123,6 +134,7 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         rt.scene_frame(scene),
         tags,
         sigma,
+        sources,
     )
 
 
@@ -131,9 +143,10 @@ def write_geotiff(
 ) -> Path:
     """A Cloud-Optimized GeoTIFF of the radio map: north-up float32, NaN nodata, one band per
     transmitter plus the strongest, then (for a map of several lattices) the same bands' sigma in
-    dB named "<band> sigma", its own tags and ``tags``, in the scene CRS (or reprojected to ``crs``,
-    e.g. "EPSG:4326", by nearest neighbour with every cell keeping at least one pixel: see
-    :func:`_reproject`).
+    dB named "<band> sigma", then (with the line of sight exact) the strongest band's "source" (codes
+    in the tag ``sources``: :data:`owrt.rt.SOURCES`), its own tags and ``tags``, in the scene CRS (or
+    reprojected to ``crs``, e.g. "EPSG:4326", by nearest neighbour with every cell keeping at least
+    one pixel: see :func:`_reproject`).
     """
     import rasterio
     from rasterio.transform import from_origin
@@ -146,12 +159,17 @@ def write_geotiff(
     if data.sigma_db is not None:
         names, units = names + [f"{n} sigma" for n in names], units + ["dB"] * len(names)
         array = np.concatenate([array, data.sigma_db])
+    tags = {**data.tags, **(tags or {})}
+    if data.sources is not None:
+        names, units = names + [SOURCE_BAND], units + [SOURCE_UNIT]
+        array = np.concatenate([array, data.sources[-1:].astype(np.float32)])
+        tags["sources"] = json.dumps({str(code): name for code, name in rt.SOURCES.items()})
     array = array[:, ::-1, :]  # rows north to south
     source_crs = rasterio.crs.CRS.from_wkt(scene_crs(data.frame).to_wkt())
     transform = from_origin(west, north, cell, cell)
     if crs is not None:
         array, transform, source_crs = _reproject(array, source_crs, transform, data.layout, crs)
-    return write_cog(path, array, source_crs, transform, names, units, {**data.tags, **(tags or {})})
+    return write_cog(path, array, source_crs, transform, names, units, tags)
 
 
 def write_cog(path, array: np.ndarray, crs, transform, names: list[str], units: list[str], tags: dict) -> Path:
@@ -275,7 +293,8 @@ def bounds_lonlat(scene, radio_map) -> tuple[float, float, float, float]:
 def statistics(scene, radio_map, metric: str = "path_gain", coverage_threshold: float | None = None) -> dict:
     """Per band: the fractions of the cells outside buildings that have a value and that are covered
     (at or above ``coverage_threshold``, in the metric's unit; default :data:`COVERAGE_THRESHOLDS`),
-    and percentiles in dB over every valued cell (values below the threshold stay in the file)."""
+    percentiles in dB over every valued cell (values below the threshold stay in the file) and, with the
+    line of sight exact, the fraction of those cells each source answered (:data:`owrt.rt.SOURCES`)."""
     if coverage_threshold is None:
         coverage_threshold = COVERAGE_THRESHOLDS[metric]
     elif not np.isfinite(coverage_threshold):
@@ -290,12 +309,19 @@ def statistics(scene, radio_map, metric: str = "path_gain", coverage_threshold: 
         "cells_outside_buildings": int(outside.sum()),
         "bands": {},
     }
-    for name, band in zip(data.band_names, data.values_db.reshape(len(data.band_names), -1)):
+    for k, (name, band) in enumerate(zip(data.band_names, data.values_db.reshape(len(data.band_names), -1))):
         valued = band[outside & np.isfinite(band)]
         entry = {
             "valued_fraction": float(valued.size / max(outside.sum(), 1)),
             "covered_fraction": float((valued >= coverage_threshold).sum() / max(outside.sum(), 1)),
         }
+        if data.sources is not None:
+            answered = data.sources[k].ravel()[outside]
+            entry["sources"] = {
+                source: float((answered == code).sum() / max(outside.sum(), 1))
+                for code, source in rt.SOURCES.items()
+                if code != rt.IN_A_BUILDING
+            }
         if valued.size:
             entry.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, np.percentile(valued, PERCENTILES))})
             entry.update(
@@ -330,9 +356,11 @@ def write_png(scene, radio_map, path, metric: str = "path_gain") -> Path:
         ax.plot(x, y, marker="^", color="red", markersize=9, markeredgecolor="white")
         ax.annotate(tx["name"], (x, y), textcoords="offset points", xytext=(6, 6), color="red")
     fig.colorbar(image, ax=ax, label=f"{metric.replace('_', ' ')} [{data.units}]")
-    frequency = data.tags.get("frequency_hz")
+    frequency = data.tags.get("frequency_hz")  # one carrier, or a JSON list of several
+    carriers = json.loads(frequency) if isinstance(frequency, str) else [frequency] if frequency else []
     ax.set_title(
-        f"{metric.replace('_', ' ')}, strongest transmitter" + (f", {frequency / 1e9:g} GHz" if frequency else "")
+        f"{metric.replace('_', ' ')}, strongest transmitter"
+        + (f", {' / '.join(f'{f / 1e9:g}' for f in carriers)} GHz" if carriers else "")
     )
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")

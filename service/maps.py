@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pyproj import CRS, Transformer
 
-from owrt import measurement, plan, webmercator
+from owrt import measurement, plan, radiomap, rt, webmercator
 from owrt.errors import InvalidSpecError
 from owrt.frame import SceneFrame
 from owrt.geometry import tin
@@ -61,6 +61,7 @@ SECTOR_COLOURS = (
     "#9edae5",
 )
 COVERED_COLOURS = ("#c62828", "#2e7d32")
+SOURCE_NAMES = ["no value", *rt.SOURCES.values()]
 LEGEND_STEP_DB = 5.0  # the colour range runs over whole multiples of this ...
 LEGEND_LOW_PERCENTILE = (
     2  # ... from this percentile of the values (a few deep shadows do not squash the scale) to the top
@@ -105,6 +106,8 @@ def _palette(unit: str, values: np.ndarray) -> list[str] | None:
     """The colours of a plan's categorical band (by its unit), one per whole value; None for a band of dB."""
     if unit == plan.COVERED_UNIT:
         return list(COVERED_COLOURS)
+    if unit == radiomap.SOURCE_UNIT:
+        return list(radiomap.SOURCE_COLOURS)
     if unit == plan.SERVER_UNIT:
         count = int(np.nanmax(values)) + 1 if np.isfinite(values).any() else 1
         return [SECTOR_COLOURS[k % len(SECTOR_COLOURS)] for k in range(count)]
@@ -145,11 +148,16 @@ class MapRaster:
     colours: dict[str, np.ndarray]
     cell_m: float  # the side of a cell in the file's CRS units (metres: the service writes the scene's own CRS)
 
+    @property
+    def strongest(self) -> str:
+        """The last band of values in dB (a radio map's strongest; categorical bands follow it)."""
+        return [n for n in self.values if n not in self.palettes][-1]
+
     def band(self, name: str | None) -> str:
-        """``name``, or the last value band (the strongest) when None; an error names the field."""
+        """``name``, or the last band of values in dB (the strongest) when None; an error names the field."""
         names = list(self.values)
         if name is None:
-            return names[-1]
+            return self.strongest
         if name not in self.values:
             raise InvalidSpecError("band", f"must be one of {names}, got {name[:60]!r}")
         return name
@@ -440,7 +448,7 @@ def legends(raster: MapRaster, names: dict[str, list[str]] | None = None) -> dic
 
 def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
     """What the page needs to draw a finished radio map: bands, colours, legend range, transmitters."""
-    strongest = list(raster.values)[-1]
+    strongest = raster.strongest
     return {
         "id": job_id,
         "kind": "radiomap",
@@ -452,7 +460,7 @@ def radiomap_view(job_id: str, request: dict, raster: MapRaster) -> dict:
         "band": strongest,
         "sigma_bands": list(raster.sigma),
         "range_db": list(raster.ranges[strongest]),
-        "legends": legends(raster),
+        "legends": legends(raster, {radiomap.SOURCE_BAND: SOURCE_NAMES}),
         "colormap": list(COLORMAP),
         "bounds": list(raster.bounds_lonlat),
         "transmitters": request["transmitters"],

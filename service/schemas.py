@@ -73,12 +73,15 @@ class Transmitter(BaseModel):
     power_dbm: float = Field(default=30.0, ge=-50, le=90)
     pattern: Literal[ANTENNA_PATTERNS] = Field(
         default="iso",
-        description="Sionna's antenna pattern; tr38901: a 3GPP "
-        "TR 38.901 sector (8 dBi, 65 degree beams); one pattern per request",
+        description="Sionna's antenna pattern; tr38901: a 3GPP TR 38.901 sector (8 dBi, 65 degree beams); "
+        "transmitters of several patterns are solved in one scene each and joined",
     )
-    polarization: Literal[POLARIZATIONS] = Field(default="V", description="one polarization per request")
+    polarization: Literal[POLARIZATIONS] = Field(default="V")
     azimuth_deg: Azimuth = 0.0
     downtilt_deg: Downtilt = 0.0
+    frequency_hz: float | None = Field(
+        default=None, gt=0, le=1e12, description="this transmitter's carrier; null: the request's frequency_hz"
+    )
 
 
 class RadioMapRequest(BaseModel):
@@ -100,7 +103,11 @@ class RadioMapRequest(BaseModel):
         validation_alias=AliasChoices("rx_height_m", "rx_height"),
         description="receiver height above the modelled ground, metres (rx_height: the former name, still accepted)",
     )
-    samples_per_tx: int = Field(default=10**6, ge=1)
+    samples_per_tx: Annotated[int, Field(ge=1, le=10**10)] | Literal["auto"] = Field(
+        default=10**6,
+        description="rays per transmitter, or 'auto': enough for the farthest cell to expect 4 direct rays, "
+        "at most 1e7",
+    )
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)
     diffraction: bool = Field(
@@ -166,7 +173,9 @@ class PlanRequest(BaseModel):
     rx_height_m: float = Field(default=1.5, gt=0, le=1000)
     pattern: Literal[ANTENNA_PATTERNS] = "tr38901"
     polarization: Literal[POLARIZATIONS] = "V"
-    samples_per_tx: int = Field(default=10**6, ge=1)
+    samples_per_tx: Annotated[int, Field(ge=1, le=10**10)] | Literal["auto"] = Field(
+        default=10**6, description="rays per sector, or 'auto'"
+    )
     max_depth: int = Field(default=3, ge=0, le=10)
     seed: int = Field(default=42, ge=0, le=2**31 - 1)
     diffraction: bool = True

@@ -7,11 +7,10 @@ geographic positions into it.
 
 from __future__ import annotations
 
-import collections
+import dataclasses
 import json
 import os
 import warnings
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -20,19 +19,38 @@ from owrt.compile import Progress, compile_scene
 from owrt.errors import GeometryError, InvalidSpecError, OwrtWarning, SolverError
 from owrt.frame import SceneFrame
 from owrt.materials import check_frequency_ranges
-from owrt.rt import los
+from owrt.rt import los, profile
 from owrt.spec import ANTENNA_PATTERNS, POLARIZATIONS, make_spec, one_of
 
 LATTICES = 4
+DENSE_RAYS = 2.0  # a cell expecting fewer direct rays (over all lattices) is too sparse for its rays to say anything
+# Where each cell's value comes from (the GeoTIFF's "source" band); with the line of sight sampled, only ray-traced
+SOURCES = {1: "line of sight + ray traced", 2: "line of sight only", 3: "ray traced only", 4: "profile model",
+           5: "in a building"}  # fmt: skip
+PROFILE_MODEL, IN_A_BUILDING = 4, 5
+# samples_per_tx="auto": rays enough for the farthest outdoor cell to expect AUTO_RAYS direct rays (the d^3 law),
+# between AUTO_SAMPLES_MIN and AUTO_SAMPLES_MAX (time and memory grow with the rays: 1e7 is 10 times the default's)
+AUTO_RAYS, AUTO_SAMPLES_MIN, AUTO_SAMPLES_MAX = 2 * DENSE_RAYS, 10**5, 10**7
 LINE_OF_SIGHT = ("exact", "sampled")  # the direct path computed per cell (owrt.rt.los), or sampled by Sionna's rays
 VARIANTS = {"cpu": "llvm_ad_mono_polarized", "cuda": "cuda_ad_mono_polarized"}
 EDGE_INSET_M = 1e-3
 EDGE_OFFSETS_M = ((1e-3, 1e-3), (-1e-3, -1e-3), (1e-3, -1e-3), (-1e-3, 1e-3))
-_antennas: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # scene -> (pattern, polarization) of its tx array
 CUSTOM_ANTENNA = ("custom", "custom")  # arrays the caller set on the scene itself
-_scene_dirs: weakref.WeakKeyDictionary[object, Path] = weakref.WeakKeyDictionary()
-_terrain_scenes: collections.OrderedDict[Path, object] = collections.OrderedDict()  # the latest few only
-TERRAIN_SCENES_KEPT = 4
+
+
+@dataclasses.dataclass
+class Loaded:
+    """What owrt holds of a scene it loaded (the scene's ``_owrt``): the compiled directory and its frame,
+    the (pattern, polarization) of the transmit array owrt set (None before the first transmitter),
+    and the modelled ground as a Mitsuba scene of its own (loaded at the first height asked for)."""
+
+    directory: Path
+    frame: SceneFrame
+    antenna: tuple[str, str] | None = None
+    ground: object = None
+    ground_loaded: bool = False
+    surfaces: dict = dataclasses.field(default_factory=dict)  # name -> its Mitsuba mesh, read once
+    with_surface: dict = dataclasses.field(default_factory=dict)  # name -> (scene.mi_scene, it with the surface)
 
 
 def select_device(device: str = "auto") -> str:
@@ -127,16 +145,21 @@ def load_scene(
     scene = sionna.rt.load_scene(
         str(directory / "scene.xml"), merge_shapes=True, merge_shapes_exclude_regex=r"^mesh-terrain-"
     )
-    _scene_dirs[scene] = directory.resolve()
+    scene._owrt = Loaded(directory.resolve(), SceneFrame.of_directory(directory))
     return scene
+
+
+def loaded(scene) -> Loaded:
+    """What owrt holds of a scene loaded by :func:`load_scene`."""
+    held = getattr(scene, "_owrt", None)
+    if not isinstance(held, Loaded):
+        raise InvalidSpecError("scene", "this scene was not loaded with owrt.rt.load_scene")
+    return held
 
 
 def scene_path(scene) -> Path:
     """The compiled directory a scene was loaded from by :func:`load_scene`."""
-    try:
-        return _scene_dirs[scene]
-    except KeyError:
-        raise InvalidSpecError("scene", "this scene was not loaded with owrt.rt.load_scene") from None
+    return loaded(scene).directory
 
 
 def scene_info(scene) -> dict:
@@ -146,25 +169,24 @@ def scene_info(scene) -> dict:
 
 def scene_frame(scene) -> SceneFrame:
     """The east-north-up frame of a loaded scene."""
-    return SceneFrame.of_directory(scene_path(scene))
+    return loaded(scene).frame
 
 
-def _terrain_scene(directory: Path):
+def _ground(scene):
+    """The scene's modelled ground as a Mitsuba scene of its own, or None for a scene without ground."""
     import mitsuba as mi
 
     from owrt import measurement
 
-    if directory in _terrain_scenes:
-        _terrain_scenes.move_to_end(directory)
-    else:
+    held = loaded(scene)
+    if not held.ground_loaded:
         shapes = {
             f"s{i}": {"type": "ply", "filename": str(file), "face_normals": True}
-            for i, file in enumerate(measurement.ground_files(directory))
+            for i, file in enumerate(measurement.ground_files(held.directory))
         }
-        _terrain_scenes[directory] = mi.load_dict({"type": "scene", **shapes}) if shapes else None
-        while len(_terrain_scenes) > TERRAIN_SCENES_KEPT:
-            _terrain_scenes.popitem(last=False)
-    return _terrain_scenes[directory]
+        held.ground = mi.load_dict({"type": "scene", **shapes}) if shapes else None
+        held.ground_loaded = True
+    return held.ground
 
 
 def terrain_elevation(scene, east, north) -> np.ndarray:
@@ -181,7 +203,7 @@ def terrain_elevation(scene, east, north) -> np.ndarray:
     radius = frame.radius_m
     if not frame.covers(east, north):
         raise InvalidSpecError("east/north", f"must lie within the scene square, |x|, |y| <= {radius:g} m")
-    ground = _terrain_scene(scene_path(scene))
+    ground = _ground(scene)
     if ground is None:
         return np.zeros(shape)
     inside = radius - EDGE_INSET_M  # a ray exactly on the mesh's outer edge may miss it
@@ -221,7 +243,6 @@ def position(scene, *, latitude: float, longitude: float, height_agl: float = 0.
 
 
 MEASUREMENT_PREFIX = "owrt-measurement-"
-_radio_map_runs: weakref.WeakKeyDictionary[object, dict] = weakref.WeakKeyDictionary()
 
 
 RENAMED = {"cell_size": "cell_size_m", "height": "rx_height_m"}  # owrt 0.1's keywords, deprecated
@@ -259,10 +280,25 @@ def measurement_surface(scene, *, cell_size_m: float | None = None, rx_height_m:
     frame = scene_frame(scene)
     cell_size, height = measurement.validate(frame.radius_m, values["cell_size_m"], values["rx_height_m"])
     name = measurement.SurfaceLayout(frame.radius_m, cell_size, height, np.zeros(0, bool)).name
-    if not measurement.surface_directory(directory, name).is_dir():
-        measurement.store(directory, *_draped_surface(scene, cell_size, height))
-    _, mesh = measurement.load(directory, name)
-    return _mitsuba_mesh(MEASUREMENT_PREFIX + name, mesh)
+    held = loaded(scene)
+    if name not in held.surfaces:  # one mesh per layout and loaded scene: its solves share their kernels
+        if not measurement.surface_directory(directory, name).is_dir():
+            measurement.store(directory, *_draped_surface(scene, cell_size, height))
+        _, mesh = measurement.load(directory, name)
+        held.surfaces[name] = _mitsuba_mesh(MEASUREMENT_PREFIX + name, mesh)
+    return held.surfaces[name]
+
+
+def _with_surface(scene, surface):
+    """The scene's Mitsuba scene with ``surface`` added (Sionna's ``modified_scene``), built once per
+    surface while the scene's own Mitsuba scene stays the same: the lattices and later solves share it."""
+    from sionna.rt.scene_utils import extend_scene_with_mesh
+
+    held, name = loaded(scene), surface.id()
+    cached = held.with_surface.get(name)
+    if cached is None or cached[0] is not scene.mi_scene:
+        held.with_surface[name] = (scene.mi_scene, extend_scene_with_mesh(scene.mi_scene, surface))
+    return held.with_surface[name][1]
 
 
 def _draped_surface(scene, cell_size_m: float, rx_height_m: float):
@@ -326,7 +362,7 @@ def compute_radio_map(
     frequency_hz: float,
     cell_size_m: float | None = None,
     rx_height_m: float | None = None,
-    samples_per_tx: int = 10**6,
+    samples_per_tx: int | str = 10**6,
     max_depth: int = 3,
     seed: int = 42,
     diffraction: bool = True,
@@ -349,7 +385,10 @@ def compute_radio_map(
     uncertainty band covers the sampled part only. ``"sampled"`` leaves the direct path to the rays,
     as does a transmit array of several elements.
 
-    The ``samples_per_tx`` rays are split over ``lattices`` ray lattices of different sizes
+    ``samples_per_tx="auto"`` chooses the rays from the surface and the transmitters' positions so that
+    the farthest outdoor cell expects AUTO_RAYS direct rays, within [AUTO_SAMPLES_MIN, AUTO_SAMPLES_MAX];
+    the run settings state the rays used and the fewest a cell expects (below DENSE_RAYS: the profile
+    model's cells). The ``samples_per_tx`` rays are split over ``lattices`` ray lattices of different sizes
     (Sionna shoots a fixed Fibonacci lattice, so only another size is another draw); the map is
     their ray-weighted mean and :func:`radio_map_sigma` gives its uncertainty per cell.
     With the line of sight sampled, a warning states the expected direct rays per cell when the
@@ -388,30 +427,39 @@ def compute_radio_map(
         )
     if not scene.transmitters:
         raise InvalidSpecError("transmitters", "the scene has no transmitter")
+    asked = samples_per_tx
     for field, value, low in (
-        ("samples_per_tx", samples_per_tx, 1),
+        *([] if samples_per_tx == "auto" else [("samples_per_tx", samples_per_tx, 1)]),
         ("max_depth", max_depth, 0),
         ("seed", seed, 0),
         ("lattices", lattices, 1),
     ):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise InvalidSpecError(field, f"must be an integer >= {low}, got {value!r}")
-    rays = lattice_sizes(int(samples_per_tx), int(lattices))
+            also = " or 'auto'" if field == "samples_per_tx" else ""
+            raise InvalidSpecError(field, f"must be an integer >= {low}{also}, got {value!r}")
     cell_size, height = measurement.validate(scene_frame(scene).radius_m, values["cell_size_m"], values["rx_height_m"])
     scene.frequency = float(frequency_hz)
     surface = measurement_surface(scene, cell_size_m=cell_size, rx_height_m=height)  # cell size as stored: side / cells
     exact = line_of_sight == "exact" and los.supported(scene)
-    expected = _expected_direct_rays(scene, surface, int(samples_per_tx))
-    if expected["median"] < 1 and not exact:
+    layout = measurement.load_layout(scene_path(scene), _stored_name(surface))
+    per_ray = _expected_direct_rays(scene, surface, 1)  # [tx, cell]: direct rays per cell for one ray per transmitter
+    outdoor = per_ray.max(axis=0)[~layout.in_building] if (~layout.in_building).any() else per_ray.max(axis=0)
+    if samples_per_tx == "auto":
+        samples_per_tx = int(np.clip(np.ceil(AUTO_RAYS / outdoor.min()), AUTO_SAMPLES_MIN, AUTO_SAMPLES_MAX))
+    rays = lattice_sizes(int(samples_per_tx), int(lattices))
+    expected = per_ray * int(samples_per_tx)
+    median_rays, fewest_rays = float(np.median(outdoor)) * samples_per_tx, float(outdoor.min()) * samples_per_tx
+    if median_rays < 1 and not exact:
         warnings.warn(
-            f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {expected['median']:.2g} direct rays "
-            f"(the farthest {expected['min']:.2g}); below one a cell is missed or over-counted by the inverse. "
-            f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(expected['median'], 1e-12)))} or a larger "
+            f"samples_per_tx={samples_per_tx}: the median outdoor cell expects {median_rays:.2g} direct rays "
+            f"(the farthest {fewest_rays:.2g}); below one a cell is missed or over-counted by the inverse. "
+            f"Use samples_per_tx >= {int(np.ceil(samples_per_tx / max(median_rays, 1e-12)))} or a larger "
             "cell_size_m",
             OwrtWarning,
             stacklevel=2,
         )
     gains = []
+    with_surface = _with_surface(scene, surface)
     for k, n in enumerate(rays):
         if progress:
             progress("solve", f"lattice {k + 1} of {len(rays)}: {n:,} rays per transmitter")
@@ -423,6 +471,7 @@ def compute_radio_map(
             seed=int(seed) + k,
             diffraction=diffraction,
             los=not exact,
+            modified_scene=with_surface,
             **solver_options,
         )
         gains.append(np.array(radio_map.path_gain.numpy(), dtype=np.float64, copy=True))
@@ -435,21 +484,23 @@ def compute_radio_map(
         spread = np.sum(counts * (gains - path_gain) ** 2, axis=0)
         widening = t.ppf(0.975, len(rays) - 1) / t.ppf(0.975, np.inf)  # +-2 sigma: 95 % with K lattices
         sigma = np.sqrt(spread / (len(rays) - 1) / counts.sum()) * widening
-    refined = 0
+    refined, sources = 0, None
     if exact:  # the direct path, computed rather than sampled: the band covers only the sampled rest
         if progress:
             progress("solve", "the direct path to every cell: visibility and the antenna pattern")
-        cells = measurement.SurfaceLayout(scene_frame(scene).radius_m, cell_size, height, np.zeros(0, bool)).cells
-        direct, refined = los.triangle_gain(scene, *_surface_arrays(surface), cells)
-        path_gain = path_gain + direct
+        direct, refined = los.triangle_gain(scene, *_surface_arrays(surface), layout.cells)
+        path_gain, sigma, sources = _every_cell_answered(
+            scene, surface, layout, path_gain, sigma, direct, expected, int(max_depth) >= 1, diffraction, progress
+        )
     if len(rays) > 1 or exact:
         import mitsuba as mi
 
         radio_map._pathgain_map = mi.TensorXf(path_gain.astype(np.float32))  # Sionna's own view holds the total
-    _radio_map_runs[radio_map] = {
+    radio_map._owrt_run = {  # what the exports read: the solve's settings and its values, held by the map
         "settings": {
             "frequency_hz": float(frequency_hz),
             "samples_per_tx": int(samples_per_tx),
+            **({"samples_per_tx_asked": "auto"} if asked == "auto" else {}),
             "max_depth": int(max_depth),
             "seed": int(seed),
             "cell_size_m": float(cell_size),
@@ -460,7 +511,9 @@ def compute_radio_map(
             "lattice_rays": json.dumps(rays),
             "line_of_sight": "exact" if exact else "sampled",
             "line_of_sight_fine_triangles": refined,
-            "expected_direct_rays_median_cell": round(expected["median"], 3),
+            "expected_direct_rays_median_cell": round(median_rays, 3),
+            "expected_direct_rays_fewest_cell": round(fewest_rays, 4),
+            **({"dense_rays": DENSE_RAYS, "profile_cells": int(np.sum(sources == PROFILE_MODEL))} if exact else {}),
             "mesh_diffraction_fix": mesh_diffraction.source_sha256()[:16] if diffraction else "none",
             **{k: v for k, v in solver_options.items() if isinstance(v, (bool, int, float, str))},
         },
@@ -468,9 +521,12 @@ def compute_radio_map(
         # gain in place when a transmitter has 30 dBm (RSS = path gain x 1 W aliases the buffer).
         "path_gain": path_gain,
         "path_gain_sigma": sigma,
+        "sources": sources,
         "tx_power_w": np.array(
             [10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10) for tx in scene.transmitters.values()]
         ),
+        "tx_frequency_hz": np.full(len(scene.transmitters), float(frequency_hz)),
+        "transmitters": [{**tx, "frequency_hz": float(frequency_hz)} for tx in transmitters(scene)],
         "noise_w": float(np.asarray(scene.thermal_noise_power).ravel()[0]),
     }
     return radio_map
@@ -488,24 +544,65 @@ def lattice_sizes(samples_per_tx: int, lattices: int) -> list[int]:
     return sizes.tolist()
 
 
-def _expected_direct_rays(scene, surface, samples_per_tx: int) -> dict:
-    """Direct rays the lattice puts into each outdoor cell (solid angle x rays / 4 pi), for the
-    nearest transmitter: median and minimum over the cells."""
-    from owrt import measurement
-
+def _expected_direct_rays(scene, surface, samples_per_tx: int) -> np.ndarray:
+    """Direct rays the lattice puts into each cell from each transmitter (solid angle x rays / 4 pi), [tx, cell]."""
     vertices, faces = _surface_arrays(surface)
     corners = vertices[faces]
     centre = corners.mean(axis=1)
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) / 2  # area x unit normal
-    best = np.zeros(len(faces) // 2)
-    for tx in transmitters(scene):
-        offset = centre - np.array(tx["position_m"])
+    result = np.zeros((len(scene.transmitters), len(faces) // 2))
+    for k, tx in enumerate(scene.transmitters.values()):
+        offset = centre - los.transmitter_position(tx)
         distance = np.linalg.norm(offset, axis=1)
         solid_angle = np.abs(np.sum(normal * offset, axis=1)) / np.maximum(distance, 1e-9) ** 3
-        best = np.maximum(best, (solid_angle[0::2] + solid_angle[1::2]) * samples_per_tx / (4 * np.pi))
-    layout = measurement.load_layout(scene_path(scene), _stored_name(surface))
-    outdoor = best[~layout.in_building] if (~layout.in_building).any() else best
-    return {"median": float(np.median(outdoor)), "min": float(outdoor.min())}
+        result[k] = (solid_angle[0::2] + solid_angle[1::2]) * samples_per_tx / (4 * np.pi)
+    return result
+
+
+def _every_cell_answered(scene, surface, layout, sampled, sigma, direct, expected, reflection, diffraction, progress):
+    """The map with the direct path added and the profile model where the rays cannot answer:
+    (path gain [tx, triangle], its sigma, the source of every cell [tx, cell], :data:`SOURCES`).
+
+    A cell expecting fewer than DENSE_RAYS direct rays is too sparse for its rays to say anything
+    (those that came are dropped: one ray there weighs as much as a cell's whole solid angle); a
+    dense cell that no ray reached and that does not see the transmitter is a limit of the ray model
+    (depth, first-order diffraction), not of physics. Both take :mod:`owrt.rt.profile`'s value on top
+    of the direct path, with no sampling noise (sigma 0); the ground reflection only where the rays
+    reflect (``reflection``: depth >= 1), the diffraction only where they diffract (``diffraction``).
+    """
+    rays = (sampled[:, 0::2] + sampled[:, 1::2]) > 0
+    sees = (direct[:, 0::2] + direct[:, 1::2]) > 0
+    sources = np.where(sees, np.where(rays, 1, 2), np.where(rays, 3, PROFILE_MODEL)).astype(np.uint8)
+    sources[expected < DENSE_RAYS] = PROFILE_MODEL
+    sources[:, layout.in_building] = IN_A_BUILDING
+    total = sampled + direct
+    if not (sources == PROFILE_MODEL).any():
+        return total, sigma, sources
+    if progress:
+        count = int((sources == PROFILE_MODEL).sum())
+        progress("solve", f"the profile model for {count:,} cells the rays cannot answer")
+    frame = scene_frame(scene)
+    has_ground = reflection and _ground(scene) is not None
+    raster = profile.heights(
+        scene,
+        frame.radius_m,
+        layout.cell_size_m * profile.SPACING_CELLS,
+        (lambda east, north: terrain_elevation(scene, east, north)) if has_ground else None,
+    )
+    vertices, faces = _surface_arrays(surface)
+    receivers = vertices[faces].mean(axis=1)
+    receivers = (receivers[0::2] + receivers[1::2]) / 2  # the cells' centres on the surface
+    sigma = None if sigma is None else sigma.copy()
+    for k, transmitter in enumerate(scene.transmitters.values()):
+        cells = np.nonzero(sources[k] == PROFILE_MODEL)[0]
+        if not len(cells):
+            continue
+        rest = profile.rest_gain(scene, transmitter, raster, receivers[cells], sees[k, cells], reflection, diffraction)
+        for half in (0, 1):
+            total[k, 2 * cells + half] = direct[k, 2 * cells + half] + rest
+            if sigma is not None:
+                sigma[k, 2 * cells + half] = 0.0
+    return total, sigma, sources
 
 
 def _surface_arrays(surface) -> tuple[np.ndarray, np.ndarray]:
@@ -520,9 +617,49 @@ def _sionna_version() -> str:
     return version("sionna-rt")
 
 
+def _run(radio_map) -> dict:
+    return getattr(radio_map, "_owrt_run", {})
+
+
+class JoinedRadioMap:
+    """Radio maps of one scene solved per (pattern, polarization, frequency) group (Sionna holds one
+    transmit array and one frequency per scene), read by owrt's exports as one map with every
+    transmitter, in the order of ``names``. A transmitter interferes only with those on its carrier."""
+
+    def __init__(self, maps: list, names: list[str]):
+        runs = [_run(m) for m in maps]
+        self.measurement_surface = maps[0].measurement_surface
+        settings = dict(runs[0]["settings"])
+        frequencies = sorted({r["settings"]["frequency_hz"] for r in runs})
+        settings["frequency_hz"] = frequencies[0] if len(frequencies) == 1 else json.dumps(frequencies)
+        settings["solves"] = len(maps)  # one per group
+        for summed in ("line_of_sight_fine_triangles", "profile_cells"):
+            if summed in settings:
+                settings[summed] = sum(r["settings"][summed] for r in runs)
+        listed = [tx["name"] for r in runs for tx in r["transmitters"]]
+        order = [listed.index(name) for name in names]
+
+        def joined(key):
+            parts = [r[key] for r in runs]
+            return None if any(p is None for p in parts) else np.concatenate(parts)[order]
+
+        self._owrt_run = {
+            "settings": settings,
+            **{k: joined(k) for k in ("path_gain", "path_gain_sigma", "sources", "tx_power_w", "tx_frequency_hz")},
+            "transmitters": [[tx for r in runs for tx in r["transmitters"]][i] for i in order],
+            "noise_w": runs[0]["noise_w"],
+        }
+
+
+def map_transmitters(scene, radio_map) -> list[dict]:
+    """The transmitters of a radio map (:func:`transmitters` of the scene(s) it was solved in, each with
+    its ``frequency_hz``); for a map solved elsewhere, the scene's."""
+    return [dict(tx) for tx in _run(radio_map).get("transmitters", [])] or transmitters(scene)
+
+
 def radio_map_run(radio_map) -> dict:
     """The settings :func:`compute_radio_map` used (empty for a map solved elsewhere)."""
-    return dict(_radio_map_runs.get(radio_map, {}).get("settings", {}))
+    return dict(_run(radio_map).get("settings", {}))
 
 
 def radio_map_values(radio_map, metric: str) -> np.ndarray:
@@ -533,7 +670,7 @@ def radio_map_values(radio_map, metric: str) -> np.ndarray:
     """
     if metric not in ("path_gain", "rss", "sinr"):
         raise InvalidSpecError("metric", f"must be one of 'path_gain', 'rss', 'sinr', got {metric!r}")
-    run = _radio_map_runs.get(radio_map)
+    run = _run(radio_map) or None
     if run is None:
         return np.array(getattr(radio_map, metric).numpy(), dtype=np.float64, copy=True)
     gain = run["path_gain"].copy()
@@ -542,7 +679,11 @@ def radio_map_values(radio_map, metric: str) -> np.ndarray:
     rss = gain * run["tx_power_w"][:, None]
     if metric == "rss":
         return rss
-    return rss / (rss.sum(axis=0, keepdims=True) - rss + run["noise_w"])
+    interference = np.zeros_like(rss)
+    for frequency in np.unique(run["tx_frequency_hz"]):  # only a transmitter on the same carrier interferes
+        same = run["tx_frequency_hz"] == frequency
+        interference[same] = rss[same].sum(axis=0, keepdims=True) - rss[same]
+    return rss / (interference + run["noise_w"])
 
 
 def radio_map_sigma(radio_map) -> np.ndarray | None:
@@ -550,8 +691,15 @@ def radio_map_sigma(radio_map) -> np.ndarray | None:
     mean over the ray lattices :func:`compute_radio_map` used, widened by the Student-t factor
     t(0.975, K - 1) / 1.96 so that +-2 sigma is a 95 % interval with K lattices. None for one
     lattice or a map solved elsewhere."""
-    sigma = _radio_map_runs.get(radio_map, {}).get("path_gain_sigma")
+    sigma = _run(radio_map).get("path_gain_sigma")
     return None if sigma is None else sigma.copy()
+
+
+def radio_map_sources(radio_map) -> np.ndarray | None:
+    """Where each cell's value comes from, per [transmitter, cell] (codes of :data:`SOURCES`); None where
+    the line of sight was sampled or the map was solved elsewhere."""
+    sources = _run(radio_map).get("sources")
+    return None if sources is None else sources.copy()
 
 
 def surface_name(radio_map) -> str:
@@ -579,7 +727,7 @@ def transmitters(scene) -> list[dict]:
             )[0]
         )
         yaw, pitch = (float(np.degrees(np.asarray(a).ravel()[0])) for a in (tx.orientation.x, tx.orientation.y))
-        pattern, polarization = _antennas.get(scene, ("iso", "V"))
+        pattern, polarization = loaded(scene).antenna or ("iso", "V")
         result.append(
             {
                 "name": name,
@@ -640,7 +788,7 @@ def add_transmitter(
             "downtilt_deg", f"must be within [-90, 90] degrees below the horizon, got {downtilt_deg!r}"
         )
     _refuse_inside_building(scene, frame, float(east), float(north), float(height_agl))
-    antenna = _antennas.get(scene)
+    antenna = loaded(scene).antenna
     if antenna is None:
         if scene.tx_array is None or scene.rx_array is None:
             scene.tx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern=pattern, polarization=polarization)
@@ -648,7 +796,7 @@ def add_transmitter(
             antenna = (pattern, polarization)
         else:
             antenna = CUSTOM_ANTENNA  # the caller's own arrays, kept
-        _antennas[scene] = antenna
+        loaded(scene).antenna = antenna
     if antenna not in (CUSTOM_ANTENNA, (pattern, polarization)):
         raise InvalidSpecError(
             "pattern",

@@ -40,35 +40,65 @@ def centroids(m: int) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def point_gain(scene, transmitter, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(path gain of the direct path, visible) at ``points`` [n, 3] from ``transmitter``; 0 where blocked."""
+def transmitter_position(transmitter) -> np.ndarray:
+    """[x, y, z] of a Sionna transmitter in the scene frame."""
+    return np.array([float(np.asarray(c).ravel()[0]) for c in (transmitter.position.x, transmitter.position.y,
+                                                              transmitter.position.z)])  # fmt: skip
+
+
+def _field(scene, transmitter, k_world):
+    """Dr.Jit arrays |f_theta|^2 and |f_phi|^2 of the transmitter's field toward unit ``k_world``
+    (``mi.Vector3f``), in the world's spherical basis (theta from the zenith): Sionna's patterns
+    turned by the transmitter's orientation, the array's antennas adding with weights 1 / sqrt(N)."""
     import drjit as dr
     import mitsuba as mi
     from sionna.rt.antenna_pattern import antenna_pattern_to_world_implicit
     from sionna.rt.utils import rotation_matrix
 
-    origin = np.array([float(np.asarray(c).ravel()[0]) for c in (transmitter.position.x, transmitter.position.y,
-                                                                transmitter.position.z)])  # fmt: skip
-    offset = np.asarray(points, dtype=float) - origin
-    distance = np.linalg.norm(offset, axis=1)
-    direction = offset / distance[:, None]
-    n = len(points)
-    ray = mi.Ray3f(
-        mi.Point3f(*(np.full(n, c, np.float32) for c in origin)),
-        mi.Vector3f(*(direction[:, k].astype(np.float32) for k in range(3))),
-    )
-    ray.maxt = mi.Float((distance * (1 - 1e-5)).astype(np.float32))  # the receiver point itself is no mesh
-    visible = ~np.asarray(scene.mi_scene.ray_test(ray), dtype=bool)
     to_world = rotation_matrix(transmitter.orientation)
     patterns = scene.tx_array.antenna_pattern.patterns
-    field = [mi.Float(0.0)] * 4
-    for pattern in patterns:  # the fields of the array's antennas add, each weighted 1 / sqrt(N)
-        f = antenna_pattern_to_world_implicit(pattern, to_world, ray.d, direction="out")
+    field = [mi.Float(0.0)] * 4  # Re theta, Re phi, Im theta, Im phi
+    for pattern in patterns:
+        f = antenna_pattern_to_world_implicit(pattern, to_world, k_world, direction="out")
         field = [total + component / np.sqrt(len(patterns)) for total, component in zip(field, (f.x, f.y, f.z, f.w))]
-    power = np.asarray(dr.square(field[0]) + dr.square(field[1]) + dr.square(field[2]) + dr.square(field[3]),
-                       dtype=float)  # fmt: skip
+    return dr.square(field[0]) + dr.square(field[2]), dr.square(field[1]) + dr.square(field[3])
+
+
+def field_power(scene, transmitter, directions: np.ndarray) -> np.ndarray:
+    """|f_theta|^2 and |f_phi|^2 [n, 2] of the transmitter's field toward unit ``directions`` [n, 3]
+    (:func:`_field`)."""
+    import mitsuba as mi
+
+    k_world = mi.Vector3f(*(np.asarray(directions[:, k], dtype=np.float32) for k in range(3)))
+    theta, phi = _field(scene, transmitter, k_world)
+    n = len(directions)
+    return np.column_stack(
+        [np.broadcast_to(np.asarray(theta, dtype=float), n), np.broadcast_to(np.asarray(phi, dtype=float), n)]
+    )
+
+
+def friis(scene, distance_m: np.ndarray) -> np.ndarray:
+    """(lambda / 4 pi d)^2 at the scene's frequency."""
     wavelength = float(np.asarray(scene.wavelength).ravel()[0])
-    return np.where(visible, (wavelength / (4 * np.pi * distance)) ** 2 * power, 0.0), visible
+    return (wavelength / (4 * np.pi * np.asarray(distance_m, dtype=float))) ** 2
+
+
+def point_gain(scene, transmitter, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(path gain of the direct path, visible) at ``points`` [n, 3] from ``transmitter``; 0 where blocked.
+    One Dr.Jit kernel: the ray test, the pattern and Friis."""
+    import drjit as dr
+    import mitsuba as mi
+
+    origin = mi.Point3f(*(float(c) for c in transmitter_position(transmitter)))
+    offset = mi.Point3f(*(np.asarray(points[:, k], dtype=np.float32) for k in range(3))) - origin
+    distance = dr.norm(offset)
+    ray = mi.Ray3f(origin, offset / distance)
+    ray.maxt = distance * (1 - 1e-5)  # the receiver point itself is no mesh
+    visible = ~scene.mi_scene.ray_test(ray)
+    theta, phi = _field(scene, transmitter, ray.d)
+    wavelength = float(np.asarray(scene.wavelength).ravel()[0])
+    gain = dr.select(visible, dr.square(wavelength / (4 * dr.pi * distance)) * (theta + phi), 0.0)
+    return np.asarray(gain, dtype=float), np.asarray(visible, dtype=bool)
 
 
 def sampled(scene, transmitter, corners: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:

@@ -100,11 +100,13 @@ async function showScene(map, id, generation) {
   return view;
 }
 
-const TITLES = { rss: "RSS", path_gain: "path gain", sinr: "SINR", server: "best server", covered: "covered" };
+const TITLES = {
+  rss: "RSS", path_gain: "path gain", sinr: "SINR", server: "best server", covered: "covered", source: "source of each value",
+};
 
 function showLegend(view, band) {
   const legend = view.legends[band];
-  const name = TITLES[view.kind === "plan" ? band : view.metric] || band;
+  const name = TITLES[view.kind === "plan" || legend.palette ? band : view.metric] || band; // a category: its own title
   const units = legend.palette ? "" : ` [${legend.units}]`;
   $("legend-title").textContent = `${name}${units}, ${(view.frequency_hz / 1e9).toPrecision(4)} GHz`;
   const labels = $("legend-labels").children;

@@ -105,9 +105,10 @@ def test_cli_refuses_bad_arguments_before_any_solve(monaco_bounded_dir, tmp_path
     [
         ({"transmitters": [{**TX, "height_agl": -1}]}, "transmitters.0.height_agl"),
         (
-            {"transmitters": [{**TX, "pattern": "iso"}, {**TX, "name": "b", "pattern": "tr38901"}]},
+            {"transmitters": [{**TX, "pattern": "iso"}, {**TX, "name": "b", "pattern": "horn"}]},
             "transmitters.1.pattern",
         ),  # fmt: skip
+        ({"transmitters": [TX, {**TX, "name": "b", "frequency_hz": -1.0}]}, "transmitters.1.frequency_hz"),
         ({"transmitters": [{**TX, "name": "a"}, {**TX, "name": "a"}]}, "transmitters"),  # names are unique
         ({"samples_per_tx": 1.5}, "samples_per_tx"),
         ({"frequency_hz": float("nan")}, "frequency_hz"),
@@ -129,3 +130,47 @@ def test_check_scene_refuses_a_transmitter_outside_the_square(monaco_bounded_dir
     with pytest.raises(InvalidSpecError) as caught:
         request.check_scene(SceneFrame.of_directory(monaco_bounded_dir))
     assert caught.value.field == "transmitters.0" and "outside the scene square" in str(caught.value)
+
+
+def test_mixed_antennas_and_carriers_in_one_request(tmp_path):
+    """An omni and a TR 38.901 sector at 3.5 GHz and an omni at 28 GHz, in free space: three solves
+    joined, each band the map of its transmitter solved alone, in the request's order; the 28 GHz
+    carrier's SINR has no interference from the 3.5 GHz ones, and theirs none from it."""
+    from owrt import radiomap
+    from owrt.compile import compile_scene
+    from owrt.spec import make_spec
+
+    spec = make_spec(43.7365, 7.4200, 250.0, buildings="none", surfaces="none", terrain="none")
+    directory = compile_scene(spec, cache_dir=tmp_path).path
+    sector = {**TX, "name": "sector", "pattern": "tr38901", "azimuth_deg": 200.0, "downtilt_deg": 6.0}
+    transmitters = [{**TX, "name": "omni"}, {**TX, "name": "mmwave", "frequency_hz": 28e9, "latitude": 43.736}, sector]
+    request = radio.make_request(transmitters, **{**SOLVE, "samples_per_tx": 4000}, metric="sinr")
+    assert [(p, f) for p, _, f, _ in request.groups()] == [("iso", 3.5e9), ("iso", 28e9), ("tr38901", 3.5e9)]
+    assert radio.make_request(**json.loads(json.dumps(request.arguments()))) == request
+    scene, joined = radio.solve(request, directory)
+    data = radiomap.raster(scene, joined, "path_gain")
+    assert data.band_names == ["omni", "mmwave", "sector", "strongest"]
+    for k, tx in enumerate(transmitters):
+        alone = radio.make_request([tx], **{**SOLVE, "samples_per_tx": 4000})
+        solo = radiomap.raster(*radio.solve(alone, directory), "path_gain").values_db[0]
+        assert np.allclose(data.values_db[k], solo, atol=1e-4, equal_nan=True), tx["name"]
+    listed = json.loads(data.tags["transmitters"])
+    assert [(t["pattern"], t["frequency_hz"]) for t in listed] == [("iso", 3.5e9), ("iso", 28e9), ("tr38901", 3.5e9)]
+    assert json.loads(data.tags["frequency_hz"]) == [3.5e9, 28e9] and data.tags["solves"] == 3
+    rss = rt.radio_map_values(joined, "rss")
+    sinr = rt.radio_map_values(joined, "sinr")
+    noise = float(np.asarray(scene.thermal_noise_power).ravel()[0])
+    assert np.allclose(sinr[1], rss[1] / noise)  # alone on its carrier
+    assert np.allclose(sinr[0], rss[0] / (rss[2] + noise)) and np.allclose(sinr[2], rss[2] / (rss[0] + noise))
+    command = ["radiomap", "--scene", str(directory), "--frequency", "3.5e9", "--cell-size", "10", "--metric", "sinr"]
+    for tx in transmitters:
+        command += ["--tx-lat", str(tx["latitude"]), "--tx-lon", str(tx["longitude"]), "--tx-height-agl", "20"]
+        command += ["--tx-pattern", tx.get("pattern", "iso"), "--tx-frequency", str(tx.get("frequency_hz", 3.5e9))]
+        command += ["--azimuth", str(tx["azimuth_deg"]), "--downtilt", str(tx.get("downtilt_deg", 0.0))]
+    command += ["--power-dbm", "40", "--samples-per-tx", "4000", "--max-depth", "2", "--seed", "3"]
+    assert cli.main([*command, "--output", str(tmp_path / "mixed.tif")]) == 0
+    with rasterio.open(tmp_path / "mixed.tif") as dataset:
+        assert dataset.descriptions[:4] == ("tx0", "tx1", "tx2", "strongest")
+        written = json.loads(dataset.tags()["transmitters"])
+        assert np.allclose(dataset.read(1), radiomap.raster(scene, joined, "sinr").values_db[0][::-1], equal_nan=True)
+    assert [(t["pattern"], t["frequency_hz"]) for t in written] == [(t["pattern"], t["frequency_hz"]) for t in listed]

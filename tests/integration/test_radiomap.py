@@ -55,16 +55,26 @@ def test_geotiff_reads_back_identically_with_rasterio_and_gdal(solved, tmp_path)
     path = radiomap.write_geotiff(scene, radio_map, tmp_path / "map.tif")
     data = radiomap.raster(scene, radio_map)
     with rasterio.open(path) as dataset:
-        assert dataset.descriptions == ("north", "south", "strongest", "north sigma", "south sigma", "strongest sigma")
-        assert dataset.units == ("dB",) * 6  # path gain and its uncertainty, both in dB
-        assert dataset.dtypes == ("float32",) * 6 and np.isnan(dataset.nodata)
+        assert dataset.descriptions == (
+            "north", "south", "strongest", "north sigma", "south sigma", "strongest sigma", "source"
+        )  # fmt: skip
+        assert dataset.units == ("dB",) * 6 + ("source class",)  # path gain and its uncertainty in dB, then codes
+        assert dataset.dtypes == ("float32",) * 7 and np.isnan(dataset.nodata)
         assert dataset.transform.e < 0  # north-up
         read = dataset.read()
         tags = dataset.tags()
         assert dataset.bounds == (-250.0, -250.0, 250.0, 250.0)
     assert np.array_equal(read[:3], data.values_db[:, ::-1, :], equal_nan=True)
-    assert np.array_equal(read[3:], data.sigma_db[:, ::-1, :], equal_nan=True)
-    assert np.array_equal(np.isfinite(read[3:]), np.isfinite(read[:3]))  # a sigma wherever there is a value
+    assert np.array_equal(read[3:6], data.sigma_db[:, ::-1, :], equal_nan=True)
+    assert np.array_equal(np.isfinite(read[3:6]), np.isfinite(read[:3]))  # a sigma wherever there is a value
+    # the source of every cell: the strongest transmitter's, a building's cells "in a building", none without a value
+    source = read[6][::-1].ravel()
+    codes = {int(k): v for k, v in json.loads(tags["sources"]).items()}
+    assert codes == rt.SOURCES and set(np.unique(source)) <= set(codes)
+    assert np.array_equal(source == rt.IN_A_BUILDING, data.layout.in_building)
+    assert np.isfinite(read[2][::-1].ravel()[~data.layout.in_building]).all()  # every outdoor cell answered
+    strongest = np.argmax(np.nan_to_num(data.values_db[:2], nan=-np.inf), axis=0).ravel()
+    assert np.array_equal(source, data.sources[strongest, np.arange(source.size) // 50, np.arange(source.size) % 50])
     assert (float(tags["frequency_hz"]), int(tags["samples_per_tx"]), int(tags["max_depth"]), int(tags["seed"])) == (
         3.5e9,
         2 * 10**6,
@@ -276,7 +286,7 @@ def test_cli_radiomap_with_two_transmitters(monaco_bounded_dir, tmp_path):
     assert done.returncode == 0, done.stderr
     assert "solve: 2 transmitter(s)" in done.stderr and "lattice 4 of 4" in done.stderr  # progress per lattice
     with rasterio.open(tif) as dataset:
-        assert dataset.count == 6 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
+        assert dataset.count == 7 and dataset.tags()["units"] == "dBm" and dataset.units[:3] == ("dBm",) * 3
         antennas = [
             (t["pattern"], t["azimuth_deg"], t["downtilt_deg"]) for t in json.loads(dataset.tags()["transmitters"])
         ]

@@ -8,6 +8,7 @@ GeoTIFF's value at the latitude and longitude the page reports.
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -126,14 +127,14 @@ def cells(tif) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([lon, lat], axis=1), values.ravel()
 
 
-def tif_value(tif, longitude: float, latitude: float) -> float:
-    """The 'strongest' value of the GeoTIFF cell holding (lon, lat), read with rasterio."""
+def tif_value(tif, longitude: float, latitude: float, band: str = "strongest") -> float:
+    """The value of ``band`` in the GeoTIFF cell holding (lon, lat), read with rasterio."""
     with rasterio.open(tif) as dataset:
         x, y = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(
             longitude, latitude
         )
         row, column = dataset.index(x, y)
-        return float(dataset.read(dataset.descriptions.index("strongest") + 1)[row, column])
+        return float(dataset.read(dataset.descriptions.index(band) + 1)[row, column])
 
 
 def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, browser):
@@ -189,6 +190,28 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
         assert abs(value - tif_value(tif, lon, lat)) <= 0.1
         assert f"{value:.2f} dBm" in page.page.locator("#readout").inner_text()
         assert abs(lon - lonlat[k, 0]) < 3e-5 and abs(lat - lonlat[k, 1]) < 3e-5  # within 2.5 m: the cell aimed at
+
+    # the source band: the readout names where the value under the pointer comes from, as the file's tag does
+    assert page.page.locator("#band option").all_inner_texts()[-1] == "source"
+    page.page.locator("#band").select_option("source")
+    assert page.page.locator("#legend-title").text_content().startswith("source of each value")  # hidden: text_content
+    with rasterio.open(tif) as dataset:
+        names = json.loads(dataset.tags()["sources"])
+    for k in rng.choice(np.flatnonzero(np.isfinite(values)), size=3, replace=False):
+        [[x, y]] = page.project(lonlat[k : k + 1])
+        page.page.mouse.move(round(x), round(y))
+        page.page.wait_for_function("document.getElementById('readout').dataset.band === 'source'", timeout=10_000)
+        page.page.wait_for_function(
+            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
+            "const box = document.getElementById('map').getBoundingClientRect();"
+            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
+            "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
+            arg=[round(x), round(y)],
+            timeout=10_000,
+        )
+        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        code = int(tif_value(tif, float(data["longitude"]), float(data["latitude"]), "source"))
+        assert page.page.locator("#readout").inner_text().startswith(names[str(code)])
     assert page.errors == [] and page.elsewhere() == []  # no basemap configured: nothing leaves the machine
 
 

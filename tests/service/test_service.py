@@ -113,12 +113,8 @@ def refused_at_the_edge(service: Service) -> None:
         ),
         (
             "/radiomaps",
-            {
-                "scene_id": scene_id,
-                **RADIO,  # one transmit array per scene in Sionna
-                "transmitters": [{**tx, "pattern": "tr38901"}, {**tx, "longitude": 7.4195}],
-            },
-            "transmitters.1.pattern",
+            {"scene_id": scene_id, **RADIO, "transmitters": [tx, {**tx, "longitude": 7.4195, "frequency_hz": 2e12}]},
+            "transmitters.1.frequency_hz",
         ),
     ]
     for path, body, field in cases:
