@@ -12,16 +12,19 @@ top of terrain and buildings for obstacles, the terrain alone for the ground. To
   slab coefficient of the ground material at the specular point (Sionna's own
   ``itu_coefficients_single_layer_slab``, TM for the theta and TE for the phi component of the
   field), summed incoherently as Sionna's radio map sums rays;
-- where it does not, diffraction after ITU-R P.526-16 section 4.5.1 (Bullington's construction:
-  one equivalent knife edge where the steepest lines from the two ends meet, its loss J(nu) from
-  eq. (31)) times free space and the pattern toward that edge.
+- where it does not, diffraction after ITU-R P.526's method for a general path: Bullington's
+  construction (as in P.452-18 section 4.2.1 and P.1812), one equivalent knife edge where the
+  steepest lines from the two ends meet, its loss J(nu) from P.526 eq. (31), times free space and
+  the pattern toward that edge.
 
-Bullington rather than Deygout: it is the P.526 method for a general path (and P.1812's and
-P.452's), it is one closed form over the whole profile (vectorized over every cell here, where
-Deygout recurses per path), it is continuous as the profile changes, and Deygout without its
-empirical correction over-counts the loss of the many close roof edges a city profile has. The cost is
-the known one: over several separated edges it under-counts the loss. Earth curvature and
-refraction are left out (the frame is a local tangent plane; at 2 km the 4/3-earth bulge is 8 cm).
+Bullington rather than Deygout: it is the ITU's construction for a general path, one closed form
+over the whole profile (vectorized over every cell here, where Deygout recurses per path), and
+continuous as the profile changes. Measured on the same profiles against 1e8 rays
+(docs/every-cell.md), Deygout's three edges (with or without its empirical correction) have a
+lower median error on Parnassus and at 250 m, a higher one on Monaco at 1 and 2 km, where most of
+the shadowed profile cells that the reference reaches are (8,839 and 29,327 against 1,117 and
+1,524 on Parnassus). Earth curvature and refraction are left out (the frame
+is a local tangent plane; at 2 km the 4/3-earth bulge is 8 cm).
 """
 
 from __future__ import annotations
@@ -100,7 +103,7 @@ def heights(scene, radius_m: float, spacing_m: float, ground_m) -> Heights:
 
 
 def knife_edge_loss_db(nu: np.ndarray) -> np.ndarray:
-    """J(nu), the loss of a single knife edge, ITU-R P.526-16 eq. (31); 0 for nu <= -0.78."""
+    """J(nu), the loss of a single knife edge, ITU-R P.526 eq. (31); 0 for nu <= -0.78."""
     nu = np.asarray(nu, dtype=float)
     with np.errstate(invalid="ignore"):
         loss = 6.9 + 20 * np.log10(np.sqrt((nu - 0.1) ** 2 + 1) + nu - 0.1)
@@ -152,7 +155,7 @@ def _rest(scene, transmitter, origin, raster: Heights, receivers, sees, samples:
 
 
 def _diffraction(scene, transmitter, wavelength, s, d, z_t, z_r, top, horizontal, offset) -> np.ndarray:
-    """Bullington (P.526-16 section 4.5.1): free space x pattern toward the equivalent edge x 10^(-J/10)."""
+    """Bullington (P.526, P.452 section 4.2.1): free space x pattern toward the equivalent edge x 10^(-J/10)."""
     inner_s, inner_top = s[:, 1:-1], top[:, 1:-1]
     rest = d - inner_s
     with np.errstate(invalid="ignore", divide="ignore"):
