@@ -222,8 +222,8 @@ def _picture(data) -> Path:
     west, south, east, north = data.bounds_m
     fig, ax = figures.map_figure()
     sources = data.sources[-1].astype(float)
-    image = ax.imshow(sources, origin="lower", extent=(west, east, south, north), vmin=-0.5, vmax=5.5,
-                      cmap=ListedColormap(radiomap.SOURCE_COLOURS), interpolation="nearest")  # fmt: skip
+    image = ax.imshow(sources, origin="lower", extent=(west, east, south, north), vmin=0.5, vmax=5.5,
+                      cmap=ListedColormap(radiomap.SOURCE_COLOURS[1:]), interpolation="nearest")  # fmt: skip
     bar = fig.colorbar(image, ax=ax, ticks=list(rt.SOURCES))
     bar.ax.set_yticklabels(list(rt.SOURCES.values()))
     ax.set_title("source of each cell's value")
