@@ -144,7 +144,8 @@ def _transmitter(field: str, given, defaults: dict) -> Transmitter:
         raise InvalidSpecError(
             f"{field}.{sorted(unknown)[0]}", f"is not a transmitter field ({', '.join(TRANSMITTER_FIELDS)})"
         )
-    name = given.get("name", field.replace("transmitters.", "tx"))
+    name = given.get("name")
+    name = field.replace("transmitters.", "tx") if name is None else name
     if not isinstance(name, str) or not 1 <= len(name) <= 64:
         raise InvalidSpecError(f"{field}.name", f"must be a name of 1 to 64 characters, got {name!r:.60}")
     azimuth = number_in(f"{field}.azimuth_deg", given.get("azimuth_deg", 0.0), 0.0, 360.0)

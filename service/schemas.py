@@ -67,6 +67,9 @@ class SceneRequest(SceneOptions):
 
 class Transmitter(BaseModel):
     model_config = REQUEST
+    name: str | None = Field(
+        default=None, min_length=1, max_length=64, description="the band's name in the GeoTIFF; null: tx<index>"
+    )
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
     height_agl: float = Field(ge=0, le=1000, description="metres above the modelled ground")

@@ -58,6 +58,14 @@ def flow(service: Service, tmp_path, scene: dict = MONACO_SCENE) -> None:
         assert dataset.tags()["seed"] == "3"
         [tx] = json.loads(dataset.tags()["transmitters"])
         assert (tx["pattern"], tx["azimuth_deg"], tx["downtilt_deg"]) == ("tr38901", 120.0, 4.0)
+    # an omni and a sector on another carrier, named, in one request: two solves joined by the worker
+    omni = {**RADIO["transmitters"][0], "name": "omni"}
+    mixed = [omni, {**sector, "name": "sector", "frequency_hz": 3.6e9}]
+    radio = client.radiomap(scene_id=job["id"], timeout_s=300, **{**RADIO, "transmitters": mixed})
+    with rasterio.open(client.download(radio["links"]["geotiff"], tmp_path / "mixed.tif")) as dataset:
+        assert dataset.descriptions[:3] == ("omni", "sector", "strongest")
+        listed = [(t["name"], t["pattern"], t["frequency_hz"]) for t in json.loads(dataset.tags()["transmitters"])]
+        assert listed == [("omni", "iso", 3.5e9), ("sector", "tr38901", 3.6e9)]
     stats = client.http.get(radio["links"]["statistics"]).json()
     assert 0 < stats["bands"]["strongest"]["covered_fraction"] <= 1
     assert client.http.get(radio["links"]["png"]).content[:4] == b"\x89PNG"
