@@ -165,12 +165,10 @@ def _deygout_db(scene, radio_map, cells: np.ndarray, correction: bool) -> np.nda
     from owrt.rt import los, profile
 
     transmitter = next(iter(scene.transmitters.values()))
-    origin, wavelength = los.transmitter_position(transmitter), 299_792_458.0 / 3.5e9
+    origin, wavelength = los.transmitter_position(transmitter), los.wavelength_m(scene)
     raster = profile.heights(scene, rt.scene_frame(scene).radius_m, CELL_M * profile.SPACING_CELLS,
                              lambda east, north: rt.terrain_elevation(scene, east, north))  # fmt: skip
-    vertices, faces = rt._surface_arrays(radio_map.measurement_surface)
-    receivers = vertices[faces].mean(axis=1)
-    receivers = ((receivers[0::2] + receivers[1::2]) / 2)[cells]
+    receivers = rt.cell_centres(radio_map.measurement_surface)[cells]
     horizontal = np.linalg.norm(receivers[:, :2] - origin[:2], axis=1)[:, None]
     t = np.linspace(0, 1, int(np.ceil(horizontal.max() / raster.spacing_m)) + 2)[1:-1]
     s = t * horizontal

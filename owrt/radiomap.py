@@ -97,6 +97,7 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         return (triangles[:, 0::2] * a0 + triangles[:, 1::2] * a1) / (a0 + a1)
 
     per_cell = cell_mean(values)
+    best = np.argmax(per_cell, axis=0)[None]  # the strongest transmitter of each cell
     bands = np.concatenate([per_cell, per_cell.max(axis=0, keepdims=True)])
     with np.errstate(divide="ignore", invalid="ignore"):
         db = 10 * np.log10(np.where(bands > 0, bands, np.nan)) + (30.0 if metric == "rss" else 0.0)
@@ -108,13 +109,13 @@ def raster(scene, radio_map, metric: str = "path_gain") -> Raster:
         cell_sigma = np.hypot(gain_sigma[:, 0::2] * a0, gain_sigma[:, 1::2] * a1) / (a0 + a1)
         with np.errstate(divide="ignore", invalid="ignore"):
             relative = np.where(cell_gain > 0, cell_sigma / cell_gain, np.nan)
-        strongest = np.take_along_axis(relative, np.argmax(per_cell, axis=0)[None], 0)
+        strongest = np.take_along_axis(relative, best, 0)
         sigma = 10 / np.log(10) * np.concatenate([relative, strongest])
         sigma[np.isnan(db)] = np.nan
         sigma = sigma.reshape(len(bands), cells, cells).astype(np.float32)
     sources = rt.radio_map_sources(radio_map)
     if sources is not None:
-        strongest_source = np.take_along_axis(sources, np.argmax(per_cell, axis=0)[None], 0)
+        strongest_source = np.take_along_axis(sources, best, 0)
         sources = np.concatenate([sources, strongest_source]).reshape(len(bands), cells, cells)
     txs = rt.map_transmitters(scene, radio_map)
     info = rt.scene_info(scene)

@@ -525,7 +525,6 @@ def compute_radio_map(
         "tx_power_w": np.array(
             [10 ** ((float(np.asarray(tx.power_dbm).ravel()[0]) - 30) / 10) for tx in scene.transmitters.values()]
         ),
-        "tx_frequency_hz": np.full(len(scene.transmitters), float(frequency_hz)),
         "transmitters": [{**tx, "frequency_hz": float(frequency_hz)} for tx in transmitters(scene)],
         "noise_w": float(np.asarray(scene.thermal_noise_power).ravel()[0]),
     }
@@ -589,9 +588,7 @@ def _every_cell_answered(scene, surface, layout, sampled, sigma, direct, expecte
         layout.cell_size_m * profile.SPACING_CELLS,
         (lambda east, north: terrain_elevation(scene, east, north)) if has_ground else None,
     )
-    vertices, faces = _surface_arrays(surface)
-    receivers = vertices[faces].mean(axis=1)
-    receivers = (receivers[0::2] + receivers[1::2]) / 2  # the cells' centres on the surface
+    receivers = cell_centres(surface)
     sigma = None if sigma is None else sigma.copy()
     for k, transmitter in enumerate(scene.transmitters.values()):
         cells = np.nonzero(sources[k] == PROFILE_MODEL)[0]
@@ -603,6 +600,13 @@ def _every_cell_answered(scene, surface, layout, sampled, sigma, direct, expecte
             if sigma is not None:
                 sigma[k, 2 * cells + half] = 0.0
     return total, sigma, sources
+
+
+def cell_centres(surface) -> np.ndarray:
+    """[cells, 3]: each cell's centre on a measurement surface (the mean of its two triangles' centroids)."""
+    vertices, faces = _surface_arrays(surface)
+    centroids = vertices[faces].mean(axis=1)
+    return (centroids[0::2] + centroids[1::2]) / 2
 
 
 def _surface_arrays(surface) -> tuple[np.ndarray, np.ndarray]:
@@ -636,8 +640,8 @@ class JoinedRadioMap:
         for summed in ("line_of_sight_fine_triangles", "profile_cells"):
             if summed in settings:
                 settings[summed] = sum(r["settings"][summed] for r in runs)
-        listed = [tx["name"] for r in runs for tx in r["transmitters"]]
-        order = [listed.index(name) for name in names]
+        listed = [tx for r in runs for tx in r["transmitters"]]
+        order = [[tx["name"] for tx in listed].index(name) for name in names]
 
         def joined(key):
             parts = [r[key] for r in runs]
@@ -645,8 +649,8 @@ class JoinedRadioMap:
 
         self._owrt_run = {
             "settings": settings,
-            **{k: joined(k) for k in ("path_gain", "path_gain_sigma", "sources", "tx_power_w", "tx_frequency_hz")},
-            "transmitters": [[tx for r in runs for tx in r["transmitters"]][i] for i in order],
+            **{k: joined(k) for k in ("path_gain", "path_gain_sigma", "sources", "tx_power_w")},
+            "transmitters": [listed[i] for i in order],
             "noise_w": runs[0]["noise_w"],
         }
 
@@ -680,8 +684,9 @@ def radio_map_values(radio_map, metric: str) -> np.ndarray:
     if metric == "rss":
         return rss
     interference = np.zeros_like(rss)
-    for frequency in np.unique(run["tx_frequency_hz"]):  # only a transmitter on the same carrier interferes
-        same = run["tx_frequency_hz"] == frequency
+    carriers = np.array([tx["frequency_hz"] for tx in run["transmitters"]])
+    for frequency in np.unique(carriers):  # only a transmitter on the same carrier interferes
+        same = carriers == frequency
         interference[same] = rss[same].sum(axis=0, keepdims=True) - rss[same]
     return rss / (interference + run["noise_w"])
 
@@ -719,7 +724,7 @@ def transmitters(scene) -> list[dict]:
     frame = scene_frame(scene)
     result = []
     for name, tx in scene.transmitters.items():
-        x, y, z = (float(np.asarray(c).ravel()[0]) for c in (tx.position.x, tx.position.y, tx.position.z))
+        x, y, z = (float(c) for c in los.transmitter_position(tx))
         lon, lat, h = frame.to_geographic(x, y, z)
         ground = float(
             terrain_elevation(

@@ -77,10 +77,14 @@ def field_power(scene, transmitter, directions: np.ndarray) -> np.ndarray:
     )
 
 
+def wavelength_m(scene) -> float:
+    """The wavelength of the scene's frequency."""
+    return float(np.asarray(scene.wavelength).ravel()[0])
+
+
 def friis(scene, distance_m: np.ndarray) -> np.ndarray:
     """(lambda / 4 pi d)^2 at the scene's frequency."""
-    wavelength = float(np.asarray(scene.wavelength).ravel()[0])
-    return (wavelength / (4 * np.pi * np.asarray(distance_m, dtype=float))) ** 2
+    return (wavelength_m(scene) / (4 * np.pi * np.asarray(distance_m, dtype=float))) ** 2
 
 
 def point_gain(scene, transmitter, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,8 +100,7 @@ def point_gain(scene, transmitter, points: np.ndarray) -> tuple[np.ndarray, np.n
     ray.maxt = distance * (1 - 1e-5)  # the receiver point itself is no mesh
     visible = ~scene.mi_scene.ray_test(ray)
     theta, phi = _field(scene, transmitter, ray.d)
-    wavelength = float(np.asarray(scene.wavelength).ravel()[0])
-    gain = dr.select(visible, dr.square(wavelength / (4 * dr.pi * distance)) * (theta + phi), 0.0)
+    gain = dr.select(visible, dr.square(wavelength_m(scene) / (4 * dr.pi * distance)) * (theta + phi), 0.0)
     return np.asarray(gain, dtype=float), np.asarray(visible, dtype=bool)
 
 

@@ -133,7 +133,7 @@ def rest_gain(
 
 
 def _rest(scene, transmitter, origin, raster: Heights, receivers, sees, samples: int, reflection, diffraction):
-    wavelength = float(np.asarray(scene.wavelength).ravel()[0])
+    wavelength = los.wavelength_m(scene)
     t = np.linspace(0.0, 1.0, samples + 1)
     east = origin[0] + t * (receivers[:, :1] - origin[0])
     north = origin[1] + t * (receivers[:, 1:2] - origin[1])
