@@ -104,6 +104,22 @@ class Page:
         )
         return xy + [box["x"], box["y"]]
 
+    def read_out(self, x: float, y: float, band: str | None = None) -> dict:
+        """Move the pointer to pixel (x, y), whole pixels as mouse events have, wait until the readout shows
+        the point under it (and ``band``, if given), and return the readout's data."""
+        x, y = round(x), round(y)
+        self.page.mouse.move(x, y)
+        self.page.wait_for_function(
+            "([x, y, band]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
+            "if (band !== null && b.dataset.band !== band) return false;"
+            "const box = document.getElementById('map').getBoundingClientRect();"
+            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
+            "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
+            arg=[x, y, band],
+            timeout=10_000,
+        )
+        return self.page.evaluate("({...document.getElementById('readout').dataset})")
+
     def screenshot(self) -> np.ndarray:
         return np.asarray(Image.open(io.BytesIO(self.page.screenshot())).convert("RGB")).astype(int)
 
@@ -172,20 +188,7 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
     rng = np.random.default_rng(7)
     for k in rng.choice(np.flatnonzero(np.isfinite(values)), size=6, replace=False):
         [[x, y]] = page.project(lonlat[k : k + 1])
-        x, y = (
-            round(x + rng.uniform(-1.5, 1.5)),
-            round(y + rng.uniform(-1.5, 1.5)),
-        )  # whole pixels, as mouse events have
-        page.page.mouse.move(x, y)
-        page.page.wait_for_function(
-            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
-            "const box = document.getElementById('map').getBoundingClientRect();"
-            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
-            "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
-            arg=[x, y],
-            timeout=10_000,
-        )
-        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        data = page.read_out(x + rng.uniform(-1.5, 1.5), y + rng.uniform(-1.5, 1.5))
         lon, lat, value = float(data["longitude"]), float(data["latitude"]), float(data["value"])
         assert abs(value - tif_value(tif, lon, lat)) <= 0.1
         assert f"{value:.2f} dBm" in page.page.locator("#readout").inner_text()
@@ -199,17 +202,7 @@ def test_the_radio_map_is_drawn_where_it_is_and_reads_out_its_values(live, brows
         names = json.loads(dataset.tags()["sources"])
     for k in rng.choice(np.flatnonzero(np.isfinite(values)), size=3, replace=False):
         [[x, y]] = page.project(lonlat[k : k + 1])
-        page.page.mouse.move(round(x), round(y))
-        page.page.wait_for_function("document.getElementById('readout').dataset.band === 'source'", timeout=10_000)
-        page.page.wait_for_function(
-            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
-            "const box = document.getElementById('map').getBoundingClientRect();"
-            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
-            "return Math.abs(b.dataset.longitude - q.lng) < 1e-7 && Math.abs(b.dataset.latitude - q.lat) < 1e-7; }",
-            arg=[round(x), round(y)],
-            timeout=10_000,
-        )
-        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        data = page.read_out(x, y, "source")
         code = int(tif_value(tif, float(data["longitude"]), float(data["latitude"]), "source"))
         assert page.page.locator("#readout").inner_text().startswith(names[str(code)])
     assert page.errors == [] and page.elsewhere() == []  # no basemap configured: nothing leaves the machine
@@ -489,16 +482,7 @@ def test_a_plan_opens_with_its_bands_and_the_best_server_reads_out_its_sector(li
     names = [f"{site['name']}-{k}" for site in sites for k in (1, 2, 3)]
     for k in np.random.default_rng(5).choice(np.flatnonzero(valued), size=4, replace=False):
         [[px, py]] = page.project(lonlat[k : k + 1])
-        page.page.mouse.move(round(px), round(py))
-        page.page.wait_for_function(
-            "([x, y]) => { const b = document.getElementById('readout'); if (b.hidden) return false;"
-            "const box = document.getElementById('map').getBoundingClientRect();"
-            "const q = window.owrt.map.unproject([x - box.left, y - box.top]);"
-            "return b.dataset.band === 'server' && Math.abs(b.dataset.longitude - q.lng) < 1e-7; }",
-            arg=[round(px), round(py)],
-            timeout=10_000,
-        )
-        data = page.page.evaluate("({...document.getElementById('readout').dataset})")
+        data = page.read_out(px, py, "server")
         with rasterio.open(plan_tif) as dataset:
             cx, cy = Transformer.from_crs("EPSG:4326", CRS.from_wkt(dataset.crs.to_wkt()), always_xy=True).transform(
                 float(data["longitude"]), float(data["latitude"])
