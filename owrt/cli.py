@@ -162,7 +162,20 @@ def _parser() -> argparse.ArgumentParser:
         "--site-radius",
         type=float,
         default=500.0,
-        help="each site's scene is the square of this half side around it; beyond it the site adds nothing",
+        help="each site's scene (ray-traced) is the square of this half side around it; beyond it, its far field",
+    )
+    plan.add_argument(
+        "--far-field",
+        choices=("itm", "none"),
+        default="itm",
+        help="beyond each site's square: ITM on the terrain (free space with --terrain none), or none: nothing",
+    )
+    plan.add_argument(
+        "--clutter",
+        choices=("ray-traced", "p2108", "none"),
+        default="ray-traced",
+        help="what the far field adds for buildings: ray-traced (each sector's far field meets its own map at its "
+        "square's edge), p2108 (ITU-R P.2108 3.2 among buildings) or none",
     )
     plan.add_argument(
         "--area-lat", type=float, default=None, help="centre of the plan area (default: around the sites)"
@@ -457,6 +470,8 @@ def _plan(args) -> int:
         area=area,
         bbox=args.bbox,
         site_radius_m=args.site_radius,
+        far_field=args.far_field,
+        clutter=args.clutter,
         bandwidth_hz=args.bandwidth,
         subcarrier_spacing_hz=args.subcarrier_spacing,
         noise_figure_db=args.noise_figure,
@@ -474,8 +489,7 @@ def _plan(args) -> int:
     if network_plan.skipped:
         progress(
             "plan",
-            f"left out {len(network_plan.skipped)} site(s) whose square misses the area: "
-            f"{', '.join(network_plan.skipped)}",
+            f"left out {len(network_plan.skipped)} site(s) beyond the plan's reach: {', '.join(network_plan.skipped)}",
         )
     progress(
         "plan",

@@ -83,20 +83,7 @@ def compile_scene(
     fetcher = None
     with _naming_auto_layers(spec), contextlib.ExitStack() as resources:
         if "auto" in (spec.buildings, spec.surfaces, spec.terrain_source):
-            from owrt.sources.http import Fetcher
-            from owrt.sources.network import NetworkSources
-
-            network = network or NetworkSources()
-            fetcher = Fetcher(
-                client,
-                network.http_cache_dir or root / ".http",
-                offline=network.offline,
-                retries=network.http_retries,
-                backoff_s=network.http_backoff_s,
-                max_concurrency=network.http_max_concurrency,
-                progress=lambda message: stage("download", message),
-            )
-            resources.enter_context(fetcher)  # closes its cache, and its client unless ``client`` was given
+            network, fetcher = _network_fetcher(resources, network, client, root, stage)
             spec = _resolve_auto(spec, network, fetcher)
         final = root / spec.directory_name
         fallback = _fallback_of(root, final.name)
@@ -116,6 +103,38 @@ def compile_scene(
             final = root / built.directory_name
     stage("done", f"{final}" + ("" if published else " (compiled concurrently by another process)"))
     return CompiledScene(final, not published, timings, _triangle_counts(final))
+
+
+def read_elevation(spec: SceneSpec, cache_dir=None, network: NetworkSources | None = None, progress=None) -> Dem | None:
+    """The DEM under ``spec``'s square as its compile reads it (None unless its terrain is "elevation");
+    an "auto" terrain source comes from ``network`` and its HTTP cache under ``cache_dir``."""
+    if spec.terrain != "elevation":
+        return None
+    with _naming_auto_layers(spec), contextlib.ExitStack() as resources:
+        fetcher = None
+        if spec.terrain_source == "auto":
+            network, fetcher = _network_fetcher(resources, network, None, cache_root(cache_dir), progress)
+            spec = _resolve_auto(spec, network, fetcher)
+        return _elevation(spec, _source_bounds(spec), network, fetcher)
+
+
+def _network_fetcher(resources: contextlib.ExitStack, network, client, root: Path, stage) -> tuple:
+    """(network sources, a Fetcher caching under ``root``/.http unless they name a cache), closed with ``resources``."""
+    from owrt.sources.http import Fetcher
+    from owrt.sources.network import NetworkSources
+
+    network = network or NetworkSources()
+    fetcher = Fetcher(
+        client,
+        network.http_cache_dir or root / ".http",
+        offline=network.offline,
+        retries=network.http_retries,
+        backoff_s=network.http_backoff_s,
+        max_concurrency=network.http_max_concurrency,
+        progress=lambda message: stage and stage("download", message),
+    )
+    resources.enter_context(fetcher)  # closes its cache, and its client unless ``client`` was given
+    return network, fetcher
 
 
 FALLBACK_PREFIX = ".fallback-"  # <root>/.fallback-<directory> names the scene built instead of <directory>
@@ -197,8 +216,7 @@ class Terrain:
 
 def _read_sources(spec: SceneSpec, network, fetcher) -> tuple[Layers, SceneSpec]:
     """The three layers, and the spec with the identities of "auto" layers that fell back to another source."""
-    frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
-    bounds = frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
+    bounds = _source_bounds(spec)
     if bounds[2] - bounds[0] > 180 and (
         spec.terrain == "elevation" or spec.buildings != "none" or spec.surfaces != "none"
     ):
@@ -227,15 +245,22 @@ def _read_sources(spec: SceneSpec, network, fetcher) -> tuple[Layers, SceneSpec]
         surfaces = read_overture_layer("surfaces", bounds, network, spec.source_ids["surfaces"]["release"])
     else:
         surfaces = read_layer("surfaces", spec.surfaces, bounds) if isinstance(spec.surfaces, tuple) else empty
-    if spec.terrain != "elevation":
-        dem = None
-    elif spec.terrain_source == "auto":
+    dem = _elevation(spec, bounds, network, fetcher) if spec.terrain == "elevation" else None
+    return Layers(buildings, surfaces, dem), dataclasses.replace(spec, source_ids={**spec.source_ids, **used})
+
+
+def _source_bounds(spec: SceneSpec) -> tuple[float, float, float, float]:
+    """The lon/lat bounds the sources are read over: the square with a margin for the terrain's edge."""
+    frame0 = SceneFrame(spec.latitude, spec.longitude, 0.0, spec.radius_m)
+    return frame0.lonlat_bounds(margin_m=max(50.0, 3 * spec.terrain_resolution_m))
+
+
+def _elevation(spec: SceneSpec, bounds, network, fetcher) -> Dem:
+    if spec.terrain_source == "auto":
         from owrt.sources.network import read_terrain_tiles
 
-        dem = read_terrain_tiles(bounds, spec.source_ids["terrain_source"]["zoom"], network, fetcher)
-    else:
-        dem = read_dem(spec.terrain_source, bounds)
-    return Layers(buildings, surfaces, dem), dataclasses.replace(spec, source_ids={**spec.source_ids, **used})
+        return read_terrain_tiles(bounds, spec.source_ids["terrain_source"]["zoom"], network, fetcher)
+    return read_dem(spec.terrain_source, bounds)
 
 
 def _terrain(spec: SceneSpec, layers: Layers) -> Terrain:

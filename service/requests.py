@@ -35,15 +35,16 @@ def resolve_sources(settings: Settings, field: str, value):
     return tuple(paths)
 
 
-def scene_spec(settings: Settings, request: dict):
-    """The SceneSpec of a scene request (the job id is its key)."""
+def scene_spec(settings: Settings, request: dict, max_radius_m: float | None = None):
+    """The SceneSpec of a scene request (the job id is its key), in the service's radius limit unless
+    ``max_radius_m`` is given."""
     from owrt.spec import make_spec
 
     options = dict(request)
     for name in ("buildings", "surfaces", "terrain_source"):
         if name in options:
             options[name] = resolve_sources(settings, name, options[name])
-    return make_spec(**options, max_radius_m=settings.max_radius_m)
+    return make_spec(**options, max_radius_m=max_radius_m or settings.max_radius_m)
 
 
 def own_pattern(settings: Settings, field: str, entry: dict) -> dict:
@@ -92,10 +93,11 @@ def site_jobs(settings: Settings, plan, scene_options: dict) -> list[dict]:
     from owrt.plan import site_arguments, site_key
 
     jobs = []
-    for site in plan.sites:
+    for site in filter(plan.ray_traced, plan.sites):  # the others count through their far field only
+        latitude, longitude = plan.site_centre(site)
         scene = {
-            "latitude": site.latitude,
-            "longitude": site.longitude,
+            "latitude": latitude,
+            "longitude": longitude,
             "radius_m": plan.site_radius_m,
             **scene_options,
         }

@@ -173,7 +173,14 @@ class PlanRequest(BaseModel):
     site_radius_m: float = Field(
         default=500.0,
         ge=MIN_RADIUS_M,
-        description="each site's scene is the square of this around it; beyond, it adds nothing",
+        description="each site's scene (ray-traced) is the square of this around it; beyond, its far field",
+    )
+    far_field: Literal["itm", "none"] = Field(
+        default="itm", description="beyond each site's square: ITM on the terrain (free space without), or none"
+    )
+    clutter: Literal["ray-traced", "p2108", "none"] = Field(
+        default="ray-traced",
+        description="what the far field adds for buildings: ray-traced (met at each square's edge), p2108, none",
     )
     bandwidth_hz: float = Field(default=20e6, ge=1e3, le=1e10, description="an NR FR1 channel (TS 38.101-1 5.3.2)")
     subcarrier_spacing_hz: float = Field(default=30e3, ge=15e3, le=60e3, description="15e3, 30e3 or 60e3")

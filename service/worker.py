@@ -109,8 +109,16 @@ def _plan(settings: Settings, job_id: str, request: dict, progress) -> dict:
     network_plan = plan.make_plan(
         **request["plan"], max_area_radius_m=math.inf, max_site_radius_m=math.inf
     )  # checked at submit
+    progress("far field", "reading the terrain under the area and the sites")
+    elevation_m = plan.area_elevation(
+        network_plan,
+        request["scene"],
+        spec_of=lambda square: scene_spec(settings, square, max_radius_m=math.inf),
+        cache_dir=settings.scene_dir,
+        network=settings.network,
+    )
     with staging_directory(final.parent) as staging:
-        plan.combine(network_plan, request["site_dirs"], staging, progress)
+        plan.combine(network_plan, request["site_dirs"], staging, elevation_m=elevation_m, progress=progress)
         publish(staging, final)
     return {"path": str(final)}
 

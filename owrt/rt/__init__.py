@@ -787,7 +787,6 @@ def add_transmitter(
     before its first transmitter keeps them (``pattern`` and ``polarization`` are then not used, and
     reported as "custom").
     """
-    import mitsuba as mi
     import sionna.rt
 
     frame = scene_frame(scene)
@@ -824,12 +823,10 @@ def add_transmitter(
             f"every transmitter of a scene has one antenna (Sionna's scene-wide array): "
             f"this scene's is {antenna[0]!r} {antenna[1]!r}, got {pattern!r} {polarization!r}",
         )
-    # Sionna turns the antenna by yaw about z (from east, anticlockwise), then pitch about y (down positive)
-    orientation = mi.Point3f(float(np.radians(90.0 - float(azimuth_deg))), float(np.radians(float(downtilt_deg))), 0.0)
     transmitter = sionna.rt.Transmitter(
         name,
         position=position(scene, latitude=latitude, longitude=longitude, height_agl=height_agl),
-        orientation=orientation,
+        orientation=los.orientation(azimuth_deg, downtilt_deg),
         power_dbm=float(power_dbm),
     )
     scene.add(transmitter)

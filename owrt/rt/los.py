@@ -47,22 +47,52 @@ def transmitter_position(transmitter) -> np.ndarray:
                                                               transmitter.position.z)])  # fmt: skip
 
 
+def orientation(azimuth_deg: float, downtilt_deg: float):
+    """Sionna's orientation (``mi.Point3f``: yaw about z from east anticlockwise, then pitch about y,
+    down positive) of an antenna whose boresight is ``azimuth_deg`` from north clockwise and
+    ``downtilt_deg`` below the horizon."""
+    import mitsuba as mi
+
+    return mi.Point3f(float(np.radians(90.0 - float(azimuth_deg))), float(np.radians(float(downtilt_deg))), 0.0)
+
+
 def _field(scene, transmitter, k_world):
     """Dr.Jit arrays |f_theta|^2 and |f_phi|^2 of the transmitter's field toward unit ``k_world``
-    (``mi.Vector3f``), in the world's spherical basis (theta from the zenith): Sionna's patterns
-    turned by the transmitter's orientation, the array's antennas adding with weights 1 / sqrt(N)."""
+    (``mi.Vector3f``), in the world's spherical basis (theta from the zenith)."""
+    return _array_field(scene.tx_array.antenna_pattern.patterns, transmitter.orientation, k_world)
+
+
+def _array_field(patterns, turned, k_world):
+    """|f_theta|^2 and |f_phi|^2 toward ``k_world`` of Sionna's ``patterns`` turned by the orientation
+    ``turned``, the array's antennas adding with weights 1 / sqrt(N)."""
     import drjit as dr
     import mitsuba as mi
     from sionna.rt.antenna_pattern import antenna_pattern_to_world_implicit
     from sionna.rt.utils import rotation_matrix
 
-    to_world = rotation_matrix(transmitter.orientation)
-    patterns = scene.tx_array.antenna_pattern.patterns
+    to_world = rotation_matrix(turned)
     field = [mi.Float(0.0)] * 4  # Re theta, Re phi, Im theta, Im phi
     for pattern in patterns:
         f = antenna_pattern_to_world_implicit(pattern, to_world, k_world, direction="out")
         field = [total + component / np.sqrt(len(patterns)) for total, component in zip(field, (f.x, f.y, f.z, f.w))]
     return dr.square(field[0]) + dr.square(field[2]), dr.square(field[1]) + dr.square(field[3])
+
+
+def pattern_gain(pattern: str, polarization: str, azimuth_deg: float, downtilt_deg: float, directions) -> np.ndarray:
+    """The linear gain |f_theta|^2 + |f_phi|^2 of an antenna (a pattern of :mod:`owrt.antennas`, one
+    element of ``polarization``) turned to ``azimuth_deg`` and ``downtilt_deg``, toward unit
+    ``directions`` [n, 3] (east, north, up), as the ray tracer's transmitters radiate."""
+    import mitsuba as mi
+    import sionna.rt
+
+    from owrt import antennas
+
+    array = sionna.rt.PlanarArray(
+        num_rows=1, num_cols=1, pattern=antennas.sionna_name(pattern), polarization=polarization
+    )
+    k_world = mi.Vector3f(*(np.asarray(directions[:, k], dtype=np.float32) for k in range(3)))
+    theta, phi = _array_field(array.antenna_pattern.patterns, orientation(azimuth_deg, downtilt_deg), k_world)
+    return np.broadcast_to(np.asarray(theta, dtype=float) + np.asarray(phi, dtype=float), len(directions)).copy()
 
 
 def field_power(scene, transmitter, directions: np.ndarray) -> np.ndarray:

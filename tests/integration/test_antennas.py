@@ -115,3 +115,23 @@ def test_one_antenna_per_scene_and_a_callers_own_arrays_are_kept(empty_scene):
                 rt.load_scene(empty_scene), "c", latitude=43.736, longitude=7.419, height_agl=10.0, **{field: value}
             )
         assert refused.value.field == field
+
+
+@pytest.mark.parametrize("downtilt_deg", [0.0, 8.0])
+@pytest.mark.parametrize("azimuth_deg", [0.0, 90.0, 200.0])
+def test_the_far_fields_pattern_gain_is_tr38901(azimuth_deg, downtilt_deg):
+    """``los.pattern_gain`` (the far field's antenna, without a scene) against TR 38.901 Table 7.3-1 in
+    1,000 random directions (the pattern's own power in the world frame: float32, 1e-4 dB)."""
+    from owrt.rt import los
+
+    rt.select_device("cpu")
+    directions = np.random.default_rng(7).normal(size=(1000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    az, tilt = np.radians(azimuth_deg), np.radians(downtilt_deg)
+    forward = np.array([np.sin(az) * np.cos(tilt), np.cos(az) * np.cos(tilt), -np.sin(tilt)])
+    left = np.array([-np.cos(az), np.sin(az), 0.0])
+    up = np.cross(forward, left)
+    theta = np.arccos(np.clip(directions @ up, -1, 1))
+    phi = np.arctan2(directions @ left, directions @ forward)
+    gain = los.pattern_gain("tr38901", "V", azimuth_deg, downtilt_deg, directions)
+    np.testing.assert_allclose(10 * np.log10(gain), 10 * np.log10(tr38901_gain(theta, phi)), atol=1e-3)

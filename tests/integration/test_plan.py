@@ -112,7 +112,7 @@ def test_two_equal_sites_in_free_space_meet_on_the_bisector_and_give_the_analyti
     assert np.median(np.abs(rss - near)) < 0.05
     assert json.loads(tags["sectors"])[1]["name"] == "B-1"
     # the summary says what the rasters say
-    assert summary["cells"] == rss.size and summary["cells_beyond_every_site"] == 0
+    assert summary["cells"] == rss.size and summary["cells_beyond_every_square"] == 0
     assert summary["covered_fraction"] == pytest.approx(float((covered == 1).mean()))
     served = {s["name"]: s["served_km2"] for s in summary["sectors"]}
     assert served["A-1"] + served["B-1"] == pytest.approx(rss.size * CELL_M**2 / 1e6)
@@ -146,6 +146,57 @@ def test_a_sector_on_another_carrier_adds_nothing_to_sinr(tmp_path_factory):
         error = np.abs(sinr[mine] - (signal[mine] - noise_dbm))
         assert np.median(error) <= 0.2, (index, np.median(error))
     assert summary["link_budget"]["carriers_hz"] == [FREQUENCY_HZ, 3.6e9]
+
+
+def test_two_sites_1500_m_apart_count_beyond_their_squares(tmp_path):
+    """Two isotropic sites 1,500 m apart in free space, one area of radius 1 km over both and the default
+    site radius (500 m): every cell takes both sites, the far one through its far field (free space
+    without a ground), and the SINR is Friis's S / (I + N) over every cell."""
+    frame = SceneFrame(*CENTRE, 0.0, 1000.0)
+    power_dbm = 15.0  # the far site stays above the cut-off everywhere and the noise counts: RSS -95 to -60 dBm
+    sites = []
+    for name, site_east in (("A", -750.0), ("B", 750.0)):
+        lon, lat, _ = frame.to_geographic(site_east, 0.0)
+        sites.append({"name": name, "latitude": float(lat), "longitude": float(lon), "height_agl": TX_HEIGHT_M,
+                      "sectors": [{"power_dbm": power_dbm}]})  # fmt: skip
+    made = plan.make_plan(
+        sites,
+        frequency_hz=FREQUENCY_HZ,
+        area={"latitude": CENTRE[0], "longitude": CENTRE[1], "radius_m": 1000.0},
+        cell_size_m=10.0,
+        rx_height_m=RX_HEIGHT_M,
+        pattern="iso",
+        samples_per_tx=10**5,
+        max_depth=0,
+        diffraction=False,
+        lattices=1,
+    )
+    assert made.site_radius_m == 500.0 and made.far_field == "itm"
+    summary = plan.run(made, {**FREE_SPACE, "terrain_resolution_m": 10.0}, tmp_path, cache_dir=tmp_path / "scenes")
+    (rss, server, sinr, *_), _, _, _ = read(tmp_path / "plan.tif")
+    east, north = (a.reshape(rss.shape) for a in made.grid().cell_centres())
+
+    def friis(site_east):
+        return power_dbm + cell_mean_db(
+            lambda e, n: (C / FREQUENCY_HZ / (4 * np.pi)) ** 2
+            / ((e - site_east) ** 2 + n**2 + (TX_HEIGHT_M - RX_HEIGHT_M) ** 2),
+            east, north, 10.0,
+        )  # fmt: skip
+
+    a, b = friis(-750.0), friis(750.0)
+    noise_mw = 10 ** (made.noise_dbm / 10)
+    oracle = 10 * np.log10(10 ** (np.maximum(a, b) / 10) / (10 ** (np.minimum(a, b) / 10) + noise_mw))
+    assert np.isfinite(sinr).all()
+    error = np.abs(sinr - oracle)
+    # measured: median 5e-5 dB, p95 2e-4, max 0.004 (the exact line of sight in each square, Friis beyond)
+    assert np.median(error) <= 0.2 and np.percentile(error, 95) <= 0.5, (np.median(error), np.percentile(error, 95))
+    assert ((server == 0) == (east < 0))[np.abs(east) > 10].all()
+    far = summary["far_field"]
+    assert far["model"] == "itm" and far["cells_served_from_far_field"] == rss.size - 2 * 75 * 100  # beyond both
+    for sector in summary["sectors"]:  # beyond its square (+-500 m) each site reaches the rest of the area
+        assert sector["far_field_cells"] == rss.size - 75 * 100  # its square holds 750 x 1,000 m of the area
+        assert sector["reaches_area_edge"] and sector["reach_m"] > 1700.0
+        assert abs(sector["edge_step_db"]["p50"]) < 0.05  # both models are free space at the square's edge
 
 
 MONACO_SITES = """site,latitude,longitude,height_agl,azimuth_deg,downtilt_deg,power_dbm
@@ -183,6 +234,8 @@ def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
         "--no-diffraction",
         "--lattices",
         "1",
+        "--far-field",
+        "none",
         "--area-lat",
         "43.7335",
         "--area-lon",
@@ -200,7 +253,7 @@ def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
     ]
     first = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert first.returncode == 0, first.stderr
-    assert "left out 1 site(s) whose square misses the area: nice" in first.stderr
+    assert "left out 1 site(s) beyond the plan's reach: nice" in first.stderr
     assert "site 2/2 palace" in first.stderr and "solve" in first.stderr
     bands, _, tags, dataset = read(tmp_path / "out" / "plan.tif")
     rss, server, sinr, covered = bands[:4]
@@ -233,3 +286,68 @@ def test_owrt_plan_on_monaco_agrees_with_its_own_site_maps(tmp_path):
     # a rerun finds every site's map and solves nothing
     second = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert second.returncode == 0 and "solve" not in second.stderr, second.stderr
+
+
+def test_far_field_on_monaco_terrain_against_itm_on_each_cells_own_profile(tmp_path):
+    """Monaco's two sites of MONACO_SITES (one isotropic sector each, R = 150 m) and two whose square
+    misses the area, counted through their far field alone (nothing compiled for them): a 100 m mast
+    on the hill below La Turbie, 2 km away (at 20 m a crest 200 m in front blocks it by 51 m: ITM
+    192 dB), and Nice, 12 km west behind Mont Boron (ITM 234-240 dB, far below the cut-off). Each
+    cell a site's far field serves, against ITM on that cell's own straight profile from the DEM
+    plus the sector's clutter offset (the polar grid's interpolation is the difference); the reach."""
+    from owrt import farfield
+    from owrt.sources.dem import read_dem
+
+    hgt = str(DATA / "monaco/N43E007.hgt.zip")
+    sites = [
+        {"name": name, "latitude": lat, "longitude": lon, "height_agl": h, "sectors": [{"power_dbm": 40.0}]}
+        for name, lat, lon, h in (("harbour", 43.7355, 7.4215, 25.0), ("palace", 43.7310, 7.4205, 15.0),
+                                  ("turbie", 43.7450, 7.4000, 100.0), ("nice", 43.7000, 7.2700, 30.0))
+    ]  # fmt: skip
+    made = plan.make_plan(
+        sites, frequency_hz=FREQUENCY_HZ, area={"latitude": 43.7335, "longitude": 7.4210, "radius_m": 300.0},
+        site_radius_m=150.0, cell_size_m=5.0, pattern="iso", samples_per_tx=2 * 10**5, max_depth=1,
+        diffraction=False, lattices=1,
+    )  # fmt: skip
+    assert [s.name for s in made.sites] == ["harbour", "palace", "turbie", "nice"] and not made.skipped
+    assert [made.ray_traced(s) for s in made.sites] == [True, True, False, False]
+    scene = {"buildings": (data_file("monaco/monaco-latest.osm.pbf"),), "terrain_source": (hgt,),
+             "terrain_resolution_m": 5.0}  # fmt: skip
+    summary = plan.run(made, scene, tmp_path, cache_dir=tmp_path / "scenes")
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "sites").iterdir()) == ["harbour", "palace"]
+    (rss, server, *_), _, tags, _ = read(tmp_path / "plan.tif")
+    east, north = (a.reshape(rss.shape) for a in made.grid().cell_centres())
+    by_name = {s["name"]: s for s in summary["sectors"]}
+    assert by_name["nice-1"]["far_field_cells"] == 0 and by_name["nice-1"]["reach_m"] == 0.0
+    turbie = by_name["turbie-1"]
+    assert turbie["far_field_cells"] > 0.5 * rss.size and 1_500 < turbie["reach_m"] < 2_600
+    assert summary["far_field"]["edge_step_db"]["cells"] > 0
+    # the sites off the area have no ring of their own: they take the median of the two ray-traced offsets
+    offsets = [by_name[f"{name}-1"]["clutter_offset_db"] for name in ("harbour", "palace", "turbie", "nice")]
+    assert offsets[2] == offsets[3] == pytest.approx(np.median(offsets[:2]))
+    # the cells each site's far field serves: outside every square, or a site's far field beating it
+    dem = read_dem((hgt,), made.frame.lonlat_bounds(margin_m=13_000.0))
+    lon_lat = lambda e, n: made.frame.to_geographic(e, n)[:2]  # noqa: E731
+    sectors = json.loads(tags["sectors"])
+    errors = []
+    for index, site in enumerate(made.sites):
+        site_east, site_north, _ = made.frame.to_local(site.longitude, site.latitude)
+        square = (np.abs(east - site_east) > 150.0) | (np.abs(north - site_north) > 150.0)
+        rows, columns = np.nonzero((server == index) & square & np.isfinite(rss))
+        assert sectors[index]["site"] == site.name
+        pick = np.random.default_rng(index).choice(len(rows), min(60, len(rows)), replace=False)
+        for r, c in zip(rows[pick], columns[pick]):
+            d = float(np.hypot(east[r, c] - site_east, north[r, c] - site_north))
+            points = max(int(np.ceil(d / 25.0)), 10)
+            t = np.linspace(0.0, 1.0, points + 1)
+            ground = dem.sample(
+                *lon_lat(site_east + t * (east[r, c] - site_east), site_north + t * (north[r, c] - site_north))
+            )
+            loss = farfield.itm_loss_db(ground, d / points, site.height_agl, 1.5, FREQUENCY_HZ)
+            expected = 40.0 - loss + sectors[index]["clutter_offset_db"]  # isotropic: 0 dBi toward every cell
+            errors.append(abs(rss[r, c] - expected))
+    errors = np.array(errors)
+    assert len(errors) > 60
+    # measured over 180 cells: median 4e-6 dB (along a radial at line of sight ITM is free space, which is
+    # linear in log distance), p90 0.97, max 24 dB (a terrain shadow's edge between two radials 1 degree apart)
+    assert np.median(errors) < 1.0 and np.percentile(errors, 90) < 3.0, (np.median(errors), np.percentile(errors, 90))

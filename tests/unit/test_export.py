@@ -95,13 +95,14 @@ matplotlib.use("svg")  # a notebook's or a user's choice
 import numpy as np
 
 from owrt import plan
+from owrt.plan.pictures import write_pictures
 
 made = plan.make_plan(json.loads(sys.argv[2]), frequency_hz=3.5e9, site_radius_m=250.0)
 n = made.grid().cells
 rng = np.random.default_rng(1)
 rss, server, sinr = rng.uniform(-110, -50, (n, n)), rng.integers(0, 3, (n, n)), rng.uniform(-10, 30, (n, n))
 bands = np.stack([rss, server, sinr, np.ones((n, n))])  # as combine makes them: rss, server, sinr, covered
-plan._pictures(made, bands, Path(sys.argv[1]), 3)
+write_pictures(made, bands, Path(sys.argv[1]), 3)
 print(json.dumps({"pyplot": "matplotlib.pyplot" in sys.modules, "backend": matplotlib.get_backend()}))
 """
 

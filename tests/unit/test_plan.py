@@ -102,16 +102,27 @@ def test_a_bad_plan_names_its_field(change, field):
 
 
 def test_the_area_defaults_to_the_sites_and_their_squares_and_leaves_out_far_sites():
-    far = {**SITE, "name": "far", "latitude": 43.80}
+    """A site whose square misses the area counts through its far field alone, within FAR_SITE_MAX_M of
+    the area (without a far field it is left out); beyond that it is left out."""
+    far = {**SITE, "name": "far", "latitude": 43.80}  # 7 km north
     near = {**SITE, "name": "near", "latitude": 43.745}
     made = plan.make_plan([SITE, near], frequency_hz=3.5e9, site_radius_m=400.0)
     east, north, _ = made.frame.to_local([s.longitude for s in made.sites], [s.latitude for s in made.sites])
     assert made.radius_m == pytest.approx(abs(north).max() + 400.0)  # both squares inside, one touching the edge
     area = {"latitude": 43.736, "longitude": 7.419, "radius_m": 1000.0}
-    made = plan.make_plan([SITE, near, far], frequency_hz=3.5e9, site_radius_m=400.0, area=area)
-    assert [s.name for s in made.sites] == ["S1", "near"] and made.skipped == ("far",)
+    farther = {**SITE, "name": "farther", "latitude": 43.736 + 22_000 / 111_000}  # 22 km north: 21 from the area
+    made = plan.make_plan([SITE, near, far, farther], frequency_hz=3.5e9, site_radius_m=400.0, area=area)
+    assert [s.name for s in made.sites] == ["S1", "near", "far"] and made.skipped == ("farther",)
+    assert [made.ray_traced(s) for s in made.sites] == [True, True, False]
+    alone = plan.make_plan([SITE, near, far], frequency_hz=3.5e9, site_radius_m=400.0, area=area, far_field="none")
+    assert [s.name for s in alone.sites] == ["S1", "near"] and alone.skipped == ("far",)
     again = plan.make_plan(**made.arguments())
-    assert (again.sites, again.radio, again.radius_m) == (made.sites, made.radio, made.radius_m)
+    assert (again.sites, again.radio, again.radius_m, again.clutter) == (
+        made.sites,
+        made.radio,
+        made.radius_m,
+        "ray-traced",
+    )
     assert plan.make_plan([SITE], frequency_hz=3.5e9, bandwidth_hz=10e6, noise_figure_db=9).noise_dbm == pytest.approx(
         -94.98, abs=0.01
     )
@@ -150,3 +161,35 @@ def test_a_sectors_own_pattern_file_from_csv_and_geojson(tmp_path):
     path.write_text("site,latitude,longitude,height_agl,pattern\nA,43.736,7.419,25,missing.msi\n")
     with pytest.raises(SourceDataError, match="missing.msi"):
         plan.make_site("sites.0", plan.read_sites(path)[0])
+
+
+def test_the_far_fields_limits_name_their_field():
+    with pytest.raises(InvalidSpecError, match="frequency_hz: the far field's ITM covers 0.02-20 GHz"):
+        plan.make_plan([SITE], frequency_hz=28e9)
+    plan.make_plan([SITE], frequency_hz=28e9, far_field="none")  # no far field: any frequency the map takes
+    with pytest.raises(InvalidSpecError, match=r"sites\.0\.sectors\.0\.frequency_hz: .*P\.2108 covers 0\.5-67 GHz"):
+        plan.make_plan([{**SITE, "sectors": [{"frequency_hz": 0.4e9}]}], frequency_hz=3.5e9, clutter="p2108")
+    with pytest.raises(InvalidSpecError, match=r"sites\.0\.height_agl: the far field's ITM takes 0\.5-3000 m"):
+        plan.make_plan([{**SITE, "height_agl": 0.2}], frequency_hz=3.5e9)
+    with pytest.raises(InvalidSpecError, match="clutter"):
+        plan.make_plan([SITE], frequency_hz=3.5e9, clutter="urban")
+
+
+def test_a_sites_scene_is_moved_onto_the_plan_grid():
+    """Each site's scene centre moves by less than half a cell so that its map's cells are plan cells."""
+    made = plan.make_plan(
+        [SITE, {**SITE, "name": "B", "latitude": 43.7391, "longitude": 7.4233}],
+        frequency_hz=3.5e9,
+        area={"latitude": 43.7371, "longitude": 7.4207, "radius_m": 1003.0},
+        site_radius_m=250.0,
+        cell_size_m=10.0,
+    )
+    grid = made.grid()
+    for site in made.sites:
+        latitude, longitude = made.site_centre(site)
+        east, north, _ = made.frame.to_local(longitude, latitude)
+        true_east, true_north, _ = made.frame.to_local(site.longitude, site.latitude)
+        assert abs(east - true_east) <= 5.0 and abs(north - true_north) <= 5.0
+        for v in (east, north):  # the site grid's south-west corner on a plan cell's corner
+            corner = (float(v) - made.site_radius_m - grid.origin_m) / grid.spacing_m
+            assert corner == pytest.approx(round(corner), abs=1e-6)
