@@ -270,7 +270,7 @@ def write(docs: Path, one: dict, two: dict, rows: list[dict], floor: dict) -> No
         "each time (every scene compiled, every map solved), one `POST /plans` polled to the end.",
         "",
         f"Plan: 12 three-sector sites (tr38901, 6 degree downtilt, 43 dBm, {HEIGHT_AGL_M:g} m above ground) on a 4 x 3 "
-        '"grid (500 m east, 667 m north apart) over 2 x 2 km of Piedmont, CA (OSM buildings, SRTM 1" terrain); '
+        'grid (500 m east, 667 m north apart) over 2 x 2 km of Piedmont, CA (OSM buildings, SRTM 1" terrain); '
         f"{PLAN['cell_size_m']:g} m cells, {PLAN['samples_per_tx']:,} rays per sector in each site's square of R = "
         f"{SITE_RADIUS_M:g} m, depth {PLAN['max_depth']}, diffraction on, 3.5 GHz, 20 MHz, NF 7 dB; beyond each "
         "square the far field (the defaults: ITM, clutter from the ray tracer).",
@@ -286,7 +286,8 @@ def write(docs: Path, one: dict, two: dict, rows: list[dict], floor: dict) -> No
             for r in (one, two)
         ),
         "",
-        f"Two workers on these two cores: {one['wall_s'] / two['wall_s']:.2f}x the throughput of one. Per site: the "
+        f"Two workers on these two cores: {one['wall_s'] / two['wall_s']:.2f}x the throughput of one (each solve "
+        "already uses both cores, and the last job, the combining, runs its far field on one core). Per site: the "
         "median of the 12 sites' compile and solve, timed from their jobs' progress. Memory: the peak resident set "
         "of each process under `owrt serve` while the plan ran (the largest are the worker engines, each solving one "
         "site at a time, so a worker engine's peak is the memory a site needs; the whole service is the sum of each "
