@@ -47,39 +47,36 @@ def _parser() -> argparse.ArgumentParser:
             )
             sub.add_argument("--workers", type=int, default=1, help="worker processes to start beside the API")
 
-    radio = commands.add_parser("radiomap", help="a terrain-following radio map of a compiled scene as a GeoTIFF")
-    radio.add_argument("--scene", required=True, help="a compiled scene directory")
-    radio.add_argument(
+    transmitters = argparse.ArgumentParser(add_help=False)  # the transmitters and solver: radiomap and points
+    transmitters.add_argument(
         "--tx-lat", type=float, action="append", required=True, help="transmitter latitude (repeat per transmitter)"
     )
-    radio.add_argument("--tx-lon", type=float, action="append", required=True, help="transmitter longitude")
-    radio.add_argument(
+    transmitters.add_argument("--tx-lon", type=float, action="append", required=True, help="transmitter longitude")
+    transmitters.add_argument(
         "--tx-height-agl", type=float, action="append", required=True, help="transmitter height above ground, m"
     )
-    radio.add_argument(
+    transmitters.add_argument(
         "--power-dbm",
         type=float,
         action="append",
         default=None,
         help="transmit power, dBm (one, or one per transmitter)",
     )
-    radio.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz (e.g. 3.5e9)")
-    radio.add_argument(
+    transmitters.add_argument("--frequency", type=float, required=True, help="carrier frequency, Hz (e.g. 3.5e9)")
+    transmitters.add_argument(
         "--tx-pattern",
         action="append",
         default=None,
         help="a transmitter's own antenna pattern (one per transmitter; default --pattern): several are solved apart",
     )
-    radio.add_argument(
+    transmitters.add_argument(
         "--tx-frequency",
         type=float,
         action="append",
         default=None,
         help="a transmitter's own carrier, Hz (one per transmitter; default --frequency)",
     )
-    radio.add_argument("--cell-size", type=float, default=5.0, help="measurement cell size, m")
-    radio.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
-    radio.add_argument(
+    transmitters.add_argument(
         "--samples-per-tx",
         "--samples",
         type=_rays,
@@ -87,20 +84,48 @@ def _parser() -> argparse.ArgumentParser:
         help="rays per transmitter, or 'auto' (the farthest cell expects 4 direct rays; at most 1e7) "
         "(--samples: former name)",
     )
-    radio.add_argument("--max-depth", type=int, default=3, help="interactions per path")
-    radio.add_argument("--seed", type=int, default=42)
-    radio.add_argument(
+    transmitters.add_argument("--max-depth", type=int, default=3, help="interactions per path")
+    transmitters.add_argument("--seed", type=int, default=42)
+    transmitters.add_argument(
         "--no-diffraction",
         action="store_true",
         help="leave out first-order diffraction (about 3x faster; street shadows stay empty)",
     )
+    _thread_arguments(transmitters)
+    transmitters.add_argument("--polarization", default="V", help="V | H | VH | cross: the antennas' polarization")
+    transmitters.add_argument(
+        "--pattern",
+        default="iso",
+        help="iso | dipole | hw_dipole | tr38901 | FILE.msi | FILE.pln (a Planet/MSI pattern file): every "
+        "transmitter's antenna",
+    )
+    transmitters.add_argument(
+        "--azimuth",
+        type=float,
+        action="append",
+        default=None,
+        help="boresight, degrees from north, clockwise (one, or one per transmitter)",
+    )
+    transmitters.add_argument(
+        "--downtilt",
+        type=float,
+        action="append",
+        default=None,
+        help="boresight below the horizon, degrees (one, or one per transmitter)",
+    )
+    transmitters.add_argument("--device", default="auto", help="auto | cuda | cpu")
+    radio = commands.add_parser(
+        "radiomap", parents=[transmitters], help="a terrain-following radio map of a compiled scene as a GeoTIFF"
+    )
+    radio.add_argument("--scene", required=True, help="a compiled scene directory")
+    radio.add_argument("--cell-size", type=float, default=5.0, help="measurement cell size, m")
+    radio.add_argument("--rx-height", type=float, default=1.5, help="receiver height above ground, m")
     radio.add_argument(
         "--lattices",
         type=int,
         default=4,
         help="split the rays over this many ray lattices: the per-cell uncertainty band (1: none)",
     )
-    _thread_arguments(radio)
     radio.add_argument("--metric", default="path_gain", help="path_gain | rss | sinr")
     radio.add_argument(
         "--line-of-sight",
@@ -113,34 +138,21 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="a cell is covered at or above this, in the metric's unit (default -150 dB path gain, -120 dBm, -6 dB)",
     )
-    radio.add_argument("--polarization", default="V", help="V | H | VH | cross: the antennas' polarization")
-    radio.add_argument(
-        "--pattern",
-        default="iso",
-        help="iso | dipole | hw_dipole | tr38901 | FILE.msi | FILE.pln (a Planet/MSI pattern file): every "
-        "transmitter's antenna",
-    )
-    radio.add_argument(
-        "--azimuth",
-        type=float,
-        action="append",
-        default=None,
-        help="boresight, degrees from north, clockwise (one, or one per transmitter)",
-    )
-    radio.add_argument(
-        "--downtilt",
-        type=float,
-        action="append",
-        default=None,
-        help="boresight below the horizon, degrees (one, or one per transmitter)",
-    )
-    radio.add_argument("--device", default="auto", help="auto | cuda | cpu")
     radio.add_argument(
         "--crs", default=None, help="reproject the GeoTIFF, e.g. EPSG:4326 (default: the scene's own CRS)"
     )
     radio.add_argument("--output", required=True, help="the GeoTIFF to write")
     radio.add_argument("--png", default=None, help="also write a PNG map here")
     radio.add_argument("--stats", default=None, help="also write statistics JSON here")
+
+    points = commands.add_parser(
+        "points", parents=[transmitters], help="the exact paths to given points (PathSolver): gains, RSS, LOS, spreads"
+    )
+    points.add_argument(
+        "points", help="the points: a CSV (name, latitude, longitude, height_agl) or a GeoJSON of Points"
+    )
+    points.add_argument("--scene", required=True, help="a compiled scene directory")
+    points.add_argument("--output", required=True, help="directory for points.geojson, points.csv and paths.npz")
 
     plan = commands.add_parser("plan", help="a network plan: best server, RSS and SINR over many sites' radio maps")
     plan.add_argument("sites", help="the sites: a GeoJSON of Points or a CSV, one row per sector (see README)")
@@ -390,9 +402,8 @@ def _writable(field: str, path) -> None:
         raise InvalidSpecError(field, f"the directory of {str(path)!r} does not exist")
 
 
-def _radiomap(args) -> int:
-    from owrt import radio, radiomap
-
+def _transmitters(args) -> list[dict]:
+    """The transmitters of ``radiomap`` and ``points``: one per --tx-lat, their other values one or one each."""
     count = len(args.tx_lat)
     if not len(args.tx_lon) == len(args.tx_height_agl) == count:
         raise InvalidSpecError("tx-lon", "give --tx-lat, --tx-lon and --tx-height-agl once per transmitter")
@@ -408,7 +419,7 @@ def _radiomap(args) -> int:
         if len(values) not in (1, count):
             raise InvalidSpecError(field, f"give one value or {count}, got {len(values)}")
         per_tx[field] = values * count if len(values) == 1 else values
-    transmitters = [
+    return [
         {
             "latitude": args.tx_lat[i],
             "longitude": args.tx_lon[i],
@@ -421,6 +432,43 @@ def _radiomap(args) -> int:
         }
         for i in range(count)
     ]
+
+
+def _points(args) -> int:
+    from pathlib import Path
+
+    from owrt import points, radio
+
+    request = radio.make_request(
+        _transmitters(args),
+        frequency_hz=args.frequency,
+        pattern=args.pattern,
+        polarization=args.polarization,
+        samples_per_tx=args.samples_per_tx,
+        max_depth=args.max_depth,
+        seed=args.seed,
+        diffraction=not args.no_diffraction,
+    )
+    made = points.make_points(points.read_points(args.points))
+    _writable("output", args.output)
+    started = time.perf_counter()
+
+    def step(stage: str, message: str) -> None:
+        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+
+    _solver_threads(args)
+    step("load", f"{args.scene}: {len(made)} point(s)")
+    rows, arrays = points.solve(request, args.scene, made, device=args.device, progress=step)
+    directory = points.write(rows, arrays, Path(args.output))
+    step("done", f"{len(rows)} point-transmitter pairs, {int(arrays['los'].any(axis=2).sum())} with line of sight")
+    print(directory)
+    return 0
+
+
+def _radiomap(args) -> int:
+    from owrt import radio, radiomap
+
+    transmitters = _transmitters(args)
     request = radio.make_request(
         transmitters, **_radio_options(args), line_of_sight=args.line_of_sight, metric=args.metric
     )
@@ -540,7 +588,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in ("serve", "worker"):
             return _service(args)
-        return {"scene": _compile, "radiomap": _radiomap, "plan": _plan}[args.command](args)
+        return {"scene": _compile, "radiomap": _radiomap, "points": _points, "plan": _plan}[args.command](args)
     except OwrtError as exc:
         code, _, label = outcome(exc)
         print(f"owrt: {label}: {exc}", file=sys.stderr)

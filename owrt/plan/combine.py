@@ -83,22 +83,25 @@ def combine(plan: Plan, site_dirs: dict, directory, *, elevation_m, progress=Non
     centres = grid.origin_m + (np.arange(n) + 0.5) * grid.spacing_m
     east, north = np.meshgrid(centres, centres)
     carriers = sorted({s.frequency_hz or plan.radio.frequency_hz for site in plan.sites for s in site.sectors})
-    traced, indoor = {}, np.zeros((n, n), bool)  # per site: (ray-traced cells, RSS per sector on the plan grid)
+    windows, indoor = {}, np.zeros((n, n), bool)  # per site: its map's window of the plan grid (None: no map)
+    reached = np.zeros((n, n), bool)
     for number, site in enumerate(plan.sites, start=1):
         if progress:
             progress("combine", f"site {number}/{len(plan.sites)} {site.name}: its map on the plan grid")
-        inside, rss_dbm = np.zeros((n, n), bool), np.full((len(site.sectors), n, n), np.nan)
         folder = site_dirs.get(site.name)
         sampled = (
             None if folder is None else _on_plan_grid(Path(folder) / MAP_FILE, site.sector_names(), plan_crs, grid)
         )
         if sampled is not None:
-            window, inside[window], rss_dbm[(slice(None), *window)] = sampled
+            window, inside, _ = sampled
             _, _, [in_building] = _on_plan_grid(Path(folder) / IN_BUILDING_FILE, ["in_building"], plan_crs, grid)
-            indoor[window] |= inside[window] & (in_building == 1)
-        traced[site.name] = inside, rss_dbm
-    reach = max(round(CLUTTER_RADIUS_M / grid.spacing_m), 0)
-    cluttered = ndimage.maximum_filter(indoor, size=2 * reach + 1) if plan.clutter == "p2108" else np.zeros_like(indoor)
+            indoor[window] |= inside & (in_building == 1)
+            reached[window] |= inside
+        windows[site.name] = sampled
+    radius_cells = max(round(CLUTTER_RADIUS_M / grid.spacing_m), 0)
+    cluttered = (
+        ndimage.maximum_filter(indoor, size=2 * radius_cells + 1) if plan.clutter == "p2108" else np.zeros_like(indoor)
+    )
     best, total = np.zeros((n, n)), np.zeros((len(carriers), n, n))  # mW; total per carrier
     server = np.full((n, n), -1)
     from_far, steps, offsets = np.zeros((n, n), bool), [], []
@@ -114,7 +117,9 @@ def combine(plan: Plan, site_dirs: dict, directory, *, elevation_m, progress=Non
     for number, i in enumerate(order, start=1):
         site, first = plan.sites[i], int(firsts[i])
         mine = sectors[first : int(firsts[i + 1])]
-        inside, rss_dbm = traced[site.name]
+        inside, rss_dbm = np.zeros((n, n), bool), np.full((len(mine), n, n), np.nan)  # ray-traced cells, RSS
+        if windows[site.name] is not None:
+            window, inside[window], rss_dbm[(slice(None), *window)] = windows[site.name]
         if plan.far_field != "none":
             if progress:
                 progress("combine", f"site {number}/{len(plan.sites)} {site.name}: its far field")
@@ -140,9 +145,6 @@ def combine(plan: Plan, site_dirs: dict, directory, *, elevation_m, progress=Non
             total[carriers.index(sectors[index]["frequency_hz"])] += milliwatts
             stronger = (milliwatts > best) | ((milliwatts == best) & (milliwatts > 0) & (index < server))
             best[stronger], server[stronger], from_far[stronger] = milliwatts[stronger], index, ~inside[stronger]
-    reached = np.zeros((n, n), bool)
-    for inside, _ in traced.values():
-        reached |= inside
     bands = _link_budget(plan, best, server, total, [carriers.index(s["frequency_hz"]) for s in sectors], indoor)
     summary = _summary(plan, bands, indoor, reached, sectors)
     summary["far_field"] = _far_summary(plan, bands, from_far, steps)
