@@ -65,7 +65,8 @@ def itm_loss_db(elevation_m: np.ndarray, spacing_m: float, tx_height_m: float, r
                 frequency_hz: float, polarization: str = "V", **settings) -> float:  # fmt: skip
     """ITM's basic transmission loss (dB) over a profile of ground heights ``elevation_m`` (above sea
     level, ``spacing_m`` apart, from the transmitter to the receiver), the antennas ``tx_height_m``
-    and ``rx_height_m`` above the ground; ``settings`` override ITM_SETTINGS. The path's height
+    and ``rx_height_m`` above the ground, ``polarization`` "V" vertical and any other horizontal (ITM
+    knows those two); ``settings`` override ITM_SETTINGS. The path's height
     for the refractivity is the mean of the profile without its first and last 10 %, as in NTIA's
     ITM v1.4."""
     from itmlogic.misc.qerfi import qerfi
@@ -136,8 +137,8 @@ def site_loss_db(
     radials = round(2 * np.pi / step)
     azimuth = np.arctan2(dx, dy) % (2 * np.pi) / step  # in radial steps, clockwise from north
     inner_m = max(float(distance.min()) / RADIUS_RATIO, PROFILE_SPACING_M)
-    ring = np.log(np.maximum(distance, inner_m) / inner_m) / np.log(RADIUS_RATIO)  # in radius steps
-    a0, r0 = np.floor(azimuth).astype(int), np.floor(ring).astype(int)
+    radial_steps = np.log(np.maximum(distance, inner_m) / inner_m) / np.log(RADIUS_RATIO)
+    a0, r0 = np.floor(azimuth).astype(int), np.floor(radial_steps).astype(int)
     nodes = np.unique(
         np.concatenate([np.stack([(a0 + i) % radials, r0 + j], 1) for i in (0, 1) for j in (0, 1)]), axis=0
     )
@@ -155,7 +156,7 @@ def site_loss_db(
             points = max(int(np.ceil(d / PROFILE_SPACING_M)), MIN_PROFILE_POINTS)
             profile = np.interp(np.linspace(0.0, d, points + 1), along, ground)
             loss[radial, j] = itm_loss_db(profile, d / points, tx_height_m, rx_height_m, frequency_hz, polarization)
-    fa, fr = azimuth - a0, ring - r0
+    fa, fr = azimuth - a0, radial_steps - r0
     a1 = (a0 + 1) % radials
     value = ((1 - fa) * ((1 - fr) * loss[a0, r0] + fr * loss[a0, r0 + 1])
              + fa * ((1 - fr) * loss[a1, r0] + fr * loss[a1, r0 + 1]))  # fmt: skip

@@ -141,8 +141,7 @@ def solve(request, scene, points: tuple[Point, ...], *, device: str = "auto", pr
     import drjit as dr
     import sionna.rt
 
-    from owrt import rt
-    from owrt.radio import PLACEMENT_FIELDS
+    from owrt import radio, rt
 
     base = rt.load_scene(scene, device=device)
     frame = rt.scene_frame(base)
@@ -160,11 +159,7 @@ def solve(request, scene, points: tuple[Point, ...], *, device: str = "auto", pr
     names = [t.name for t in request.transmitters]
     n_paths = 0
     per_tx = {}
-    for k, (pattern, polarization, frequency_hz, members) in enumerate(request.groups()):
-        group = base if k == 0 else rt.load_scene(rt.scene_path(base), device=device)
-        for tx in members:
-            rt.add_transmitter(group, **{f: getattr(tx, f) for f in PLACEMENT_FIELDS}, pattern=pattern,
-                               polarization=polarization)  # fmt: skip
+    for _, group, (_, _, frequency_hz, members) in radio.placed(request, base, device=device):
         rt.check_frequency(group, frequency_hz)
         group.frequency = frequency_hz
         group.rx_array = sionna.rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="VH")

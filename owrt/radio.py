@@ -254,11 +254,7 @@ def solve(request: RadioRequest, scene, *, device: str = "auto", progress=None):
         scene = rt.load_scene(scene, device=device)
     solver = {name: getattr(request, name) for name in SOLVER_FIELDS}
     groups, maps = request.groups(), []
-    for k, (pattern, polarization, frequency_hz, members) in enumerate(groups):
-        group_scene = scene if k == 0 else rt.load_scene(rt.scene_path(scene), device=device)
-        for tx in members:
-            placement = {name: getattr(tx, name) for name in PLACEMENT_FIELDS}
-            rt.add_transmitter(group_scene, **placement, pattern=pattern, polarization=polarization)
+    for k, group_scene, (pattern, polarization, frequency_hz, members) in placed(request, scene, device=device):
         if progress:
             progress(
                 "solve",
@@ -271,6 +267,21 @@ def solve(request: RadioRequest, scene, *, device: str = "auto", progress=None):
     if len(maps) == 1:
         return scene, maps[0]
     return scene, rt.JoinedRadioMap(maps, [tx.name for tx in request.transmitters])
+
+
+def placed(request: RadioRequest, scene, *, device: str = "auto"):
+    """Each (pattern, polarization, frequency) group of :meth:`RadioRequest.groups` with its transmitters
+    placed in a scene of its own (the first in ``scene``, a loaded scene without transmitters, the
+    others loaded again from its directory): yields (index, scene, group)."""
+    from owrt import rt
+
+    for k, group in enumerate(request.groups()):
+        pattern, polarization, _, members = group
+        group_scene = scene if k == 0 else rt.load_scene(rt.scene_path(scene), device=device)
+        for tx in members:
+            placement = {name: getattr(tx, name) for name in PLACEMENT_FIELDS}
+            rt.add_transmitter(group_scene, **placement, pattern=pattern, polarization=polarization)
+        yield k, group_scene, group
 
 
 def run(
