@@ -149,10 +149,16 @@ def _parser() -> argparse.ArgumentParser:
         "points", parents=[transmitters], help="the exact paths to given points (PathSolver): gains, RSS, LOS, spreads"
     )
     points.add_argument(
-        "points", help="the points: a CSV (name, latitude, longitude, height_agl) or a GeoJSON of Points"
+        "points",
+        help="the points: a CSV (name, latitude, longitude, height_agl) or a GeoJSON of Points; with --spacing a "
+        "route: a GPX track or a GeoJSON LineString",
     )
+    points.add_argument("--spacing", type=float, default=None, help="sample the route every this many metres")
+    points.add_argument("--rx-height", type=float, default=1.5, help="a route's receivers above the ground, m")
     points.add_argument("--scene", required=True, help="a compiled scene directory")
-    points.add_argument("--output", required=True, help="directory for points.geojson, points.csv and paths.npz")
+    points.add_argument(
+        "--output", required=True, help="directory for points.geojson, points.csv, paths.npz (and route.png)"
+    )
 
     plan = commands.add_parser("plan", help="a network plan: best server, RSS and SINR over many sites' radio maps")
     plan.add_argument("sites", help="the sites: a GeoJSON of Points or a CSV, one row per sector (see README)")
@@ -449,7 +455,11 @@ def _points(args) -> int:
         seed=args.seed,
         diffraction=not args.no_diffraction,
     )
-    made = points.make_points(points.read_points(args.points))
+    if args.spacing is None:
+        made, distances = points.make_points(points.read_points(args.points)), None
+    else:
+        given, distances = points.read_route(args.points, args.spacing, args.rx_height)
+        made = points.make_points(given)
     _writable("output", args.output)
     started = time.perf_counter()
 
@@ -460,6 +470,8 @@ def _points(args) -> int:
     step("load", f"{args.scene}: {len(made)} point(s)")
     rows, arrays = points.solve(request, args.scene, made, device=args.device, progress=step)
     directory = points.write(rows, arrays, Path(args.output))
+    if distances is not None:
+        points.route_picture(rows, distances, directory / "route.png")
     step("done", f"{len(rows)} point-transmitter pairs, {int(arrays['los'].any(axis=2).sum())} with line of sight")
     print(directory)
     return 0

@@ -3,7 +3,9 @@
 A point is a name, a latitude and longitude and a height above the modelled ground (the scene's own
 terrain mesh, as for transmitters and the measurement surface). Points come as a list, a CSV
 (``name,latitude,longitude,height_agl``; name and height optional: the row number and 1.5 m) or a
-GeoJSON of Points (``name`` and ``height_agl`` in their properties); errors name the row.
+GeoJSON of Points (``name`` and ``height_agl`` in their properties); errors name the row. A route
+(a GPX track or a GeoJSON LineString) is sampled every N metres (:func:`read_route`) and gets a
+picture of RSS along its length (:func:`route_picture`).
 
 The receiver is isotropic and dual-polarized (V and H): like a radio map's cell, it takes the
 power of the field whatever its polarization. Per point and transmitter (:func:`solve`): the path
@@ -131,6 +133,76 @@ def read_points(path) -> list[dict]:
             ) from None
         out.append({"name": row.get("name") or None, **point})
     return out
+
+
+def read_route(path, spacing_m: float, height_agl: float = DEFAULT_HEIGHT_M) -> tuple[list[dict], np.ndarray]:
+    """A route sampled every ``spacing_m`` metres along the ellipsoid (its start, each step, its end):
+    (points as arguments of :func:`make_points`, named by their index, and their distances along it in
+    metres). A GPX file's track (or route) points, or a GeoJSON LineString (a geometry, a Feature or
+    the first Feature of a collection)."""
+    from pyproj import Geod
+
+    path = Path(path)
+    spacing_m = number_in("spacing_m", spacing_m, 0.1, 100_000.0)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SourceDataError(str(path), f"cannot be read: {exc}") from None
+    if path.suffix.lower() == ".gpx":
+        import xml.etree.ElementTree as ElementTree
+
+        try:
+            root = ElementTree.fromstring(text)
+        except ElementTree.ParseError as exc:
+            raise SourceDataError(str(path), f"is not GPX: {exc}") from None
+        found = [e for e in root.iter() if e.tag.rsplit("}", 1)[-1] in ("trkpt", "rtept")]
+        try:
+            vertices = [(float(e.attrib["lon"]), float(e.attrib["lat"])) for e in found]
+        except (KeyError, ValueError):
+            raise SourceDataError(str(path), "a track point needs numeric lat and lon") from None
+    else:
+        try:
+            document = json.loads(text)
+            geometry = document.get("features", [document])[0]
+            geometry = geometry.get("geometry", geometry)
+            vertices = [(float(c[0]), float(c[1])) for c in geometry["coordinates"]]
+            if geometry["type"] != "LineString":
+                raise ValueError
+        except (ValueError, KeyError, TypeError, IndexError):
+            raise SourceDataError(
+                str(path), "is not a GeoJSON LineString (a geometry, Feature or collection)"
+            ) from None
+    if len(vertices) < 2:
+        raise SourceDataError(str(path), f"a route needs two points or more, got {len(vertices)}")
+    geod = Geod(ellps="WGS84")
+    lon, lat = np.array(vertices).T
+    _, _, legs = geod.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+    along = np.concatenate([[0.0], np.cumsum(legs)])
+    distances = np.unique(np.concatenate([np.arange(0.0, along[-1], spacing_m), [along[-1]]]))
+    leg = np.clip(np.searchsorted(along, distances, side="right") - 1, 0, len(legs) - 1)
+    out = []
+    for k, (d, i) in enumerate(zip(distances, leg)):
+        forward, _, _ = geod.inv(lon[i], lat[i], lon[i + 1], lat[i + 1])
+        x, y, _ = geod.fwd(lon[i], lat[i], forward, d - along[i])
+        out.append({"name": str(k), "latitude": float(y), "longitude": float(x), "height_agl": height_agl})
+    return out, distances
+
+
+def route_picture(rows: list[dict], distances_m: np.ndarray, path) -> Path:
+    """A picture of each transmitter's RSS (the incoherent sum; gaps where no path reaches) along the route."""
+    from owrt import figures
+
+    fig, ax = figures.map_figure()
+    for name in dict.fromkeys(r["transmitter"] for r in rows):
+        rss = [np.nan if r["rss_dbm"] is None else r["rss_dbm"] for r in rows if r["transmitter"] == name]
+        ax.plot(distances_m, rss, ".-", markersize=3, linewidth=0.8, label=name)
+    ax.set_xlabel("distance along the route [m]")
+    ax.set_ylabel("RSS [dBm]")
+    ax.set_title("RSS along the route")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return figures.save_png(fig, path)
 
 
 def solve(request, scene, points: tuple[Point, ...], *, device: str = "auto", progress=None) -> tuple[list[dict], dict]:

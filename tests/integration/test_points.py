@@ -183,3 +183,46 @@ def test_owrt_points_writes_its_files_and_names_a_bad_row(free_space, tmp_path):
     failed = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert failed.returncode == 3 and "line 3" in failed.stderr, failed.stderr
     assert list(csv.DictReader((tmp_path / "out" / "points.csv").open())) == written  # the good run's, untouched
+
+
+def test_a_route_sampled_every_10_m_and_its_picture(free_space, tmp_path):
+    """A GeoJSON LineString and the same route as GPX over the free-space scene: samples every 10 m along
+    the ellipsoid (pyproj's distances between them), Friis along it, and route.png."""
+    import subprocess
+    import sys
+
+    from pyproj import Geod
+
+    from tests.conftest import ROOT
+
+    corners = placed([(-200.0, 0.0), (200.0, 0.0), (200.0, 200.0)])
+    line = [[c["longitude"], c["latitude"]] for c in corners]
+    feature = {"type": "Feature", "geometry": {"type": "LineString", "coordinates": line}}
+    (tmp_path / "route.geojson").write_text(json.dumps(feature))
+    (tmp_path / "route.gpx").write_text(
+        '<?xml version="1.0"?><gpx version="1.1" xmlns="http://www.topografix.com/GPX/1/1"><trk><trkseg>'
+        + "".join(f'<trkpt lat="{lat}" lon="{lon}"/>' for lon, lat in line)
+        + "</trkseg></trk></gpx>"
+    )
+    sampled, distances = points.read_route(tmp_path / "route.geojson", 10.0)
+    again, _ = points.read_route(tmp_path / "route.gpx", 10.0)
+    assert sampled == again and len(sampled) == 61 and distances[-1] == pytest.approx(600.0, abs=0.5)
+    geod = Geod(ellps="WGS84")
+    lon, lat = np.array([[p["longitude"], p["latitude"]] for p in sampled]).T
+    _, _, steps = geod.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+    np.testing.assert_allclose(steps[:-1], 10.0, atol=0.01)  # the corner at 400 m is cut by 10 m steps' chord
+    command = [sys.executable, "-m", "owrt.cli", "points", str(tmp_path / "route.geojson"), "--spacing", "10",
+               "--scene", str(free_space), "--output", str(tmp_path / "out"), "--tx-lat", str(CENTRE[0]),
+               "--tx-lon", str(CENTRE[1]), "--tx-height-agl", "20", "--power-dbm", "30", "--frequency", "3.5e9",
+               "--max-depth", "0", "--samples", "1e4", "--device", "cpu"]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stderr
+    written = list(csv.DictReader((tmp_path / "out" / "points.csv").open()))
+    frame = SceneFrame(*CENTRE, 0.0, 500.0)
+    east, north, _ = frame.to_local(lon, lat)
+    friis = 30 + 20 * np.log10(C / 3.5e9 / (4 * np.pi * np.sqrt(east**2 + north**2 + 18.5**2)))
+    np.testing.assert_allclose([float(r["rss_dbm"]) for r in written], friis, atol=0.01)
+    assert (tmp_path / "out" / "route.png").stat().st_size > 10_000
+    with pytest.raises(SourceDataError, match="two points or more"):
+        (tmp_path / "one.geojson").write_text(json.dumps({"type": "LineString", "coordinates": [line[0]]}))
+        points.read_route(tmp_path / "one.geojson", 10.0)
