@@ -33,17 +33,21 @@ def tr38901_gain(theta, phi):
     return 10 ** ((-np.minimum(-(vertical + horizontal), 30) + 8) / 10)
 
 
-def sector_gain(east, north, azimuth_deg, downtilt_deg):
-    """Path gain of an isotropic V receiver at (east, north, RX_HEIGHT_M) from the sector at (0, 0, TX_HEIGHT_M)."""
-    d = np.stack([east, north, np.full_like(east, RX_HEIGHT_M - TX_HEIGHT_M)], axis=-1)
-    distance = np.linalg.norm(d, axis=-1)
-    d = d / distance[..., None]
+def antenna_angles(directions, azimuth_deg, downtilt_deg):
+    """(zenith, azimuth) in radians in the frame of an antenna turned to ``azimuth_deg`` and ``downtilt_deg``
+    of unit ``directions`` [..., 3] (east, north, up)."""
     az, tilt = np.radians(azimuth_deg), np.radians(downtilt_deg)
     forward = np.array([np.sin(az) * np.cos(tilt), np.cos(az) * np.cos(tilt), -np.sin(tilt)])
     left = np.array([-np.cos(az), np.sin(az), 0.0])
     up = np.cross(forward, left)
-    theta = np.arccos(np.clip(d @ up, -1, 1))
-    phi = np.arctan2(d @ left, d @ forward)
+    return np.arccos(np.clip(directions @ up, -1, 1)), np.arctan2(directions @ left, directions @ forward)
+
+
+def sector_gain(east, north, azimuth_deg, downtilt_deg):
+    """Path gain of an isotropic V receiver at (east, north, RX_HEIGHT_M) from the sector at (0, 0, TX_HEIGHT_M)."""
+    d = np.stack([east, north, np.full_like(east, RX_HEIGHT_M - TX_HEIGHT_M)], axis=-1)
+    distance = np.linalg.norm(d, axis=-1)
+    theta, phi = antenna_angles(d / distance[..., None], azimuth_deg, downtilt_deg)
     return (C / FREQUENCY_HZ / (4 * np.pi)) ** 2 / distance**2 * tr38901_gain(theta, phi)
 
 
@@ -127,11 +131,6 @@ def test_the_far_fields_pattern_gain_is_tr38901(azimuth_deg, downtilt_deg):
     rt.select_device("cpu")
     directions = np.random.default_rng(7).normal(size=(1000, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    az, tilt = np.radians(azimuth_deg), np.radians(downtilt_deg)
-    forward = np.array([np.sin(az) * np.cos(tilt), np.cos(az) * np.cos(tilt), -np.sin(tilt)])
-    left = np.array([-np.cos(az), np.sin(az), 0.0])
-    up = np.cross(forward, left)
-    theta = np.arccos(np.clip(directions @ up, -1, 1))
-    phi = np.arctan2(directions @ left, directions @ forward)
+    theta, phi = antenna_angles(directions, azimuth_deg, downtilt_deg)
     gain = los.pattern_gain("tr38901", "V", azimuth_deg, downtilt_deg, directions)
     np.testing.assert_allclose(10 * np.log10(gain), 10 * np.log10(tr38901_gain(theta, phi)), atol=1e-3)
