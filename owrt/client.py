@@ -55,6 +55,14 @@ class Client:
         """POST /radiomaps: the job."""
         return self._checked(self.http.post("/radiomaps", json=request))
 
+    def submit_points(self, **request) -> dict:
+        """POST /points: the job; ``points`` may be a CSV or GeoJSON path (:func:`owrt.points.read_points`)."""
+        if isinstance(request.get("points"), (str, Path)):
+            from owrt.points import read_points
+
+            request["points"] = read_points(request["points"])
+        return self._checked(self.http.post("/points", json=request))
+
     def submit_plan(self, **request) -> dict:
         """POST /plans: the plan job with its site jobs; ``sites`` may be a GeoJSON or CSV path
         (:func:`owrt.plan.read_sites`)."""
@@ -86,6 +94,10 @@ class Client:
     def radiomap(self, timeout_s: float = 600.0, **request) -> dict:
         """Submit a radio map and wait for it."""
         return self.wait(self.submit_radiomap(**request), timeout_s)
+
+    def points(self, timeout_s: float = 600.0, **request) -> dict:
+        """Submit points and wait for them."""
+        return self.wait(self.submit_points(**request), timeout_s)
 
     def plan(self, timeout_s: float = 3600.0, **request) -> dict:
         """Submit a plan and wait for it (its sites run on every worker of the queue)."""

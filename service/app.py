@@ -13,7 +13,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import owrt
 from owrt.errors import InvalidSpecError, OwrtError, outcome
-from service.routes import jobs, page, plans, radiomaps, scenes, views
+from service.routes import jobs, page, plans, points, radiomaps, scenes, views
 from service.routes.common import ERRORS, ApiError, authorize, short
 from service.settings import Settings
 from service.store import StoreUnavailable, open_store
@@ -64,7 +64,14 @@ HANDLERS = {
     OwrtError: owrt_error,
 }
 
-GUARDED = (scenes.router, radiomaps.router, plans.router, views.router, jobs.router)  # behind the API keys, if any
+GUARDED = (
+    scenes.router,
+    radiomaps.router,
+    points.router,
+    plans.router,
+    views.router,
+    jobs.router,
+)  # behind the API keys, if any
 OPEN = (page.router,)
 
 

@@ -69,6 +69,14 @@ def radio_request(settings: Settings, request: dict):
     return make_request(transmitters, **own_pattern(settings, "pattern", options))
 
 
+def points_request(settings: Settings, request: dict):
+    """(the :class:`owrt.radio.RadioRequest`, the :class:`owrt.points.Point` tuple) of a points request."""
+    from owrt.points import make_points
+
+    radio = radio_request(settings, {k: v for k, v in request.items() if k not in ("points",)})
+    return radio, make_points(request["points"])
+
+
 def make_plan(settings: Settings, request: dict):
     """The :class:`owrt.plan.Plan` of a plan request (without its scene options), in this service's limits."""
     from owrt.errors import InvalidSpecError

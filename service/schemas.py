@@ -129,6 +129,28 @@ class RadioMapRequest(BaseModel):
     metric: Literal["path_gain", "rss", "sinr"] = "path_gain"
 
 
+class Point(BaseModel):
+    model_config = REQUEST
+    name: str | None = Field(default=None, max_length=64, description="default: its index")
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    height_agl: float = Field(default=1.5, ge=0, le=10_000, description="above the modelled ground, metres")
+
+
+class PointsRequest(BaseModel):
+    """Receivers at given places (:func:`owrt.points.solve`): Sionna's PathSolver from every transmitter."""
+
+    model_config = REQUEST
+    scene_id: str = Field(pattern=r"^[0-9a-f]{20}$")
+    transmitters: list[Transmitter] = Field(min_length=1, max_length=256)
+    points: list[Point] = Field(min_length=1, max_length=100_000)
+    frequency_hz: float = Field(gt=0, le=1e12)
+    samples_per_tx: int = Field(default=10**6, ge=1, le=10**10, description="rays per transmitter")
+    max_depth: int = Field(default=3, ge=0, le=10)
+    seed: int = Field(default=42, ge=0, le=2**31 - 1)
+    diffraction: bool = Field(default=True, description="edge and wedge diffraction in the PathSolver")
+
+
 class Sector(BaseModel):
     model_config = REQUEST
     azimuth_deg: Azimuth = 0.0
@@ -217,7 +239,7 @@ class Job(BaseModel):
     """A job's state; ``links`` name the artifacts once it has succeeded."""
 
     id: str
-    kind: Literal["scene", "radiomap", "site", "plan"]
+    kind: Literal["scene", "radiomap", "site", "plan", "point"]
     status: JobStatus
     stage: str | None = None
     progress: str | None = None

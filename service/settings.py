@@ -47,6 +47,7 @@ class Settings(BaseModel):
     max_cells: int = Field(250_000, gt=0)
     max_samples_per_tx: int = Field(10**8, gt=0)
     max_transmitters: int = Field(16, gt=0)
+    max_points: int = Field(10_000, gt=0)  # a points job's receivers: 1,000 cost 8-65 s here (benchmarks/points.py)
     max_queue: int = Field(1000, gt=0)  # a plan adds a job per site
     max_plan_sites: int = Field(500, gt=0)
     max_plan_radius_m: float = Field(10_000.0, gt=0)

@@ -18,7 +18,7 @@ import zipfile
 from pathlib import Path
 
 from service.housekeeping import remove_stale_temporaries
-from service.requests import radio_request, scene_spec
+from service.requests import points_request, radio_request, scene_spec
 from service.settings import Settings
 from service.store import StoreUnavailable, abandoned, finished, open_store, requeued
 
@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 def execute(settings: Settings):
     """What the engine calls for a job: (kind, id, request, progress) -> result."""
 
-    kinds = {"scene": _scene, "radiomap": _radiomap, "site": _site, "plan": _plan}
+    kinds = {"scene": _scene, "radiomap": _radiomap, "point": _points, "site": _site, "plan": _plan}
 
     def run(kind: str, job_id: str, request: dict, progress) -> dict:
         return kinds[kind](settings, job_id, request, progress)
@@ -73,6 +73,22 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
 
     final = settings.artifact_dir / "radiomaps" / job_id  # kept where an earlier attempt published it
     radio.publish(radio_request(settings, request), Path(request["scene_path"]), final, progress=progress)
+    return {"path": str(final)}
+
+
+def _points(settings: Settings, job_id: str, request: dict, progress) -> dict:
+    """Receivers at given places: points.csv, points.geojson and paths.npz, published at once."""
+    from owrt import points
+    from owrt.writer import publish, staging_directory
+
+    final = settings.artifact_dir / "points" / job_id
+    if final.is_dir():  # an earlier attempt published it, then lost its worker
+        return {"path": str(final)}
+    radio, made = points_request(settings, request)
+    rows, arrays = points.solve(radio, Path(request["scene_path"]), made, progress=progress)
+    with staging_directory(final.parent) as staging:
+        points.write(rows, arrays, staging)
+        publish(staging, final)
     return {"path": str(final)}
 
 

@@ -102,6 +102,7 @@ LINKS = {
         "map": f"{base}/map.json",
     },
     "site": lambda base: {"geotiff": f"{base}.tif", "statistics": f"{base}.json"},
+    "point": lambda base: {"csv": f"{base}.csv", "geojson": f"{base}.geojson", "paths": f"{base}/paths.npz"},
     "plan": lambda base: {
         "geotiff": f"{base}.tif",
         "png": f"{base}.png",

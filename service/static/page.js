@@ -267,7 +267,7 @@ async function refreshJobs() {
     label.append(`${what} `, Object.assign(document.createElement("span"), { className: "id", textContent: job.id.slice(0, 8) }));
     const status = Object.assign(document.createElement("span"), { className: `status-${job.status}`, textContent: job.status + progress });
     item.append(label, status);
-    if (job.status === "succeeded" && job.kind !== "site") {
+    if (job.status === "succeeded" && job.kind !== "site" && job.kind !== "point") { // points: files only
       item.onclick = () => { location.hash = `${job.kind}=${job.id}`; };
     }
     return item;
