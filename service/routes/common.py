@@ -136,6 +136,14 @@ def find(store: Store, job_id: str, kind: str) -> dict:
     return state
 
 
+def ready_scene(store: Store, scene_id: str) -> dict:
+    """A compiled scene's record (a 404 where there is none, a 409 while it is not done)."""
+    scene = find(store, scene_id, "scene")
+    if scene["status"] != "succeeded":
+        raise ApiError(409, "not_ready", f"scene {scene_id} is {scene['status']}")
+    return scene
+
+
 def queue_full(settings: Settings, detail: str) -> ApiError:
     return ApiError(503, "queue_full", detail, {"Retry-After": str(settings.retry_after_s)})
 

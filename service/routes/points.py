@@ -13,14 +13,13 @@ from owrt.spec import content_key
 from service.requests import points_request
 from service.routes.common import (
     ERRORS,
-    ApiError,
     SettingsDep,
     StoreDep,
     add_file_route,
     add_retry_route,
     add_status_route,
     errors,
-    find,
+    ready_scene,
     submitted,
     within_limits,
 )
@@ -42,9 +41,7 @@ router = APIRouter()
     },
 )
 def submit_points(body: PointsRequest, store: StoreDep, settings: SettingsDep):
-    scene = find(store, body.scene_id, "scene")
-    if scene["status"] != "succeeded":
-        raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
+    scene = ready_scene(store, body.scene_id)
     request = body.model_dump()
     radio, made = points_request(settings, request)  # the worker runs exactly these: 422 now, not in the worker
     scene_path = Path(scene["result"]["path"])

@@ -15,14 +15,13 @@ from service.routes.common import (
     FILE_ERRORS,
     ID,
     JOB,
-    ApiError,
     SettingsDep,
     StoreDep,
     add_retry_route,
     add_status_route,
     errors,
-    find,
     job_file,
+    ready_scene,
     submitted,
     within_limits,
 )
@@ -44,9 +43,7 @@ router = APIRouter()
     },
 )
 def submit_radiomap(body: RadioMapRequest, store: StoreDep, settings: SettingsDep):
-    scene = find(store, body.scene_id, "scene")
-    if scene["status"] != "succeeded":
-        raise ApiError(409, "not_ready", f"scene {body.scene_id} is {scene['status']}")
+    scene = ready_scene(store, body.scene_id)
     request = body.model_dump()
     radio = radio_request(settings, request)  # the worker runs exactly this: 422 now, not in the worker
     scene_path = Path(scene["result"]["path"])
