@@ -2,6 +2,7 @@
 threads of one process all run with it."""
 
 import threading
+import traceback
 
 import numpy as np
 import pytest
@@ -29,15 +30,16 @@ def test_two_maps_at_once_in_two_threads_leave_the_thread_count_as_configured(mo
         try:
             scene, radio_map = radio.solve(radio.make_request([TX], seed=seed, **SOLVE), monaco_bounded_dir)
             maps[seed] = radiomap.raster(scene, radio_map)
-        except Exception as exc:  # noqa: BLE001 - reported below, with the thread's error
-            failures.append(exc)
+        except Exception:  # noqa: BLE001 - reported below, with the thread's traceback
+            failures.append(traceback.format_exc())
 
     workers = [threading.Thread(target=solve, args=(seed,)) for seed in (1, 2)]
     for worker in workers:
         worker.start()
     for worker in workers:
         worker.join()
-    assert failures == [] and dr.thread_count() == two_threads == 2
+    assert failures == [], "\n".join(failures)  # CI once saw "jit_var_gather(): ... from an empty array!" here
+    assert dr.thread_count() == two_threads == 2
     assert all(m.tags["solver_threads"] == 2 for m in maps.values())
     serial = radiomap.raster(*radio.solve(radio.make_request([TX], seed=1, **SOLVE), monaco_bounded_dir))
     both = np.isfinite(serial.values_db[0]) & np.isfinite(maps[1].values_db[0])
