@@ -353,11 +353,7 @@ def _compile(args) -> int:
     spec = make_spec(
         args.lat, args.lon, args.radius, **_scene_options(args), max_radius_m=args.max_radius or DEFAULT_MAX_RADIUS_M
     )
-    started = time.perf_counter()
-
-    def progress(stage: str, message: str) -> None:
-        if not args.quiet:
-            print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+    progress = _progress(quiet=args.quiet)
 
     result = compile_scene(spec, cache_dir=args.output, progress=progress, network=_network(args))
     if result.cached and not args.quiet:
@@ -398,6 +394,17 @@ def _radio_options(args) -> dict:
         "diffraction": not args.no_diffraction,
         "lattices": args.lattices,
     }
+
+
+def _progress(quiet: bool = False):
+    """A progress callback (stage, message) printing to stderr with the seconds since it was made."""
+    started = time.perf_counter()
+
+    def progress(stage: str, message: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+
+    return progress
 
 
 def _writable(field: str, path) -> None:
@@ -461,10 +468,7 @@ def _points(args) -> int:
         given, distances = points.read_route(args.points, args.spacing, args.rx_height)
         made = points.make_points(given)
     _writable("output", args.output)
-    started = time.perf_counter()
-
-    def step(stage: str, message: str) -> None:
-        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+    step = _progress()
 
     _solver_threads(args)
     step("load", f"{args.scene}: {len(made)} point(s)")
@@ -488,10 +492,7 @@ def _radiomap(args) -> int:
         _writable(field, path)
     if args.crs is not None:
         radiomap.check_crs(args.crs)
-    started = time.perf_counter()
-
-    def step(stage: str, message: str) -> None:
-        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+    step = _progress()
 
     _solver_threads(args)
     step("load", args.scene)
@@ -541,10 +542,7 @@ def _plan(args) -> int:
         min_sinr_db=args.min_sinr,
         **_radio_options(args),
     )
-    started = time.perf_counter()
-
-    def progress(stage: str, message: str) -> None:
-        print(f"[{time.perf_counter() - started:7.2f} s] {stage}: {message}", file=sys.stderr, flush=True)
+    progress = _progress()
 
     if network_plan.skipped:
         progress(

@@ -33,10 +33,10 @@ from owrt.spec import number_in
 
 MAX_POINTS = 100_000
 DEFAULT_HEIGHT_M = 1.5
+ANGLES = ("aod_azimuth_deg", "aod_elevation_deg", "aoa_azimuth_deg", "aoa_elevation_deg")  # in _arrays' order
 FIELDS = (  # per point and transmitter, in the CSV's order
     "point", "transmitter", "latitude", "longitude", "height_agl", "path_gain_db", "rss_dbm",
-    "path_gain_coherent_db", "rss_coherent_dbm", "los", "paths", "delay_spread_ns", "k_factor_db",
-    "aod_azimuth_deg", "aod_elevation_deg", "aoa_azimuth_deg", "aoa_elevation_deg",
+    "path_gain_coherent_db", "rss_coherent_dbm", "los", "paths", "delay_spread_ns", "k_factor_db", *ANGLES,
 )  # fmt: skip
 PATHS_ARRAYS = {  # paths.npz: [point, transmitter, path], paths beyond a pair's own are NaN (delay) or 0 (gain)
     "points": "point names [point]",
@@ -256,7 +256,7 @@ def solve(request, scene, points: tuple[Point, ...], *, device: str = "auto", pr
         width = gains.shape[1]
         arrays["gain"][:, j, :width] = np.where(valid[..., None], gains, 0)
         arrays["delay_s"][:, j, :width] = np.where(valid, delays, np.nan)
-        for a, key in enumerate(("aod_azimuth_deg", "aod_elevation_deg", "aoa_azimuth_deg", "aoa_elevation_deg")):
+        for a, key in enumerate(ANGLES):
             arrays[key][:, j, :width] = np.where(valid, angles[..., a], np.nan)
         arrays["los"][:, j, :width] = valid & los
         for i, point in enumerate(points):
@@ -275,8 +275,7 @@ def _rays(samples_per_tx) -> int:
 
 def _empty(points: int, transmitters: int, paths: int) -> dict:
     shape = (points, transmitters, paths)
-    arrays = {k: np.full(shape, np.nan) for k in ("delay_s", "aod_azimuth_deg", "aod_elevation_deg",
-                                                   "aoa_azimuth_deg", "aoa_elevation_deg")}  # fmt: skip
+    arrays = {k: np.full(shape, np.nan) for k in ("delay_s", *ANGLES)}
     return {**arrays, "gain": np.zeros((*shape, 2), complex), "los": np.zeros(shape, bool)}
 
 
@@ -316,9 +315,9 @@ def _figures(gains: np.ndarray, delays: np.ndarray, angles: np.ndarray, los: boo
         strongest = int(np.argmax(powers))
         rest = total - float(powers[strongest])
         figures["k_factor_db"] = float(10 * np.log10(powers[strongest] / rest)) if rest > 0 else None
-        figures.update(zip(FIELDS[13:], (float(a) for a in angles[strongest])))
+        figures.update(zip(ANGLES, (float(a) for a in angles[strongest])))
     else:
-        figures.update(dict.fromkeys(("delay_spread_ns", "k_factor_db", *FIELDS[13:])))
+        figures.update(dict.fromkeys(("delay_spread_ns", "k_factor_db", *ANGLES)))
     return figures
 
 

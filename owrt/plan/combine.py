@@ -130,9 +130,12 @@ def combine(plan: Plan, site_dirs: dict, directory, *, elevation_m, progress=Non
                 step = rss_dbm[k][edge] - far[k][edge]
                 steps.append(step)
                 sector["edge_step_db"] = _percentiles(step)
-                if plan.clutter == "ray-traced":  # no ring of its own (a site off the area): the plan's median
-                    offset = float(np.median(step)) if step.size else float(np.median(offsets)) if offsets else 0.0
-                    offsets += [offset] if step.size else []
+                if plan.clutter == "ray-traced":
+                    if step.size:
+                        offset = float(np.median(step))
+                        offsets.append(offset)
+                    else:  # no ring of its own (a site off the area): the plan's median so far
+                        offset = float(np.median(offsets)) if offsets else 0.0
                     sector["clutter_offset_db"] = offset
                     far[k] += offset
                 beyond = ~inside & (far[k] >= plan.cutoff_dbm)
@@ -188,15 +191,14 @@ def _far_field(plan: Plan, site: Site, sectors: list[dict], wanted, cluttered, e
     for k, sector in enumerate(sectors):
         frequency_hz = sector["frequency_hz"]
         if frequency_hz not in losses:
-            losses[frequency_hz] = farfield.site_loss_db(
+            loss_db, directions = farfield.site_loss_db(
                 elevation_m, float(site_east), float(site_north), site.height_agl, plan.radio.rx_height_m,
                 frequency_hz, cells_east, cells_north, lambda e, n: plan.frame.to_geographic(e, n)[:2],
                 plan.radio.polarization,
             )  # fmt: skip
             if plan.clutter == "p2108":
-                clutter_db = farfield.clutter_loss_db(frequency_hz, distance_m)
-                losses[frequency_hz] = (losses[frequency_hz][0] + np.where(cluttered[wanted], clutter_db, 0.0),
-                                        losses[frequency_hz][1])  # fmt: skip
+                loss_db = loss_db + np.where(cluttered[wanted], farfield.clutter_loss_db(frequency_hz, distance_m), 0.0)
+            losses[frequency_hz] = loss_db, directions
         loss_db, directions = losses[frequency_hz]
         gain = los.pattern_gain(sector["pattern"] or plan.radio.pattern, plan.radio.polarization,
                                 sector["azimuth_deg"], sector["downtilt_deg"], directions)  # fmt: skip
