@@ -50,7 +50,8 @@ def test_points_through_the_service(tmp_path):
             if row["rss_dbm"] is None:
                 assert served["rss_dbm"] == ""
             else:
-                assert float(served["rss_dbm"]) == pytest.approx(row["rss_dbm"], abs=1e-6)
+                # float32 paths summed in another order on the worker's LLVM threads: 4e-6 dB seen in CI
+                assert float(served["rss_dbm"]) == pytest.approx(row["rss_dbm"], abs=1e-4)
         # refused at submission, naming the field: too many points, one outside the scene, a NaN
         cases = [
             ({**REQUEST, "points": POINTS + [POINTS[0] | {"name": "x"}]}, "points"),
