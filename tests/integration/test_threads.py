@@ -1,6 +1,7 @@
 """Solver threads are the process's choice: set once, never changed by a solve, so solves in several
 threads of one process all run with it."""
 
+import faulthandler
 import threading
 import traceback
 
@@ -34,10 +35,12 @@ def test_two_maps_at_once_in_two_threads_leave_the_thread_count_as_configured(mo
             failures.append(traceback.format_exc())
 
     workers = [threading.Thread(target=solve, args=(seed,)) for seed in (1, 2)]
+    faulthandler.dump_traceback_later(300, exit=True)  # CI once hung here: every thread's stack, then exit
     for worker in workers:
         worker.start()
     for worker in workers:
         worker.join()
+    faulthandler.cancel_dump_traceback_later()
     assert failures == [], "\n".join(failures)  # CI once saw "jit_var_gather(): ... from an empty array!" here
     assert dr.thread_count() == two_threads == 2
     assert all(m.tags["solver_threads"] == 2 for m in maps.values())
