@@ -49,11 +49,17 @@ def _parser() -> argparse.ArgumentParser:
 
     transmitters = argparse.ArgumentParser(add_help=False)  # the transmitters and solver: radiomap and points
     transmitters.add_argument(
-        "--tx-lat", type=float, action="append", required=True, help="transmitter latitude (repeat per transmitter)"
+        "--transmitters",
+        default=None,
+        help="the transmitters as a sites CSV or GeoJSON (as owrt plan reads, e.g. owrt calibrate's "
+        "calibrated_sites.csv), instead of --tx-lat, --tx-lon, --tx-height-agl",
     )
-    transmitters.add_argument("--tx-lon", type=float, action="append", required=True, help="transmitter longitude")
     transmitters.add_argument(
-        "--tx-height-agl", type=float, action="append", required=True, help="transmitter height above ground, m"
+        "--tx-lat", type=float, action="append", default=None, help="transmitter latitude (repeat per transmitter)"
+    )
+    transmitters.add_argument("--tx-lon", type=float, action="append", default=None, help="transmitter longitude")
+    transmitters.add_argument(
+        "--tx-height-agl", type=float, action="append", default=None, help="transmitter height above ground, m"
     )
     transmitters.add_argument(
         "--power-dbm",
@@ -160,6 +166,40 @@ def _parser() -> argparse.ArgumentParser:
         "--output", required=True, help="directory for points.geojson, points.csv, paths.npz (and route.png)"
     )
 
+    channel = argparse.ArgumentParser(add_help=False)  # what turns RSS into RSRP: compare and calibrate
+    channel.add_argument("--bandwidth", type=float, default=None, help="channel bandwidth, Hz (for RSRP measurements)")
+    channel.add_argument(
+        "--subcarrier-spacing", type=float, default=None, help="subcarrier spacing, Hz (for RSRP measurements)"
+    )
+    compare = commands.add_parser(
+        "compare",
+        parents=[channel],
+        help="measurements (a drive test) against a radio map or points: statistics and a report",
+    )
+    compare.add_argument(
+        "--measurements", required=True, help="CSV: latitude, longitude, rss_dbm or rsrp_dbm (optionally cell, name)"
+    )
+    against = compare.add_mutually_exclusive_group(required=True)
+    against.add_argument("--map", default=None, help="a radio-map GeoTIFF (--metric rss) or a plan.tif")
+    against.add_argument("--points", default=None, help="the points.csv of owrt points on the measurements' file")
+    compare.add_argument("--output", required=True, help="directory for compare.json, compare.csv and the PNGs")
+    calibrate = commands.add_parser(
+        "calibrate",
+        parents=[transmitters, channel],
+        help="fit each transmitter's offset, azimuth and downtilt to measurements in a compiled scene",
+    )
+    calibrate.add_argument("--measurements", required=True, help="CSV: latitude, longitude, rss_dbm or rsrp_dbm, ...")
+    calibrate.add_argument("--scene", required=True, help="a compiled scene directory")
+    calibrate.add_argument("--output", required=True, help="directory for calibration.json and calibrated_sites.csv")
+    calibrate.add_argument(
+        "--fit", default="offset,azimuth,downtilt", help="what to fit: some of offset, azimuth, downtilt"
+    )
+    calibrate.add_argument(
+        "--block",
+        type=float,
+        default=200.0,
+        help="side of the checkerboard squares that split the measurements into fitted and held-out, m",
+    )
     plan = commands.add_parser("plan", help="a network plan: best server, RSS and SINR over many sites' radio maps")
     plan.add_argument("sites", help="the sites: a GeoJSON of Points or a CSV, one row per sector (see README)")
     plan.add_argument("--output", required=True, help="directory for plan.tif, plan.json, the PNGs and sites/")
@@ -416,10 +456,20 @@ def _writable(field: str, path) -> None:
 
 
 def _transmitters(args) -> list[dict]:
-    """The transmitters of ``radiomap`` and ``points``: one per --tx-lat, their other values one or one each."""
+    """The transmitters of ``radiomap``, ``points`` and ``calibrate``: those of a --transmitters file, or one
+    per --tx-lat with their other values one or one each."""
+    placed = [args.tx_lat, args.tx_lon, args.tx_height_agl]
+    if args.transmitters is not None:
+        from owrt import plan
+
+        if any(placed):
+            raise InvalidSpecError("transmitters", "give a --transmitters file or --tx-lat/--tx-lon, not both")
+        return plan.site_transmitters(plan.read_sites(args.transmitters))
+    if not all(placed) or not len(args.tx_lon) == len(args.tx_height_agl) == len(args.tx_lat):
+        raise InvalidSpecError(
+            "tx-lat", "give --tx-lat, --tx-lon and --tx-height-agl once per transmitter (or a --transmitters file)"
+        )
     count = len(args.tx_lat)
-    if not len(args.tx_lon) == len(args.tx_height_agl) == count:
-        raise InvalidSpecError("tx-lon", "give --tx-lat, --tx-lon and --tx-height-agl once per transmitter")
     per_tx = {}
     for field, given, default in (
         ("power-dbm", args.power_dbm, 30.0),
@@ -478,6 +528,66 @@ def _points(args) -> int:
         points.route_picture(rows, distances, directory / "route.png")
     step("done", f"{len(rows)} point-transmitter pairs, {int(arrays['los'].any(axis=2).sum())} with line of sight")
     print(directory)
+    return 0
+
+
+def _compare(args) -> int:
+    from owrt import comparison
+
+    measurements = comparison.read_measurements(args.measurements)
+    result, joined = comparison.compare(
+        measurements, map_path=args.map, points_path=args.points, bandwidth_hz=args.bandwidth,
+        subcarrier_spacing_hz=args.subcarrier_spacing,
+    )  # fmt: skip
+    directory = comparison.write_report(result, measurements, joined, args.output)
+    overall, counts = result["overall"], result["status"]
+    _progress()(
+        "compare",
+        f"{counts['joined']} of {result['rows']} measurements joined ({counts['outside']} outside, "
+        f"{counts['in_building']} in buildings, {counts['no_value']} without a value)"
+        + (
+            f"; bias {overall['mean_error_db']:+.2f} dB, RMSE {overall['rmse_db']:.2f} dB ({overall['grade']})"
+            if overall["count"]
+            else ""
+        ),
+    )
+    print(directory)
+    return 0
+
+
+def _calibrate(args) -> int:
+    from owrt import calibration, comparison, radio
+
+    request = radio.make_request(
+        _transmitters(args),
+        frequency_hz=args.frequency,
+        pattern=args.pattern,
+        polarization=args.polarization,
+        samples_per_tx=args.samples_per_tx,
+        max_depth=args.max_depth,
+        seed=args.seed,
+        diffraction=not args.no_diffraction,
+    )
+    measurements = comparison.read_measurements(args.measurements)
+    fit = tuple(t.strip() for t in args.fit.split(",") if t.strip())
+    _writable("output", args.output)
+    step = _progress()
+
+    _solver_threads(args)
+    step("load", f"{args.scene}: {len(measurements.names)} measurement(s)")
+    result = calibration.calibrate(
+        request, args.scene, measurements, fit=fit, block_m=args.block, bandwidth_hz=args.bandwidth,
+        subcarrier_spacing_hz=args.subcarrier_spacing, device=args.device, progress=step,
+    )  # fmt: skip
+    directory = calibration.write(result, args.output)
+    held_out = result["held_out"]
+    if held_out["after"]["count"]:
+        step(
+            "done",
+            f"held-out RMSE {held_out['before']['rmse_db']:.2f} -> {held_out['after']['rmse_db']:.2f} dB "
+            f"over {held_out['after']['count']} measurements",
+        )
+    print(directory / calibration.SITES_FILE)
     return 0
 
 
@@ -598,7 +708,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in ("serve", "worker"):
             return _service(args)
-        return {"scene": _compile, "radiomap": _radiomap, "points": _points, "plan": _plan}[args.command](args)
+        commands = {"scene": _compile, "radiomap": _radiomap, "points": _points, "compare": _compare,
+                    "calibrate": _calibrate, "plan": _plan}  # fmt: skip
+        return commands[args.command](args)
     except OwrtError as exc:
         code, _, label = outcome(exc)
         print(f"owrt: {label}: {exc}", file=sys.stderr)

@@ -44,6 +44,7 @@ from owrt.plan.sites import (
     make_site,
     read_sites,
     site_arguments,
+    site_transmitters,
 )
 
 __all__ = [
@@ -51,5 +52,5 @@ __all__ = [
     "LINK_FIELDS", "MAX_PLAN_CELLS", "MAX_SECTORS", "NUMBER_COLUMNS", "PROBABILITY_UNIT", "RADIO_FIELDS",
     "SECTOR_FIELDS", "SERVER_UNIT", "SITE_NAME", "THERMAL_NOISE_DBM_PER_HZ", "Plan", "Sector", "Site", "SitesFailed",
     "area_elevation", "combine", "make_plan", "make_site", "read_sites", "run", "site_arguments", "site_key",
-    "site_request", "solve_site",
+    "site_request", "site_transmitters", "solve_site",
 ]  # fmt: skip

@@ -186,3 +186,20 @@ def _pattern_beside(path: Path, sector):
     if isinstance(sector, dict) and antennas.is_file(sector.get("pattern")):
         return {**sector, "pattern": str(path.parent / sector["pattern"])}
     return sector
+
+
+def site_transmitters(sites: list[dict]) -> list[dict]:
+    """The transmitters (arguments of :func:`owrt.radio.make_request`) of sites as :func:`read_sites`
+    reads them: one per sector, named as a plan names them (a one-sector site by its own name), the
+    power radiated being the sector's less its feeder loss."""
+    out = []
+    for i, given in enumerate(sites):
+        site = make_site(f"sites.{i}", given)
+        names = [site.name] if len(site.sectors) == 1 else site.sector_names()
+        out += [
+            {"name": name, "latitude": site.latitude, "longitude": site.longitude, "height_agl": site.height_agl,
+             "power_dbm": s.power_dbm - s.feeder_loss_db, "azimuth_deg": s.azimuth_deg,
+             "downtilt_deg": s.downtilt_deg, "pattern": s.pattern, "frequency_hz": s.frequency_hz}
+            for name, s in zip(names, site.sectors)
+        ]  # fmt: skip
+    return out
