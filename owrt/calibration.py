@@ -41,6 +41,7 @@ BLOCK_M = 200.0
 MIN_FIT_POINTS = 10
 COARSE_AZIMUTH_DEG, COARSE_DOWNTILT_DEG, DOWNTILT_SPAN_DEG = 3.0, 2.0, 10.0
 REFINE_STEPS_DEG = ((1.0, 3.0), (0.1, 0.5))  # (step, half span) around the best so far
+DIRECTIONS_PER_CALL = 2_000_000  # path directions per pattern evaluation (memory: about 100 MB)
 SITES_FILE, CALIBRATION_FILE = "calibrated_sites.csv", "calibration.json"
 SITES_COLUMNS = ("site", "latitude", "longitude", "height_agl", "azimuth_deg", "downtilt_deg", "power_dbm",
                  "pattern", "frequency_hz")  # fmt: skip
@@ -84,12 +85,14 @@ class _Paths:
         """Path gain in dB [orientation, point] (-inf where no path) for antennas at (azimuth, downtilt) [m, 2]."""
         from owrt.rt import los
 
-        local = _local(self.directions, orientations[:, 0], orientations[:, 1]).reshape(-1, 3)
-        unturned = los.pattern_gain(pattern, polarization, 90.0, 0.0, local)  # boresight east: no turn
-        pattern_gain = unturned.reshape(len(orientations), -1)
         out = np.zeros((len(orientations), self.points))
-        for k in range(len(orientations)):
-            out[k] = np.bincount(self.point, self.power * pattern_gain[k], minlength=self.points)
+        chunk = max(1, DIRECTIONS_PER_CALL // max(len(self.directions), 1))
+        for first in range(0, len(orientations), chunk):
+            turned = orientations[first : first + chunk]
+            local = _local(self.directions, turned[:, 0], turned[:, 1]).reshape(-1, 3)
+            unturned = los.pattern_gain(pattern, polarization, 90.0, 0.0, local)  # boresight east: no turn
+            for k, gain in enumerate(unturned.reshape(len(turned), -1)):
+                out[first + k] = np.bincount(self.point, self.power * gain, minlength=self.points)
         with np.errstate(divide="ignore"):
             return 10 * np.log10(out)
 
@@ -118,7 +121,9 @@ def _select(objective, count: int, azimuth: bool, downtilt: bool) -> tuple[tuple
     Bayesian information criterion n ln(RMSE^2) + k ln(n): a term the data cannot tell from noise
     (a downtilt under a broad vertical beam) stays at zero instead of trading off with the offset."""
     best = None
-    for use_azimuth, use_downtilt in {(False, False), (azimuth, False), (False, downtilt), (azimuth, downtilt)}:
+    for use_azimuth, use_downtilt in dict.fromkeys(
+        [(False, False), (azimuth, False), (False, downtilt), (azimuth, downtilt)]
+    ):
         errors = _search(objective, use_azimuth, use_downtilt)
         rmse = float(objective(np.array([errors]))[0])
         bic = count * np.log(max(rmse, 1e-9) ** 2) + (use_azimuth + use_downtilt) * np.log(count)

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from owrt.errors import InvalidSpecError, SourceDataError
+from owrt.frame import SceneFrame
 from owrt.points import DEFAULT_HEIGHT_M
 
 QUANTITIES = ("rss_dbm", "rsrp_dbm")
@@ -330,13 +331,18 @@ def pictures(measurements: Measurements, joined: dict, result: dict, directory: 
     ax.grid(alpha=0.3)
     figures.save_png(fig, directory / "error_cdf.png")
 
+    centre = SceneFrame(float(np.mean(measurements.latitude)), float(np.mean(measurements.longitude)), 0.0, 1.0)
+    east, north, _ = centre.to_local(measurements.longitude, measurements.latitude)
+    east, north = np.asarray(east), np.asarray(north)
     fig, ax = figures.map_figure()
     limit = max(float(np.percentile(np.abs(error), 95)), 1.0) if len(error) else 1.0
-    shown = ax.scatter(measurements.longitude[ok], measurements.latitude[ok], c=error, s=6, cmap="RdBu_r",
-                       vmin=-limit, vmax=limit)  # fmt: skip
-    ax.plot(measurements.longitude[~ok], measurements.latitude[~ok], "x", color="0.6", markersize=3, label="not joined")
-    ax.set_aspect(1 / math.cos(math.radians(float(np.mean(measurements.latitude)))))
-    ax.set(xlabel="longitude [deg]", ylabel="latitude [deg]", title="error at each measurement")
+    shown = ax.scatter(east[ok], north[ok], c=error, s=6, cmap="RdBu_r", vmin=-limit, vmax=limit)
+    ax.plot(east[~ok], north[~ok], "x", color="0.6", markersize=3, label="not joined")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(
+        xlabel=f"east of {centre.latitude:.5f}, {centre.longitude:.5f} [m]", ylabel="north [m]",
+        title="error at each measurement",
+    )  # fmt: skip
     fig.colorbar(shown, ax=ax, label="predicted - measured [dB]")
     if (~ok).any():
         ax.legend(fontsize=7)

@@ -14,7 +14,7 @@ coherent one (each polarization's phasors added, then their powers: the field at
 itself), whether a line-of-sight path exists, the number of paths, the RMS delay spread
 (power-weighted), the K-factor (the strongest path's power over all the others'), and the
 strongest path's angles of departure and arrival as azimuth (degrees from north, clockwise) and
-elevation (above the horizon). :func:`write` gives them as GeoJSON and CSV, and every path
+elevation (above the horizon). :func:`write` gives them as GeoJSON, CSV and Parquet, and every path
 (delays, complex gains, angles) as one ``paths.npz`` (documented in :data:`PATHS_ARRAYS`).
 """
 
@@ -322,8 +322,9 @@ def _figures(gains: np.ndarray, delays: np.ndarray, angles: np.ndarray, los: boo
 
 
 def write(rows: list[dict], arrays: dict, directory) -> Path:
-    """``points.geojson``, ``points.csv`` and ``paths.npz`` into ``directory`` (made if need be), each file
-    written atomically (a rerun replaces them)."""
+    """``points.geojson``, ``points.csv``, ``points.parquet`` (the CSV's columns, typed, nulls where none)
+    and ``paths.npz`` into ``directory`` (made if need be), each file written atomically (a rerun
+    replaces them)."""
     from owrt.writer import replace_atomically
 
     directory = Path(directory)
@@ -343,5 +344,10 @@ def write(rows: list[dict], arrays: dict, directory) -> Path:
             writer.writerows({k: "" if row[k] is None else row[k] for k in FIELDS} for row in rows)
 
     replace_atomically(directory / "points.csv", table)
+    import pyarrow
+    import pyarrow.parquet
+
+    columns = pyarrow.table({k: [row[k] for row in rows] for k in FIELDS})
+    replace_atomically(directory / "points.parquet", lambda target: pyarrow.parquet.write_table(columns, target))
     replace_atomically(directory / "paths.npz", lambda target: np.savez_compressed(target, **arrays))
     return directory

@@ -77,7 +77,7 @@ def _radiomap(settings: Settings, job_id: str, request: dict, progress) -> dict:
 
 
 def _points(settings: Settings, job_id: str, request: dict, progress) -> dict:
-    """Receivers at given places: points.csv, points.geojson and paths.npz, published at once."""
+    """Receivers at given places: points.csv, .geojson, .parquet and paths.npz, published at once."""
     from owrt import points
     from owrt.writer import publish, staging_directory
 

@@ -102,7 +102,12 @@ LINKS = {
         "map": f"{base}/map.json",
     },
     "site": lambda base: {"geotiff": f"{base}.tif", "statistics": f"{base}.json"},
-    "point": lambda base: {"csv": f"{base}.csv", "geojson": f"{base}.geojson", "paths": f"{base}/paths.npz"},
+    "point": lambda base: {
+        "csv": f"{base}.csv",
+        "geojson": f"{base}.geojson",
+        "parquet": f"{base}.parquet",
+        "paths": f"{base}/paths.npz",
+    },
     "plan": lambda base: {
         "geotiff": f"{base}.tif",
         "png": f"{base}.png",

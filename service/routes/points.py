@@ -66,6 +66,7 @@ def submit_points(body: PointsRequest, store: StoreDep, settings: SettingsDep):
 for suffix, name, media_type, what in (
     (".csv", "points.csv", "text/csv", "each point and transmitter: gains, RSS, LOS, delay spread, K, angles"),
     (".geojson", "points.geojson", "application/geo+json", "the same as GeoJSON Points"),
+    (".parquet", "points.parquet", "application/vnd.apache.parquet", "the same as a Parquet table"),
     ("/paths.npz", "paths.npz", "application/octet-stream", "every path: delays, complex gains, angles (NumPy)"),
 ):
     add_file_route(router, "point", suffix, name, media_type, what)

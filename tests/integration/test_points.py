@@ -119,7 +119,7 @@ def test_bad_points_are_named_by_field_and_row(free_space, tmp_path):
 
 def test_points_at_cell_centres_agree_with_the_map_in_the_median(monaco_dir, tmp_path):
     """A tr38901 sector on Monaco (depth 2, diffraction off in both): the map (1e6 rays, 4 lattices) and
-    points at 300 centres of its cells with a value. A point is not a cell mean: points a quarter cell
+    points at 500 centres of its cells where both have a value. A point is not a cell mean: points a quarter cell
     from each centre give the spread that the cell's own variation explains."""
     import rasterio
     from pyproj import CRS, Transformer
@@ -133,7 +133,7 @@ def test_points_at_cell_centres_agree_with_the_map_in_the_median(monaco_dir, tmp
     with rasterio.open(tmp_path / "map.tif") as dataset:
         values = dataset.read(1)
         rows, columns = np.nonzero(np.isfinite(values) & (values > -140))
-        pick = np.random.default_rng(11).choice(len(rows), 300, replace=False)
+        pick = np.random.default_rng(11).choice(len(rows), 700, replace=False)
         x, y = rasterio.transform.xy(dataset.transform, rows[pick], columns[pick])
         to_lonlat = Transformer.from_crs(CRS.from_wkt(dataset.crs.to_wkt()), "EPSG:4326", always_xy=True)
         cells = values[rows[pick], columns[pick]]
@@ -146,13 +146,14 @@ def test_points_at_cell_centres_agree_with_the_map_in_the_median(monaco_dir, tmp
         rows_, _ = points.solve(make_request([tx], **settings, samples_per_tx=3 * 10**5), monaco_dir, made)
         solved[name] = np.array([r["path_gain_db"] if r["path_gain_db"] is not None else np.nan for r in rows_])
     both = np.isfinite(solved["centre"])
+    assert both.sum() >= 500
+    both &= np.cumsum(both) <= 500  # the first 500 with a value in both
     error = solved["centre"][both] - cells[both]
     within = np.abs(solved["centre"] - solved["quarter"])[both & np.isfinite(solved["quarter"])]
-    # measured (235 of the 300 points have paths: the others' cells the map's profile model answers): point
-    # minus cell median -0.21 dB, |point - cell| p95 17.8 dB; a point a quarter cell (1.25 m) away differs by
-    # median 0.13, p95 8.0 dB: the field's variation across a cell explains about half of the spread, the map's
-    # own noise (about 100 rays a cell) and the cells its profile model answers the rest
-    assert both.sum() > 200
+    # measured (549 of the 700 points have paths; the first 500 of them): point minus cell median -0.30 dB,
+    # |point - cell| p95 21.7 dB; a point a quarter cell (1.25 m) away differs by median 0.10, p95 3.1 dB. The
+    # field's variation across a cell explains little of that p95: the map's own noise (about 100 rays a cell)
+    # and the cells its profile model answers (no ray reached them, a point's exact paths may) explain the rest
     assert abs(np.median(error)) <= 1.0, np.median(error)
     assert np.percentile(np.abs(error), 95) < 25.0 and np.percentile(within, 95) < 15.0
 

@@ -6,6 +6,7 @@ import io
 import time
 
 import numpy as np
+import pyarrow.parquet
 import pytest
 
 from owrt import points
@@ -39,6 +40,9 @@ def test_points_through_the_service(tmp_path):
         assert [r["point"] for r in table] == ["quay", "square", "3"]
         geojson = client.http.get(job["links"]["geojson"]).json()
         assert len(geojson["features"]) == 3
+        parquet = pyarrow.parquet.read_table(client.download(job["links"]["parquet"], tmp_path / "p.parquet"))
+        assert parquet.column("point").to_pylist() == ["quay", "square", "3"]
+        assert parquet.column("rss_dbm").to_pylist() == [float(r["rss_dbm"]) if r["rss_dbm"] else None for r in table]
         saved = client.download(job["links"]["paths"], tmp_path / "paths.npz")
         with np.load(saved) as arrays:
             assert arrays["gain"].shape[:2] == (3, 1)
