@@ -34,7 +34,9 @@ import numpy as np
 
 from owrt.comparison import Measurements, rsrp_offset_db, statistics
 from owrt.errors import InvalidSpecError
+from owrt.frame import SceneFrame
 from owrt.radio import RadioRequest
+from owrt.spec import number_in
 
 FIT_TERMS = ("offset", "azimuth", "downtilt")
 BLOCK_M = 200.0
@@ -172,8 +174,9 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
     """Fit ``fit`` (of FIT_TERMS) per transmitter of ``request`` on the fitted half of ``measurements`` in
     ``scene`` (a compiled directory); the result: the fitted values, the calibrated transmitters and
     the statistics before and after on each half."""
-    from owrt import points, rt
+    from owrt import points
 
+    block_m = number_in("block_m", block_m, 1.0, 100_000.0)
     unknown = set(fit) - set(FIT_TERMS)
     if not fit or unknown:
         raise InvalidSpecError("fit", f"must be some of {', '.join(FIT_TERMS)}, got {sorted(unknown or fit)}")
@@ -187,7 +190,9 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
                 f"measurements line {measurements.lines[k]}.cell", f"{cell!r} is not a transmitter ({', '.join(names)})"
             )
     reference_db = rsrp_offset_db(measurements.quantity, bandwidth_hz, subcarrier_spacing_hz)
-    frame = rt.scene_frame(rt.load_scene(scene, device=device))
+    if not (Path(scene) / "scene_info.json").is_file():
+        raise InvalidSpecError("scene", f"{str(scene)!r} is not a compiled owrt scene directory")
+    frame = SceneFrame.of_directory(Path(scene))
     east, north, _ = frame.to_local(measurements.longitude, measurements.latitude)
     east, north = np.asarray(east), np.asarray(north)
     outside = (np.abs(east) > frame.radius_m) | (np.abs(north) > frame.radius_m)

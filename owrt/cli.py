@@ -497,12 +497,11 @@ def _transmitters(args) -> list[dict]:
     ]
 
 
-def _points(args) -> int:
-    from pathlib import Path
+def _paths_request(args):
+    """The radio request of ``points`` and ``calibrate``: the transmitters and the PathSolver's settings."""
+    from owrt import radio
 
-    from owrt import points, radio
-
-    request = radio.make_request(
+    return radio.make_request(
         _transmitters(args),
         frequency_hz=args.frequency,
         pattern=args.pattern,
@@ -512,6 +511,14 @@ def _points(args) -> int:
         seed=args.seed,
         diffraction=not args.no_diffraction,
     )
+
+
+def _points(args) -> int:
+    from pathlib import Path
+
+    from owrt import points
+
+    request = _paths_request(args)
     if args.spacing is None:
         made, distances = points.make_points(points.read_points(args.points)), None
     else:
@@ -556,18 +563,9 @@ def _compare(args) -> int:
 
 
 def _calibrate(args) -> int:
-    from owrt import calibration, comparison, radio
+    from owrt import calibration, comparison
 
-    request = radio.make_request(
-        _transmitters(args),
-        frequency_hz=args.frequency,
-        pattern=args.pattern,
-        polarization=args.polarization,
-        samples_per_tx=args.samples_per_tx,
-        max_depth=args.max_depth,
-        seed=args.seed,
-        diffraction=not args.no_diffraction,
-    )
+    request = _paths_request(args)
     measurements = comparison.read_measurements(args.measurements)
     fit = tuple(t.strip() for t in args.fit.split(",") if t.strip())
     _writable("output", args.output)

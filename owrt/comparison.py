@@ -200,22 +200,19 @@ def _from_points(path: Path, measurements: Measurements):
     for row in rows:
         value = float(row["rss_dbm"]) if row["rss_dbm"] else math.nan
         rss.setdefault(row["point"], {})[row["transmitter"]] = value
-    predicted, status, site = [], [], []
+    predicted, status, site = np.full(len(measurements.names), np.nan), [], []
     for k, (name, cell) in enumerate(zip(measurements.names, measurements.cells)):
-        found = rss.get(name)
-        if found is None:
-            predicted.append(math.nan), status.append("outside"), site.append(cell or "all")
-            continue
-        if cell is not None and cell not in found:
+        found = rss.get(name, {})
+        if cell is not None and found and cell not in found:
             raise SourceDataError(
                 measurements.path, f"line {measurements.lines[k]}: cell {cell!r} is not a transmitter of {path}"
             )
         valued = {t: v for t, v in found.items() if math.isfinite(v)}
         own = cell or (max(valued, key=valued.get) if valued else None)
-        value = found.get(own, math.nan) if own else math.nan
-        predicted.append(value), site.append(own or "all")
-        status.append("joined" if math.isfinite(value) else "no_value")
-    return np.array(predicted), np.array(status), np.array(site)
+        predicted[k] = valued.get(own, np.nan)
+        site.append(own or "all")
+        status.append("outside" if not found else "joined" if np.isfinite(predicted[k]) else "no_value")
+    return predicted, np.array(status), np.array(site)
 
 
 def statistics(predicted_dbm, measured_dbm) -> dict:

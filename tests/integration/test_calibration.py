@@ -145,6 +145,8 @@ def test_bad_calibration_input_names_the_field(monaco_1km, tmp_path):
     request = make_request([SECTOR], **SOLVER)
     with pytest.raises(ValueError, match="measurements line 3: lies outside the scene square"):
         calibration.calibrate(request, monaco_1km, comparison.read_measurements(path))
+    with pytest.raises(ValueError, match="scene: '/nowhere' is not a compiled owrt scene"):
+        calibration.calibrate(request, "/nowhere", comparison.read_measurements(path))
     with pytest.raises(ValueError, match="fit: must be some of"):
         calibration.calibrate(request, monaco_1km, comparison.read_measurements(path), fit=("tilt",))
     both = ["radiomap", "--scene", str(monaco_1km), "--frequency", "3.5e9", "--output", str(tmp_path / "m.tif"),
