@@ -8,9 +8,10 @@ so the same file gives the points of ``owrt points``). Errors name the file, the
 The join (:func:`join`) takes each measurement's prediction:
 
 - from a radio-map GeoTIFF (``owrt radiomap --metric rss``): the cell that holds the point, in the
-  band of its ``cell`` (else the strongest band); from a plan's ``plan.tif``: its ``rss`` band (or
-  ``rsrp``). A point beyond the raster is ``outside``; a cell without a value is ``in_building`` where
-  an ``in_building.tif`` beside the map says so, else ``no_value``.
+  band of its ``cell`` (else the strongest band); from a plan's ``plan.tif``: its ``rss`` band, the
+  best server's (the site: the ``cell``, else the sector serving the cell). A point beyond the
+  raster is ``outside``; a cell without a value is ``in_building`` where an ``in_building.tif``
+  beside the map says so, else ``no_value``.
 - from the ``points.csv`` of ``owrt points``: the point of the same name (its row number where the
   file has no ``name`` column), the row of its ``cell`` (else its strongest transmitter). A point not
   in the file is ``outside``; one that no path reaches is ``no_value``.
@@ -148,8 +149,9 @@ def _from_map(path: Path, measurements: Measurements):
         raise SourceDataError(str(path), f"is not a GeoTIFF: {exc}") from None
     with dataset:
         names, units = list(dataset.descriptions), list(dataset.units)
-        if "rss" in names:  # a plan
-            bands = {"rss": names.index("rss")}
+        sectors = [s["name"] for s in json.loads(dataset.tags().get("sectors", "[]"))]
+        if "rss" in names:  # a plan: its best server's RSS, and which sector that is
+            bands = {"rss": names.index("rss"), "server": names.index("server")}
         else:
             bands = {n: k for k, n in enumerate(names) if n and not n.endswith(" sigma") and n != "source"}
             if "strongest" not in bands or units[bands["strongest"]] != "dBm":
@@ -162,12 +164,14 @@ def _from_map(path: Path, measurements: Measurements):
         inside = (row >= 0) & (row < dataset.height) & (column >= 0) & (column < dataset.width)
         r, c = np.where(inside, row, 0), np.where(inside, column, 0)
         values = dataset.read().astype(float)[:, r, c]  # [band, measurement]
-    transmitters = [n for n in bands if n != "strongest"]
+    transmitters = [n for n in bands if n not in ("strongest", "rss", "server")]
     predicted, site = np.full(len(r), np.nan), []
     for k, cell in enumerate(measurements.cells):
         if "rss" in bands:
-            band = "rss"
-        elif cell is not None:
+            predicted[k], server = values[bands["rss"], k], values[bands["server"], k]
+            site.append(cell or (sectors[int(server)] if np.isfinite(server) and server >= 0 else "all"))
+            continue
+        if cell is not None:
             if cell not in bands:
                 raise SourceDataError(
                     measurements.path, f"line {measurements.lines[k]}: cell {cell!r} is not a band of {path.name}"

@@ -127,6 +127,27 @@ def test_two_equal_sites_in_free_space_meet_on_the_bisector_and_give_the_analyti
     assert summary["link_budget"]["resource_blocks"] == 51
 
 
+def test_owrt_compare_on_a_plan_takes_the_best_server_and_names_its_sector(free_space_plan, tmp_path):
+    """Measurements at 6 cell centres of the plan, 3 each side of the bisector, 2 dB under the plan's RSS:
+    compare's bias is +2 dB, and each measurement counts for the sector that serves its cell."""
+    from owrt import comparison
+    from owrt.frame import SceneFrame
+
+    made, output, _ = free_space_plan
+    bands, _, _, _ = read(output / "plan.tif")
+    east, north = (a.reshape(bands[0].shape) for a in made.grid().cell_centres())
+    frame = SceneFrame(made.latitude, made.longitude, 0.0, made.radius_m)
+    rows = ["latitude,longitude,rss_dbm"]
+    for k in (0, 1, 2, -1, -2, -3):  # columns from the west edge, then from the east edge, on the middle row
+        row, column = bands[0].shape[0] // 2, k % bands[0].shape[1]
+        lon, lat, _ = frame.to_geographic(east[row, column], north[row, column])
+        rows.append(f"{float(lat)!r},{float(lon)!r},{float(bands[0][row, column]) - 2.0!r}")
+    (tmp_path / "drive.csv").write_text("\n".join(rows) + "\n")
+    result, _ = comparison.compare(comparison.read_measurements(tmp_path / "drive.csv"), map_path=output / "plan.tif")
+    assert result["overall"]["count"] == 6 and result["overall"]["mean_error_db"] == pytest.approx(2.0, abs=1e-4)
+    assert {name: s["count"] for name, s in result["per_site"].items()} == {"A-1": 3, "B-1": 3}
+
+
 def test_a_sector_on_another_carrier_adds_nothing_to_sinr(tmp_path_factory):
     """B on 3.6 GHz: each site's SINR is its signal over the noise alone, against Friis at its own
     frequency (median <= 0.2 dB), with a 3 dB receiver gain on both and a 2 dB feeder loss on B."""
