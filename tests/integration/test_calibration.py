@@ -119,6 +119,34 @@ def test_calibration_without_perturbations_leaves_the_sector_alone(monaco_1km, r
     assert result["held_out"]["after"]["rmse_db"] < 0.05  # the paths are the truth's own
 
 
+def test_two_sectors_of_a_scanner_drive_test_are_fitted_apart(monaco_1km, route, one_thread, tmp_path):
+    """A scanner's drive test (each cell's RSS logged at every other route point, named by its ``cell``):
+    two sectors of the mast, one turned +15 degrees with +6 dB, the other -10 degrees with -3 dB; each
+    transmitter is fitted on its own rows only."""
+    sectors = [{**SECTOR, "name": "s1"}, {**SECTOR, "name": "s2", "azimuth_deg": 160.0}]
+    truth = [{**sectors[0], "azimuth_deg": 215.0, "power_dbm": 49.0}, {**sectors[1], "azimuth_deg": 150.0,
+                                                                        "power_dbm": 40.0}]  # fmt: skip
+    rows, _ = points.solve(make_request(truth, **SOLVER), monaco_1km, route[::2])
+    noise = np.random.default_rng(4).normal(0.0, NOISE_DB, len(rows))
+    lines = ["name,latitude,longitude,rss_dbm,cell"]
+    for row, error in zip(rows, noise):
+        if row["rss_dbm"] is not None and row["rss_dbm"] >= SENSITIVITY_DBM:
+            lines.append(f"{row['point']}-{row['transmitter']},{row['latitude']!r},{row['longitude']!r},"
+                         f"{float(row['rss_dbm'] + error)!r},{row['transmitter']}")  # fmt: skip
+    (tmp_path / "scanner.csv").write_text("\n".join(lines) + "\n")
+    measured = comparison.read_measurements(tmp_path / "scanner.csv")
+    result = calibration.calibrate(make_request(sectors, **SOLVER), monaco_1km, measured)
+    fitted = result["transmitters"]
+    # measured: s1 +6.5 dB and +16.3 degrees, s2 -3.1 dB and -8.9 degrees over 529 and 509 rows, held out 7.9 dB
+    assert fitted["s1"]["offset_db"] == pytest.approx(6.0, abs=1.5)
+    assert fitted["s1"]["azimuth_error_deg"] == pytest.approx(15.0, abs=5.0)
+    assert fitted["s2"]["offset_db"] == pytest.approx(-3.0, abs=1.5)
+    assert fitted["s2"]["azimuth_error_deg"] == pytest.approx(-10.0, abs=5.0)
+    assert result["held_out"]["after"]["rmse_db"] == pytest.approx(NOISE_DB, abs=1.0)
+    calibrated = {t["name"]: t for t in result["calibrated"]}
+    assert calibrated["s2"]["azimuth_deg"] == pytest.approx(160.0 + fitted["s2"]["azimuth_error_deg"])
+
+
 def test_the_paths_reweighted_are_the_pattern_solved(monaco_1km, route, one_thread):
     """An isotropic solve with the tr38901 pattern applied to each path afterwards against tr38901 solves
     at 300 points of the route, the antenna turned 50 degrees in azimuth (measured: median 3e-6, p95 0.03,
