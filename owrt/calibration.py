@@ -180,8 +180,9 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
     unknown = set(fit) - set(FIT_TERMS)
     if not fit or unknown:
         raise InvalidSpecError("fit", f"must be some of {', '.join(FIT_TERMS)}, got {sorted(unknown or fit)}")
-    for i, tx in enumerate(request.transmitters):
-        if (tx.polarization or request.polarization) not in ("V", "H"):
+    antennas = [(t.pattern or request.pattern, t.polarization or request.polarization) for t in request.transmitters]
+    for i, (_, polarization) in enumerate(antennas):
+        if polarization not in ("V", "H"):
             raise InvalidSpecError(f"transmitters.{i}.polarization", "calibration fits one-port antennas: V or H")
     names = [t.name for t in request.transmitters]
     for k, cell in enumerate(measurements.cells):
@@ -205,13 +206,12 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
     _, arrays = points.solve(isotropic, scene, points.make_points(measurements.points()), device=device,
                              progress=progress)  # fmt: skip
     fitted = fit_half(east, north, block_m)
-    everyone = np.ones(len(fitted), bool)
-    nominal = np.full((len(names), len(fitted)), -np.inf)
-    for j, tx in enumerate(request.transmitters):
-        nominal[j] = _Paths(arrays, j, everyone).gain_db(
-            tx.pattern or request.pattern, tx.polarization or request.polarization,
-            np.array([[tx.azimuth_deg, tx.downtilt_deg]]),
-        )[0] + tx.power_dbm + reference_db  # fmt: skip
+    every = [_Paths(arrays, j, np.ones(len(fitted), bool)) for j in range(len(names))]
+
+    def rss_dbm(j: int, tx) -> np.ndarray:  # transmitter j's RSS at every point, turned and powered as ``tx``
+        return every[j].gain_db(*antennas[j], np.array([[tx.azimuth_deg, tx.downtilt_deg]]))[0] + tx.power_dbm
+
+    nominal = np.array([rss_dbm(j, tx) for j, tx in enumerate(request.transmitters)]) + reference_db
     serving = np.array(
         [names.index(c) if c else int(np.argmax(nominal[:, k])) for k, c in enumerate(measurements.cells)]
     )
@@ -219,7 +219,6 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
     after, results, calibrated = before.copy(), {}, []
     measured = measurements.measured_dbm
     for j, tx in enumerate(request.transmitters):
-        antenna = (tx.pattern or request.pattern, tx.polarization or request.polarization)
         mine = serving == j
         train = mine & fitted & np.isfinite(before)
         if train.sum() < MIN_FIT_POINTS:
@@ -230,11 +229,11 @@ def calibrate(request: RadioRequest, scene, measurements: Measurements, *, fit=F
             progress(
                 "fit", f"{tx.name}: {int(train.sum())} measurements fitted, {int((mine & ~fitted).sum())} held out"
             )
-        results[tx.name], turned = _fit_one(_Paths(arrays, j, train), antenna, tx, measured - reference_db, train, fit)
+        results[tx.name], turned = _fit_one(
+            _Paths(arrays, j, train), antennas[j], tx, measured - reference_db, train, fit
+        )
         calibrated.append(turned)
-        after[mine] = _Paths(arrays, j, mine).gain_db(
-            *antenna, np.array([[turned.azimuth_deg, turned.downtilt_deg]])
-        )[0][mine] + turned.power_dbm + reference_db  # fmt: skip
+        after[mine] = rss_dbm(j, turned)[mine] + reference_db
     halves = {"fitted": fitted, "held_out": ~fitted}
     return {
         "measurements": measurements.path,

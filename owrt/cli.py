@@ -163,7 +163,7 @@ def _parser() -> argparse.ArgumentParser:
     points.add_argument("--rx-height", type=float, default=1.5, help="a route's receivers above the ground, m")
     points.add_argument("--scene", required=True, help="a compiled scene directory")
     points.add_argument(
-        "--output", required=True, help="directory for points.geojson, points.csv, paths.npz (and route.png)"
+        "--output", required=True, help="directory for points.geojson, .csv, .parquet, paths.npz (and route.png)"
     )
 
     channel = argparse.ArgumentParser(add_help=False)  # what turns RSS into RSRP: compare and calibrate

@@ -180,9 +180,10 @@ def _from_map(path: Path, measurements: Measurements):
         else:
             band = "strongest"
         predicted[k] = values[bands[band], k]
-        strongest = values[[bands[t] for t in transmitters], k] if transmitters else np.array([np.nan])
-        own = transmitters[int(np.nanargmax(strongest))] if np.isfinite(strongest).any() else None
-        site.append(cell or own or "all")
+        if cell is None:
+            strongest = values[[bands[t] for t in transmitters], k] if transmitters else np.array([np.nan])
+            cell = transmitters[int(np.nanargmax(strongest))] if np.isfinite(strongest).any() else "all"
+        site.append(cell)
     in_building = np.zeros(len(r), bool)
     beside = path.parent / "in_building.tif"
     if beside.exists():
@@ -227,8 +228,7 @@ def statistics(predicted_dbm, measured_dbm) -> dict:
     if not len(error):
         return {"count": 0}
     rmse = float(np.sqrt(np.mean(error**2)))
-    spread = np.std(predicted[both]) * np.std(measured[both])
-    correlation = float(np.mean((predicted[both] - predicted[both].mean()) * (measured[both] - measured[both].mean())))
+    varies = np.std(predicted[both]) * np.std(measured[both]) > 0
     return {
         "count": int(len(error)),
         "mean_error_db": float(error.mean()),
@@ -240,7 +240,7 @@ def statistics(predicted_dbm, measured_dbm) -> dict:
             "p95": float(np.percentile(np.abs(error), 95)),
             "max": float(np.abs(error).max()),
         },
-        "correlation": correlation / spread if spread > 0 else None,
+        "correlation": float(np.corrcoef(predicted[both], measured[both])[0, 1]) if varies else None,
         "grade": next(grade for limit, grade in GRADES if rmse < limit),
     }
 

@@ -325,6 +325,9 @@ def write(rows: list[dict], arrays: dict, directory) -> Path:
     """``points.geojson``, ``points.csv``, ``points.parquet`` (the CSV's columns, typed, nulls where none)
     and ``paths.npz`` into ``directory`` (made if need be), each file written atomically (a rerun
     replaces them)."""
+    import pyarrow
+    import pyarrow.parquet
+
     from owrt.writer import replace_atomically
 
     directory = Path(directory)
@@ -344,9 +347,6 @@ def write(rows: list[dict], arrays: dict, directory) -> Path:
             writer.writerows({k: "" if row[k] is None else row[k] for k in FIELDS} for row in rows)
 
     replace_atomically(directory / "points.csv", table)
-    import pyarrow
-    import pyarrow.parquet
-
     columns = pyarrow.table({k: [row[k] for row in rows] for k in FIELDS})
     replace_atomically(directory / "points.parquet", lambda target: pyarrow.parquet.write_table(columns, target))
     replace_atomically(directory / "paths.npz", lambda target: np.savez_compressed(target, **arrays))
